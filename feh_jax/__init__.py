@@ -1,0 +1,71 @@
+"""feh_jax: a differentiable JAX simulator of cantilever flow energy harvesters.
+
+Reference: G. Sciortino, V. Lombardi, P. Prestininzi, "Modelling of Cantilever-Based Flow
+Energy Harvesters Featuring C-Shaped Vibration Inducers: The Role of the Fluid/Beam
+Interaction", Appl. Sci. 2023, 13, 416. Equation numbers in the docstrings are the paper's.
+
+Importing `feh_jax` turns on float64 in JAX (`jax_enable_x64`): all simulation and
+calibration run in double precision.
+"""
+
+import jax
+
+# The limit cycle sits close to static divergence (the beta term cancels most of the
+# structural stiffness), which float32 cannot resolve; hence float64 everywhere.
+jax.config.update("jax_enable_x64", True)
+
+from ._beam import Beam as Beam
+from ._beam import ModalConstants as ModalConstants
+from ._beam import cantilever_roots as cantilever_roots
+from ._beam import modal_constants as modal_constants
+from ._beam import mode_shape as mode_shape
+from ._beam import tip_mass_root as tip_mass_root
+from ._defaults import PAPER as PAPER
+from ._defaults import U_DEFAULT as U_DEFAULT
+from ._defaults import coefficient_table as coefficient_table
+from ._defaults import default_model as default_model
+from ._defaults import default_table as default_table
+from ._defaults import reconstructed_record as reconstructed_record
+from ._defaults import shell_coefficients as shell_coefficients
+from ._effects import EFFECTS as EFFECTS
+from ._effects import AbstractEffect as AbstractEffect
+from ._effects import AddedMass as AddedMass
+from ._effects import AxialTipForce as AxialTipForce
+from ._effects import CubicStiffness as CubicStiffness
+from ._effects import FluidBeamPosition as FluidBeamPosition
+from ._effects import FluidBeamVelocity as FluidBeamVelocity
+from ._effects import LiftOffset as LiftOffset
+from ._effects import QuadraticDamping as QuadraticDamping
+from ._effects import StructuralDamping as StructuralDamping
+from ._effects import VortexShedding as VortexShedding
+from ._effects import make_effect as make_effect
+from ._equivalent_beam import EquivalentBeamProblem as EquivalentBeamProblem
+from ._equivalent_beam import equivalent_beam as equivalent_beam
+from ._equivalent_beam import infer_beam_width as infer_beam_width
+from ._force_table import ForceTable as ForceTable
+from ._forcing import SIGN_WIDTH as SIGN_WIDTH
+from ._forcing import quasi_steady_force as quasi_steady_force
+from ._forcing import relative_flow as relative_flow
+from ._model import Fluid as Fluid
+from ._model import Harvester as Harvester
+from ._model import Modal as Modal
+from ._model import ModalState as ModalState
+from ._model import VibrationInducer as VibrationInducer
+from ._model import observe as observe
+from ._model import vector_field as vector_field
+from ._params import load_params as load_params
+from ._params import model_from_dict as model_from_dict
+from ._params import model_to_dict as model_to_dict
+from ._params import save_params as save_params
+from ._power import power_balance as power_balance
+from ._simulate import Trajectory as Trajectory
+from ._simulate import initial_state as initial_state
+from ._simulate import sample_times as sample_times
+from ._simulate import simulate as simulate
+from ._spectra import amplitude_spectrum as amplitude_spectrum
+from ._spectra import dominant_harmonic as dominant_harmonic
+from ._spectra import oscillation as oscillation
+from ._spectra import steady_part as steady_part
+from ._spectra import whole_periods as whole_periods
+
+__version__ = "0.1.0"

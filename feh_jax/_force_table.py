@@ -1,0 +1,182 @@
+"""The CFD force table $F_D(U_\\infty, \\alpha)$, $F_L(U_\\infty, \\alpha)$ (Sec. 2.1, 2.3).
+
+The paper's CFD grid: $U_\\infty$ from 0.567 to 0.693 m/s in steps of 0.0315 m/s and $\\alpha$
+from 0 to 20 deg in steps of 5 deg, 25 points. Forces are time-averaged drag and lift on the
+VI at rest, in newtons. Interpolation is 2-D with interpax (C1 local cubic by default).
+
+**Extrapolation policy.** The table is never evaluated outside its grid (interpax would
+return NaN there):
+
+- in $U$, the forces are scaled by dynamic pressure from the nearest tabulated speed,
+  $F(U, \\alpha) = F(U_c, \\alpha)(U/U_c)^2$ with $U_c$ the clipped speed: quasi-steady forces
+  at fixed coefficients, the Reynolds number changing little ($Re\\simeq 10^4$);
+- in $\\alpha$, the value at the edge is held (beyond 20 deg the lift is saturated).
+
+Every simulation reports the fraction of its samples that fell outside the grid, and the
+largest $|\\alpha_r|$: the paper's own validity check against 20 deg.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+
+import equinox as eqx
+import interpax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["ForceTable", "PAPER_U_GRID", "PAPER_ALPHA_GRID_DEG"]
+
+PAPER_U_GRID = 0.567 + 0.0315 * np.arange(5)
+PAPER_ALPHA_GRID_DEG = 5.0 * np.arange(5)
+
+_COLUMNS = ("U", "alpha_deg", "F_D", "F_L")
+
+
+class ForceTable(eqx.Module):
+    """Drag and lift on the VI at rest on a rectangular $(U, \\alpha)$ grid.
+
+    **Fields:**
+
+    - `U`: flow speeds (m/s), shape `(nU,)`, increasing.
+    - `alpha`: angles of attack (rad), shape `(na,)`, increasing from 0.
+    - `F_D`: drag (N), shape `(nU, na)`, non-negative.
+    - `F_L`: lift (N), shape `(nU, na)`.
+    - `method`: interpax method name (static), `"cubic"` by default.
+    """
+
+    U: jnp.ndarray
+    alpha: jnp.ndarray
+    F_D: jnp.ndarray
+    F_L: jnp.ndarray
+    method: str = eqx.field(static=True, default="cubic")
+
+    def __init__(self, U, alpha, F_D, F_L, method: str = "cubic"):
+        U = jnp.asarray(U, dtype=float)
+        alpha = jnp.asarray(alpha, dtype=float)
+        F_D = jnp.asarray(F_D, dtype=float)
+        F_L = jnp.asarray(F_L, dtype=float)
+        if U.ndim != 1 or alpha.ndim != 1 or U.shape[0] < 2 or alpha.shape[0] < 2:
+            raise ValueError(
+                f"ForceTable: U and alpha must be 1-D grids of at least 2 points, "
+                f"got shapes {U.shape} and {alpha.shape}"
+            )
+        want = (U.shape[0], alpha.shape[0])
+        if F_D.shape != want or F_L.shape != want:
+            raise ValueError(
+                f"ForceTable: F_D and F_L must have shape (len(U), len(alpha)) = {want}, "
+                f"got {F_D.shape} and {F_L.shape}"
+            )
+        self.U, self.alpha, self.F_D, self.F_L, self.method = U, alpha, F_D, F_L, method
+
+    @property
+    def alpha_deg(self):
+        return jnp.rad2deg(self.alpha)
+
+    def interpolator(self) -> interpax.Interpolator2D:
+        """Build the interpax interpolant once; its derivative coefficients are reused."""
+        f = jnp.stack([self.F_D, self.F_L], axis=-1)
+        return interpax.Interpolator2D(self.U, self.alpha, f, method=self.method, extrap=True)
+
+    def __call__(self, U, alpha, interp: interpax.Interpolator2D | None = None):
+        """Evaluate $(F_D, F_L)$ at a speed $U$ (m/s) and a non-negative angle (rad).
+
+        Follows the extrapolation policy of this module. Pass a prebuilt `interp` (from
+        [`ForceTable.interpolator`][]) inside a vector field to avoid rebuilding it.
+
+        **Returns:** `(F_D, F_L)` in N, scalars.
+        """
+        interp = self.interpolator() if interp is None else interp
+        Uc = jnp.clip(U, self.U[0], self.U[-1])
+        ac = jnp.clip(alpha, self.alpha[0], self.alpha[-1])
+        out = interp(Uc, ac) * (U / Uc) ** 2
+        return out[..., 0], out[..., 1]
+
+    def outside(self, U, alpha):
+        """True where $(U, |\\alpha|)$ lies outside the tabulated grid."""
+        a = jnp.abs(alpha)
+        return (U < self.U[0]) | (U > self.U[-1]) | (a > self.alpha[-1])
+
+    # ---------------------------------------------------------------- I/O
+    def check(self):
+        """Raise `ValueError` for non-finite entries, negative drag or a non-increasing grid."""
+        for name in ("U", "alpha", "F_D", "F_L"):
+            v = np.asarray(getattr(self, name))
+            if not np.all(np.isfinite(v)):
+                raise ValueError(f"force table: column {name} has non-finite values")
+        for name in ("U", "alpha"):
+            if np.any(np.diff(np.asarray(getattr(self, name))) <= 0):
+                raise ValueError(f"force table: grid {name} must be strictly increasing")
+        if np.any(np.asarray(self.U) <= 0):
+            raise ValueError("force table: U must be > 0")
+        if np.asarray(self.alpha)[0] < 0:
+            raise ValueError(
+                "force table: alpha_deg must start at >= 0 (negative alpha by symmetry)"
+            )
+        if np.any(np.asarray(self.F_D) < 0):
+            i, j = np.argwhere(np.asarray(self.F_D) < 0)[0]
+            raise ValueError(
+                f"force table: negative drag F_D={float(self.F_D[i, j])} at "
+                f"U={float(self.U[i])}, alpha_deg={float(self.alpha_deg[j])}"
+            )
+        return self
+
+    @classmethod
+    def from_csv(cls, path, method: str = "cubic") -> ForceTable:
+        """Load a table from a CSV with the columns `U,alpha_deg,F_D,F_L` (m/s, deg, N, N)."""
+        path = os.fspath(path)
+        with open(path, newline="") as fh:
+            reader = csv.DictReader(fh)
+            cols = reader.fieldnames or []
+            missing = [c for c in _COLUMNS if c not in cols]
+            if missing:
+                raise ValueError(f"{path}: missing column(s) {missing}; expected {list(_COLUMNS)}")
+            rows = []
+            for k, row in enumerate(reader, start=2):
+                try:
+                    rows.append([float(row[c]) for c in _COLUMNS])
+                except (TypeError, ValueError) as e:
+                    raise ValueError(f"{path}, line {k}: non-numeric value ({e})") from None
+        if not rows:
+            raise ValueError(f"{path}: no data rows")
+        data = np.array(rows)
+        if not np.all(np.isfinite(data)):
+            k = int(np.argwhere(~np.all(np.isfinite(data), axis=1))[0, 0]) + 2
+            raise ValueError(f"{path}, line {k}: non-finite value")
+        Us, As = np.unique(data[:, 0]), np.unique(data[:, 1])
+        if len(Us) * len(As) != len(data):
+            raise ValueError(
+                f"{path}: grid is not rectangular: {len(data)} rows for {len(Us)} U values x "
+                f"{len(As)} alpha values"
+            )
+        FD = np.full((len(Us), len(As)), np.nan)
+        FL = np.full_like(FD, np.nan)
+        iu, ia = np.searchsorted(Us, data[:, 0]), np.searchsorted(As, data[:, 1])
+        FD[iu, ia], FL[iu, ia] = data[:, 2], data[:, 3]
+        if np.isnan(FD).any():
+            raise ValueError(f"{path}: grid is not rectangular (duplicate (U, alpha) rows)")
+        table = cls(Us, np.deg2rad(As), FD, FL, method=method)
+        try:
+            table.check()
+        except ValueError as e:
+            raise ValueError(f"{path}: {e}") from None
+        return table
+
+    def to_csv(self, path) -> None:
+        """Write the table as CSV with the columns `U,alpha_deg,F_D,F_L`."""
+        U, A = np.asarray(self.U), np.asarray(self.alpha_deg)
+        FD, FL = np.asarray(self.F_D), np.asarray(self.F_L)
+        with open(path, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(_COLUMNS)
+            for i in range(len(U)):
+                for j in range(len(A)):
+                    w.writerow(
+                        [
+                            repr(float(U[i])),
+                            repr(round(float(A[j]), 10)),
+                            repr(float(FD[i, j])),
+                            repr(float(FL[i, j])),
+                        ]
+                    )

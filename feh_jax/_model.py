@@ -1,0 +1,274 @@
+"""The harvester model and its modal equation (Eq. 12 with Eq. 14), in one place.
+
+$N$-mode Galerkin reduction of Eq. 4 with $w(x,t) = \\sum_i A_i(t) z_i(x)$ (Eq. 11):
+
+$$\\mathbf M\\ddot{\\mathbf A} + \\mathbf K\\mathbf A = \\mathbf z(L)\\,F_t + \\sum_e\\mathbf Q_e,$$
+
+$M_{ij} = \\rho S(z_i,z_j) + m\\,z_i(L)z_j(L)$, $K_{ij} = \\rho S\\,\\omega_{i0}^2(z_i,z_j)$, and
+$\\mathbf Q_e$ the named effects (the paper's `axial_tip_force`,
+$-F_l(z_i, z_j'')A_j$, among them). For $N=1$, dividing by $\\zeta = M_{11}
+= \\rho S(1+\\chi)\\mathcal N_{11}$ gives Eq. 12 term by term, with
+$\\omega_{10}^2/(1+\\chi) = K_{11}/M_{11}$.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from ._beam import Beam, modal_constants
+from ._effects import AbstractEffect
+from ._forcing import quasi_steady_force
+
+__all__ = [
+    "VibrationInducer",
+    "Fluid",
+    "Harvester",
+    "Modal",
+    "ModalState",
+    "vector_field",
+    "observe",
+]
+
+
+def _as_float(x):
+    return jnp.asarray(x, dtype=float)
+
+
+class VibrationInducer(eqx.Module):
+    """The C-shaped VI at the tip.
+
+    **Fields:** `m` mass (kg); `D` diameter of the semitubular wings (m); `span` total span of
+    the two wings (m).
+    """
+
+    m: jnp.ndarray = eqx.field(converter=_as_float)
+    D: jnp.ndarray = eqx.field(converter=_as_float, default=0.016)
+    span: jnp.ndarray = eqx.field(converter=_as_float, default=0.05)
+
+
+class Fluid(eqx.Module):
+    """The fluid. **Fields:** `rho_f` density (kg/m^3)."""
+
+    rho_f: jnp.ndarray = eqx.field(converter=_as_float, default=1000.0)
+
+
+class Modal(eqx.Module):
+    """Dimensional modal matrices of a [`Harvester`][], computed once per solve.
+
+    **Fields:** `z_tip` $z_i(L)$; `dz_tip` $z_i'(L)$ (1/m); `M` mass matrix (kg);
+    `Minv`; `K` stiffness matrix (N/m); `N12` $(z_i, z_j'')$ (1/m); `omega10` (rad/s);
+    `chi` (Eq. 13); `zeta` $=\\rho S(1+\\chi)\\mathcal N_{11}$ (kg); `rhoS` (kg/m);
+    `rho_f` (kg/m^3); `D` (m); `m_tip` (kg).
+    """
+
+    z_tip: jnp.ndarray
+    dz_tip: jnp.ndarray
+    M: jnp.ndarray
+    Minv: jnp.ndarray
+    K: jnp.ndarray
+    N12: jnp.ndarray
+    omega10: jnp.ndarray
+    chi: jnp.ndarray
+    zeta: jnp.ndarray
+    rhoS: jnp.ndarray
+    rho_f: jnp.ndarray
+    D: jnp.ndarray
+    m_tip: jnp.ndarray
+
+
+class ModalState(eqx.Module):
+    """What an effect may read at one instant: the state, tip kinematics and the forcing.
+
+    **Fields:** `t` (s); `A`, `Adot` modal amplitudes (m, m/s); `w_tip`, `dw_tip`, `slope_tip`
+    ($w_L$ m, $\\dot w_L$ m/s, $w_L'$); `U` (m/s); `F_l`, `F_t` (N); `modal`, the [`Modal`][].
+    """
+
+    t: jnp.ndarray
+    A: jnp.ndarray
+    Adot: jnp.ndarray
+    w_tip: jnp.ndarray
+    dw_tip: jnp.ndarray
+    slope_tip: jnp.ndarray
+    U: jnp.ndarray
+    F_l: jnp.ndarray
+    F_t: jnp.ndarray
+    modal: Modal
+
+
+class Harvester(eqx.Module):
+    """A cantilever FEH: beam, VI, fluid, the named effects and the number of modes.
+
+    The paper's model is `effects = (AxialTipForce(), FluidBeamVelocity(gamma),
+    FluidBeamPosition(beta))`; `effects = ()` is the VI-only base model.
+
+    **Fields:** `beam` ([`Beam`][]); `vi` ([`VibrationInducer`][]); `fluid` ([`Fluid`][]);
+    `effects` (tuple of [`AbstractEffect`][], at most one of each name); `n_modes` (static).
+    """
+
+    beam: Beam
+    vi: VibrationInducer
+    fluid: Fluid = Fluid()
+    effects: tuple[AbstractEffect, ...] = ()
+    n_modes: int = eqx.field(static=True, default=1)
+
+    def __check_init__(self):
+        if int(self.n_modes) != self.n_modes or self.n_modes < 1:
+            raise ValueError(f"n_modes must be a positive integer, got {self.n_modes!r}")
+        names = [e.name for e in self.effects]
+        if len(set(names)) != len(names):
+            raise ValueError(f"each effect may appear once, got {names}")
+        for e in self.effects:
+            if not isinstance(e, AbstractEffect):
+                raise ValueError(
+                    f"effects must be AbstractEffect instances, got {type(e).__name__}"
+                )
+
+    # ------------------------------------------------------------ effects
+    @property
+    def effect_names(self) -> tuple[str, ...]:
+        return tuple(e.name for e in self.effects)
+
+    def effect(self, name: str) -> AbstractEffect:
+        for e in self.effects:
+            if e.name == name:
+                return e
+        raise KeyError(f"model has no effect {name!r}; it has {list(self.effect_names)}")
+
+    def with_effect(self, effect: AbstractEffect) -> Harvester:
+        """A copy with `effect` added, or replacing the effect of the same name."""
+        rest = tuple(e for e in self.effects if e.name != effect.name)
+        return eqx.tree_at(lambda h: h.effects, self, rest + (effect,))
+
+    def without_effect(self, name: str) -> Harvester:
+        return eqx.tree_at(
+            lambda h: h.effects, self, tuple(e for e in self.effects if e.name != name)
+        )
+
+    # ------------------------------------------------------------ modal data
+    def modal(self) -> Modal:
+        """The modal matrices (Eq. 13 and its $N$-mode generalisation)."""
+        c = modal_constants(self.n_modes)
+        L, rhoS = self.beam.L, self.beam.rhoS
+        z = jnp.asarray(c.z_tip)
+        m_tip = self.vi.m + sum((e.tip_mass() for e in self.effects), 0.0)
+        M = rhoS * L * jnp.asarray(c.n11) + m_tip * jnp.outer(z, z)
+        omega = self.beam.omega(self.n_modes)
+        K = rhoS * L * jnp.asarray(c.n11) * omega[None, :] ** 2
+        chi = m_tip * z[0] ** 2 / (rhoS * L * c.n11[0, 0])
+        zeta = rhoS * (1.0 + chi) * L * c.n11[0, 0]
+        return Modal(
+            z_tip=z,
+            dz_tip=jnp.asarray(c.dz_tip) / L,
+            M=M,
+            Minv=jnp.linalg.inv(M),
+            K=K,
+            N12=jnp.asarray(c.n12) / L,
+            omega10=omega[0],
+            chi=chi,
+            zeta=zeta,
+            rhoS=rhoS,
+            rho_f=self.fluid.rho_f,
+            D=self.vi.D,
+            m_tip=m_tip,
+        )
+
+    def galerkin(self) -> dict:
+        """Eq. 13 constants in SI: `beta1L`, `z1_L`, `dz1_L` (1/m), `N11` (m), `N12` (1/m),
+        `chi`, `zeta` (kg), `omega10` (rad/s), and the linear frequency without fluid (rad/s)."""
+        c = modal_constants(1)
+        m = self.modal()
+        return {
+            "beta1L": float(c.lam[0]),
+            "z1_L": float(c.z_tip[0]),
+            "dz1_L": float(c.dz_tip[0] / self.beam.L),
+            "N11": float(c.n11[0, 0] * self.beam.L),
+            "N12": float(c.n12[0, 0] / self.beam.L),
+            "chi": float(m.chi),
+            "zeta": float(m.zeta),
+            "omega10": float(m.omega10),
+        }
+
+    def check(self) -> Harvester:
+        """Host-side validation of concrete values; raises `ValueError` naming the key."""
+        self.beam.check()
+        for name in ("m", "D", "span"):
+            v = np.asarray(getattr(self.vi, name))
+            if not np.all(np.isfinite(v)) or np.any(v < 0) or (name != "m" and np.any(v == 0)):
+                raise ValueError(
+                    f"vi.{name} must be finite and {'>= 0' if name == 'm' else '> 0'}, got {v}"
+                )
+        v = np.asarray(self.fluid.rho_f)
+        if not np.all(np.isfinite(v)) or np.any(v <= 0):
+            raise ValueError(f"fluid.rho_f must be finite and > 0, got {v}")
+        for e in self.effects:
+            e.check()
+        if np.any(np.asarray(self.modal().m_tip) < 0):
+            raise ValueError("total tip mass (vi.m plus added_mass.m_a) must be >= 0")
+        return self
+
+
+def _state(model: Harvester, modal: Modal, table, interp, U, t, y) -> ModalState:
+    n = model.n_modes
+    A, Adot = y[:n], y[n:]
+    w_tip = modal.z_tip @ A
+    dw_tip = modal.z_tip @ Adot
+    slope_tip = modal.dz_tip @ A
+    f = quasi_steady_force(table, interp, U, dw_tip, slope_tip)
+    return ModalState(
+        t=t,
+        A=A,
+        Adot=Adot,
+        w_tip=w_tip,
+        dw_tip=dw_tip,
+        slope_tip=slope_tip,
+        U=U,
+        F_l=f["F_l"],
+        F_t=f["F_t"],
+        modal=modal,
+    ), f
+
+
+def vector_field(t, y, args):
+    """The modal ODE, $\\dot y = f(t, y, args)$ with $y = (\\mathbf A, \\dot{\\mathbf A})$.
+
+    **Arguments:**
+
+    - `t`: time (s).
+    - `y`: state, shape `(2N,)`, modal amplitudes (m) then their rates (m/s).
+    - `args`: `(model, modal, table, interp, U)`: the [`Harvester`][], its [`Modal`][], the
+      [`ForceTable`][], its interpolant and $U_\\infty$ (m/s).
+
+    **Returns:** $\\dot y$, shape `(2N,)`.
+    """
+    model, modal, table, interp, U = args
+    s, _ = _state(model, modal, table, interp, U, t, y)
+    Q = modal.z_tip * s.F_t - modal.K @ s.A
+    for e in model.effects:
+        Q = Q + e.force(s)
+    return jnp.concatenate([s.Adot, modal.Minv @ Q])
+
+
+def observe(model: Harvester, modal: Modal, table, interp, U, t, y) -> dict:
+    """Outputs at one instant: tip kinematics, relative flow, forces and effect powers.
+
+    **Returns:** a dict of scalars: `w` (m), `dw` (m/s), `slope`, `rotation` (rad),
+    `alpha_r` (rad), `U_r` (m/s), `F_l`, `F_t` (N), `P_f_to_VI` (W, Eq. 15) and
+    `P_<effect>` (W) for each effect, the power $\\mathbf Q_e\\cdot\\dot{\\mathbf A}$.
+    """
+    s, f = _state(model, modal, table, interp, U, t, y)
+    out = {
+        "w": s.w_tip,
+        "dw": s.dw_tip,
+        "slope": s.slope_tip,
+        "rotation": jnp.arctan(s.slope_tip),
+        "alpha_r": f["alpha_r"],
+        "U_r": f["U_r"],
+        "F_l": s.F_l,
+        "F_t": s.F_t,
+        "P_f_to_VI": s.F_t * s.dw_tip,
+    }
+    for e in model.effects:
+        out["P_" + e.name] = e.force(s) @ s.Adot
+    return out

@@ -1,0 +1,122 @@
+"""`params.json`: the saved form of a [`Harvester`][], in SI units.
+
+```json
+{"beam": {"L": 0.108, "b": 0.05, "h": 0.000316, "E": 2.34e11, "rho": 7171},
+ "vi": {"m": 0.0038, "D": 0.016, "span": 0.05},
+ "fluid": {"rho_f": 1000.0},
+ "effects": {"axial_tip_force": {}, "fluid_beam_velocity": {"gamma": 0.0626},
+             "fluid_beam_position": {"beta": 3.11}},
+ "n_modes": 1}
+```
+
+More keys are allowed (they are ignored, e.g. `"notes"`). Loading validates everything and
+raises `ValueError` naming the offending key.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+
+from ._beam import Beam
+from ._effects import make_effect
+from ._model import Fluid, Harvester, VibrationInducer
+
+__all__ = ["model_from_dict", "model_to_dict", "load_params", "save_params"]
+
+_REQUIRED = {"beam": ("L", "b", "h", "E", "rho"), "vi": ("m", "D", "span"), "fluid": ("rho_f",)}
+_POSITIVE = {"beam": ("L", "b", "h", "E", "rho"), "vi": ("D", "span"), "fluid": ("rho_f",)}
+
+
+def _number(where, value):
+    if isinstance(value, bool):
+        raise ValueError(f"{where} must be a number, got {value!r}")
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{where} must be a number, got {value!r}") from None
+    if not np.isfinite(v):
+        raise ValueError(f"{where} must be finite, got {value!r}")
+    return v
+
+
+def model_from_dict(d: dict, source: str = "params") -> Harvester:
+    """Build and validate a [`Harvester`][] from a params dict (SI units)."""
+    if not isinstance(d, dict):
+        raise ValueError(f"{source}: expected a JSON object at top level")
+    vals = {}
+    for section, keys in _REQUIRED.items():
+        sec = d.get(section)
+        if not isinstance(sec, dict):
+            raise ValueError(f"{source}: missing section {section!r}")
+        vals[section] = {}
+        for k in keys:
+            if k not in sec:
+                raise ValueError(f"{source}: missing key {section}.{k}")
+            v = _number(f"{source}: {section}.{k}", sec[k])
+            if k in _POSITIVE[section] and v <= 0:
+                raise ValueError(f"{source}: {section}.{k} must be > 0, got {v}")
+            if section == "vi" and k == "m" and v < 0:
+                raise ValueError(f"{source}: vi.m must be >= 0, got {v}")
+            vals[section][k] = v
+    effects_d = d.get("effects", {})
+    if not isinstance(effects_d, dict):
+        raise ValueError(f"{source}: effects must be an object {{name: {{coefficient: value}}}}")
+    effects = []
+    for name, coefs in effects_d.items():
+        if coefs is None:
+            coefs = {}
+        if not isinstance(coefs, dict):
+            raise ValueError(f"{source}: effects.{name} must be an object of coefficients")
+        try:
+            effects.append(make_effect(name, coefs))
+        except ValueError as e:
+            raise ValueError(f"{source}: {e}") from None
+    n_modes = d.get("n_modes", 1)
+    if isinstance(n_modes, bool) or not isinstance(n_modes, int) or n_modes < 1:
+        raise ValueError(f"{source}: n_modes must be a positive integer, got {n_modes!r}")
+    model = Harvester(
+        beam=Beam(**vals["beam"]),
+        vi=VibrationInducer(**vals["vi"]),
+        fluid=Fluid(**vals["fluid"]),
+        effects=tuple(effects),
+        n_modes=n_modes,
+    )
+    if "added_mass" in model.effect_names and float(model.modal().m_tip) < 0:
+        raise ValueError(f"{source}: vi.m + effects.added_mass.m_a must be >= 0")
+    return model
+
+
+def model_to_dict(model: Harvester) -> dict:
+    """The params dict of a [`Harvester`][] (floats, SI units)."""
+    f = lambda x: float(np.asarray(x))
+    return {
+        "beam": {k: f(getattr(model.beam, k)) for k in ("L", "b", "h", "E", "rho")},
+        "vi": {k: f(getattr(model.vi, k)) for k in ("m", "D", "span")},
+        "fluid": {"rho_f": f(model.fluid.rho_f)},
+        "effects": {e.name: {k: f(v) for k, v in e.values().items()} for e in model.effects},
+        "n_modes": int(model.n_modes),
+    }
+
+
+def load_params(path) -> Harvester:
+    """Read and validate a `params.json`."""
+    path = os.fspath(path)
+    try:
+        with open(path) as fh:
+            d = json.load(fh)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    return model_from_dict(d, source=path)
+
+
+def save_params(model: Harvester, path, extra: dict | None = None) -> None:
+    """Write a `params.json` (plus optional extra top-level keys such as notes)."""
+    d = model_to_dict(model)
+    if extra:
+        d.update(extra)
+    with open(path, "w") as fh:
+        json.dump(d, fh, indent=2)
+        fh.write("\n")

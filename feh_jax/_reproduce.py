@@ -1,0 +1,144 @@
+"""`feh-jax reproduce`: the paper's model on the embedded default data, end to end."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import numpy as np
+
+from ._defaults import PAPER, U_DEFAULT, default_model, default_table, reconstructed_record
+from ._equivalent_beam import EquivalentBeamProblem, equivalent_beam
+from ._power import power_balance
+from ._simulate import simulate
+from ._spectra import dominant_harmonic, oscillation
+
+__all__ = ["reproduce", "format_table"]
+
+
+def _rel(a, b):
+    return abs(a - b) / abs(b)
+
+
+def reproduce(out_dir, t1=45.0, fs=200.0, figures=True, log=print) -> dict:
+    """Run the default model, compare with the paper, write `reproduce.json` and figures.
+
+    **Arguments:** `out_dir`; `t1` simulated time (s); `fs` output sampling (Hz);
+    `figures` whether to draw Figs. 4, 5, 7; `log` a progress callback.
+
+    **Returns:** the `reproduce.json` dict.
+    """
+    os.makedirs(out_dir, exist_ok=True)
+    t_start = time.perf_counter()
+    model = default_model()
+    table = default_table()
+
+    log("[1/4] equivalent beam (Appendix A)")
+    beam, info = equivalent_beam(EquivalentBeamProblem(b=model.beam.b, L=model.beam.L))
+    eq = {k: float(getattr(beam, k)) for k in ("E", "rho", "h", "b")}
+    eq["kkt_residual"] = float(info["kkt_residual"])
+    eq["relative_error_vs_table_A1"] = {
+        k: _rel(eq[k], PAPER["table_A1"][k]) for k in ("E", "rho", "h")
+    }
+
+    log("[2/4] modal constants (Eq. 13)")
+    modal = model.galerkin()
+
+    log(f"[3/4] simulating {t1:g} s at U = {U_DEFAULT} m/s, paper's gamma and beta")
+    traj = simulate(model, table, U_DEFAULT, t1=t1, fs=fs, w0=1e-3)
+    if int(traj.result) != 0:
+        raise RuntimeError(f"the default simulation failed (diffrax result {int(traj.result)})")
+    osc = oscillation(traj)
+    bal = power_balance(traj)
+
+    log("[4/4] reconstructed record (Fig. 4) and figures")
+    t_rec, w_rec = reconstructed_record()
+    rec = dominant_harmonic(t_rec, w_rec)
+
+    res = {
+        "equivalent_beam": eq,
+        "modal": modal,
+        "paper_parameters": {
+            "gamma": float(model.effect("fluid_beam_velocity").gamma),
+            "beta": float(model.effect("fluid_beam_position").beta),
+            "U": U_DEFAULT,
+            "frequency_Hz": osc["frequency_Hz"],
+            "amplitude_m": osc["amplitude_m"],
+            "half_peak_to_peak_m": osc["half_peak_to_peak_m"],
+            "frequency_error_vs_paper": _rel(osc["frequency_Hz"], PAPER["frequency_Hz"]),
+            "amplitude_error_vs_paper": _rel(osc["amplitude_m"], PAPER["amplitude_m"]),
+            "harmonics_m": osc["harmonics_m"],
+        },
+        "power_balance": {
+            "P_f_to_b_W": bal["P_f_to_b_W"],
+            "P_f_to_VI_W": bal["P_f_to_VI_W"],
+            "relative_error": bal["relative_error"],
+            "P_axial_tip_force_W": bal.get("P_axial_tip_force_W"),
+            "closure_residual": bal["closure_residual"],
+            "periods": bal["periods"],
+            "paper_relative_error": PAPER["power_balance_error"],
+        },
+        "validity": {
+            "max_abs_alpha_r_deg": float(np.rad2deg(traj.max_abs_alpha_r)),
+            "max_tip_rotation_deg": osc["max_tip_rotation_deg"],
+            "fraction_outside_table": float(traj.fraction_outside_table),
+            "table_alpha_max_deg": float(np.rad2deg(table.alpha[-1])),
+            "paper_max_tip_rotation_deg": PAPER["max_tip_rotation_deg"],
+        },
+        "record": {
+            "kind": "reconstructed, not measured",
+            "frequency_Hz": rec["frequency_Hz"],
+            "amplitude_m": rec["amplitude_m"],
+        },
+        "wall_time_s": None,
+    }
+    if figures:
+        from . import plots
+
+        plots.fig4_record(t_rec, w_rec, os.path.join(out_dir, "fig4_record.png"))
+        plots.fig5_comparison(
+            t_rec,
+            w_rec,
+            np.asarray(traj.t),
+            np.asarray(traj.w),
+            os.path.join(out_dir, "fig5_comparison.png"),
+            rec_label="reconstructed record",
+            mod_label="model (paper's gamma, beta)",
+        )
+        plots.fig7_power(traj, bal, os.path.join(out_dir, "fig7_power.png"))
+    res["wall_time_s"] = time.perf_counter() - t_start
+    with open(os.path.join(out_dir, "reproduce.json"), "w") as fh:
+        json.dump(res, fh, indent=2)
+        fh.write("\n")
+    return res
+
+
+def format_table(res: dict) -> str:
+    """A short paper-against-model table for the terminal."""
+    eq, pp, pb, va = (
+        res["equivalent_beam"],
+        res["paper_parameters"],
+        res["power_balance"],
+        res["validity"],
+    )
+    rows = [
+        ("quantity", "paper", "feh_jax"),
+        ("E (GPa), Table A1", "234", f"{eq['E'] / 1e9:.2f}"),
+        ("rho (kg/m3), Table A1", "7171", f"{eq['rho']:.1f}"),
+        ("h (mm), Table A1", "0.316", f"{eq['h'] * 1e3:.4f}"),
+        ("f (Hz) at gamma, beta", "3.6", f"{pp['frequency_Hz']:.4f}"),
+        ("a (mm) at gamma, beta", "8.9", f"{pp['amplitude_m'] * 1e3:.3f}"),
+        ("power balance error", "4 %", f"{pb['relative_error'] * 100:.3f} %"),
+        ("max tip rotation (deg)", "6", f"{va['max_tip_rotation_deg']:.2f}"),
+        ("max |alpha_r| (deg) vs 20", "< 20", f"{va['max_abs_alpha_r_deg']:.2f}"),
+    ]
+    if "calibration" in res:
+        c = res["calibration"]
+        rows += [
+            ("calibrated gamma", "0.0626", f"{c['gamma']:.4f}"),
+            ("calibrated beta", "3.11", f"{c['beta']:.4f}"),
+            ("calibrated f error", "0.1 %", f"{c['frequency_error'] * 100:.3f} %"),
+        ]
+    w0 = max(len(r[0]) for r in rows)
+    return "\n".join(f"{a:<{w0}}  {b:>8}  {c:>10}" for a, b, c in rows)

@@ -1,0 +1,150 @@
+"""The `feh-jax` command line (click). Every command writes machine-readable JSON or CSV."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import sys
+
+import click
+import numpy as np
+
+
+def _log(msg):
+    click.echo(msg, err=True)
+
+
+def _load(params, table):
+    from ._defaults import default_model, default_table
+    from ._force_table import ForceTable
+    from ._params import load_params
+
+    model = load_params(params) if params else default_model()
+    tb = ForceTable.from_csv(table) if table else default_table()
+    return model, tb
+
+
+def _fail(e):
+    raise click.ClickException(str(e))
+
+
+@click.group()
+@click.version_option(package_name="feh_jax")
+def main():
+    """feh_jax: cantilever flow energy harvesters with C-shaped vibration inducers."""
+
+
+@main.command()
+@click.option(
+    "--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder."
+)
+@click.option("--t1", default=45.0, show_default=True, help="Simulated time (s).")
+@click.option("--no-figures", is_flag=True, help="Skip the figures.")
+def reproduce(out, t1, no_figures):
+    """Run the paper's model on the embedded default data; write reproduce.json and figures."""
+    from ._reproduce import format_table
+    from ._reproduce import reproduce as run
+
+    res = run(out, t1=t1, figures=not no_figures, log=_log)
+    click.echo(format_table(res))
+    _log(f"wrote {os.path.join(out, 'reproduce.json')} ({res['wall_time_s']:.1f} s)")
+
+
+@main.command()
+@click.option(
+    "--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder."
+)
+def defaults(out):
+    """Write the default params.json and force_table.csv."""
+    from ._defaults import default_model, default_table
+    from ._params import save_params
+
+    os.makedirs(out, exist_ok=True)
+    save_params(default_model(), os.path.join(out, "params.json"))
+    default_table().to_csv(os.path.join(out, "force_table.csv"))
+    _log(f"wrote {out}/params.json and {out}/force_table.csv")
+
+
+@main.command()
+@click.option(
+    "--params",
+    type=click.Path(exists=True, dir_okay=False),
+    help="params.json (default: embedded).",
+)
+@click.option(
+    "--table",
+    type=click.Path(exists=True, dir_okay=False),
+    help="Force table CSV (default: embedded).",
+)
+@click.option("--U", "U", type=float, default=0.63, show_default=True, help="Flow speed (m/s).")
+@click.option("--t1", type=float, default=45.0, show_default=True, help="End time (s).")
+@click.option(
+    "--w0", type=float, default=1e-3, show_default=True, help="Initial tip displacement (m)."
+)
+@click.option(
+    "--v0", type=float, default=0.0, show_default=True, help="Initial tip velocity (m/s)."
+)
+@click.option(
+    "--fs", type=float, default=100.0, show_default=True, help="Output sampling rate (Hz)."
+)
+@click.option(
+    "--fixed-step", type=float, default=None, help="Use a fixed step (s) instead of adaptive."
+)
+@click.option("--out", "out", required=True, type=click.Path(dir_okay=False), help="Output CSV.")
+def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out):
+    """Simulate one run; write t,w (s, m) and the other sampled outputs as CSV."""
+    from ._simulate import simulate as sim
+
+    try:
+        if not U > 0:
+            raise ValueError(f"--U must be > 0, got {U}")
+        model, tb = _load(params, table)
+        traj = sim(
+            model,
+            tb,
+            U,
+            t1=t1,
+            fs=fs,
+            w0=w0,
+            v0=v0,
+            adaptive=fixed_step is None,
+            dt=fixed_step or 2e-3,
+            throw=False,
+        )
+    except ValueError as e:
+        _fail(e)
+    if int(traj.result) != 0:
+        _fail(f"solver failed (diffrax result code {int(traj.result)})")
+    cols = ["w", "dw", "rotation", "alpha_r", "U_r", "F_l", "F_t", "P_f_to_VI"]
+    with open(out, "w", newline="") as fh:
+        wr = csv.writer(fh)
+        wr.writerow(["t"] + cols)
+        data = np.stack([np.asarray(traj.t)] + [np.asarray(traj.out[c]) for c in cols], 1)
+        for row in data:
+            wr.writerow([f"{v:.10g}" for v in row])
+    summary = {
+        "samples": int(len(traj.t)),
+        "fraction_outside_table": float(traj.fraction_outside_table),
+        "max_abs_alpha_r_deg": float(np.rad2deg(traj.max_abs_alpha_r)),
+    }
+    click.echo(json.dumps(summary))
+
+
+@main.command("infer-defaults")
+@click.option(
+    "--out",
+    "out",
+    default=None,
+    type=click.Path(file_okay=False),
+    help="Output folder (default: the package's data folder).",
+)
+def infer_defaults_cmd(out):
+    """Re-infer the embedded default data (beam width, VI mass, lift curve, record)."""
+    from ._infer_defaults import infer_defaults
+
+    infer_defaults(out, log=_log)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,142 @@
+"""Figures like the paper's (matplotlib, off-screen). Plotting stays out of the physics core."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from ._spectra import amplitude_spectrum, dominant_harmonic, steady_part  # noqa: E402
+
+__all__ = ["fig4_record", "fig5_comparison", "fig7_power"]
+
+
+def _save(fig, path):
+    if path is not None:
+        fig.savefig(path, dpi=120, bbox_inches="tight")
+        plt.close(fig)
+    return fig
+
+
+def fig4_record(t, w, path=None, label="reconstructed record (not measured)"):
+    """Fig. 4: tip displacement over the whole record, with an inset of the fitted sine."""
+    fit = dominant_harmonic(t, w, n_harmonics=1)
+    fig, ax = plt.subplots(figsize=(9, 3.6))
+    ax.plot(t, np.asarray(w) * 1e3, "k-", lw=0.5, label=label)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("w(L, t) (mm)")
+    ax.set_title(
+        f"Tip displacement; fitted sine a = {fit['amplitude_m'] * 1e3:.2f} mm, "
+        f"f = {fit['frequency_Hz']:.3f} Hz"
+    )
+    ax.legend(loc="lower right", fontsize=8)
+    ins = ax.inset_axes([0.6, 0.62, 0.38, 0.34])
+    sel = (np.asarray(t) >= 5) & (np.asarray(t) <= 9)
+    ts = np.asarray(t)[sel]
+    ins.plot(ts, np.asarray(w)[sel] * 1e3, "k.", ms=2)
+    tt = np.linspace(5, 9, 800)
+    tc = np.asarray(t).mean()
+    # The fit's phase is referred to the record's mean time.
+    X = np.stack(
+        [
+            np.sin(2 * np.pi * fit["frequency_Hz"] * (ts - tc)),
+            np.cos(2 * np.pi * fit["frequency_Hz"] * (ts - tc)),
+            np.ones_like(ts),
+        ],
+        1,
+    )
+    c, *_ = np.linalg.lstsq(X, np.asarray(w)[sel], rcond=None)
+    fitted = (
+        c[0] * np.sin(2 * np.pi * fit["frequency_Hz"] * (tt - tc))
+        + c[1] * np.cos(2 * np.pi * fit["frequency_Hz"] * (tt - tc))
+        + c[2]
+    )
+    ins.plot(tt, fitted * 1e3, "r-", lw=0.8)
+    ins.set_xlim(5, 9)
+    ins.tick_params(labelsize=7)
+    return _save(fig, path)
+
+
+def fig5_comparison(
+    t_rec,
+    w_rec,
+    t_mod,
+    w_mod,
+    path=None,
+    discard=0.5,
+    window_s=4.0,
+    rec_label="record",
+    mod_label="model",
+):
+    """Fig. 5: (a) time histories and (b) amplitude spectra, record against model."""
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 3.8))
+    tr, wr = steady_part(t_rec, w_rec, discard)
+    tm, wm = steady_part(t_mod, w_mod, discard)
+    hr, hm = dominant_harmonic(tr, wr), dominant_harmonic(tm, wm)
+    # Align the model's phase to the record's for the time-history panel.
+    lag = 0.0
+    if hm["frequency_Hz"] > 0:
+        dt = np.median(np.diff(tm))
+        grid = tr[0] + np.arange(0.0, window_s, dt)
+        shifts = np.arange(0.0, 1.0 / hm["frequency_Hz"], dt)
+        errs = [
+            np.mean((np.interp(grid, tr, wr) - np.interp(grid + s, tm, wm)) ** 2) for s in shifts
+        ]
+        lag = shifts[int(np.argmin(errs))]
+    sel = (tr >= tr[0]) & (tr <= tr[0] + window_s)
+    a.plot(tr[sel] - tr[0], wr[sel] * 1e3, "k-", lw=0.8, label=rec_label)
+    selm = (tm >= tr[0] + lag) & (tm <= tr[0] + lag + window_s)
+    a.plot(tm[selm] - tr[0] - lag, wm[selm] * 1e3, "r-", lw=1.0, label=mod_label)
+    a.set_xlabel("t (s, steady part)")
+    a.set_ylabel("w(L, t) (mm)")
+    a.set_title("(a) tip motion")
+    a.legend(fontsize=8)
+    fr, Ar = amplitude_spectrum(tr, wr)
+    fm, Am = amplitude_spectrum(tm, wm)
+    b.plot(fr, Ar * 1e3, "k-", lw=0.8, label=f"{rec_label}: {hr['frequency_Hz']:.3f} Hz")
+    b.plot(fm, Am * 1e3, "r-", lw=1.0, label=f"{mod_label}: {hm['frequency_Hz']:.3f} Hz")
+    b.set_xlim(0, max(12.0, 3.5 * hr["frequency_Hz"]))
+    b.set_xlabel("f (Hz)")
+    b.set_ylabel("amplitude (mm)")
+    b.set_title("(b) spectrum of the tip motion")
+    b.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def fig7_power(traj, balance, path=None, periods=3):
+    """Fig. 7: instantaneous power terms over a few periods, with the mean gamma-term."""
+    t = np.asarray(traj.t)
+    out = {k: np.asarray(v) for k, v in traj.out.items()}
+    t0 = balance.get("t_start_s", t[len(t) // 2])
+    if not np.isfinite(t0):
+        t0 = t[len(t) // 2]
+    f = (
+        1.0
+        / max((balance["t_end_s"] - balance["t_start_s"]) / max(balance["periods"] - 1, 1), 1e-9)
+        if balance.get("periods", 0) > 1
+        else 1.0
+    )
+    sel = (t >= t0) & (t <= t0 + periods / f)
+    fig, ax = plt.subplots(figsize=(9, 3.8))
+    ax.plot(
+        t[sel], out["P_f_to_VI"][sel] * 1e3, "b-", label=r"$P_{f\to VI} = F_t\,\dot w(L)$ (Eq. 15)"
+    )
+    if "P_fluid_beam_velocity" in out:
+        ax.plot(t[sel], out["P_fluid_beam_velocity"][sel] * 1e3, "r-", label=r"$\gamma$-term")
+        ax.axhline(
+            balance["P_fluid_beam_velocity_W"] * 1e3,
+            color="r",
+            ls="--",
+            label=r"mean $\gamma$-term $=\overline{P}_{f\to b}$ (Eq. 19)",
+        )
+    if "P_fluid_beam_position" in out:
+        ax.plot(t[sel], out["P_fluid_beam_position"][sel] * 1e3, "g-", label=r"$\beta$-term")
+    ax.axhline(balance["P_f_to_VI_W"] * 1e3, color="b", ls="--", label=r"mean $P_{f\to VI}$")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("power (mW)")
+    ax.set_title(f"Power terms; balance (Eq. 18) relative error {balance['relative_error']:.2e}")
+    ax.legend(fontsize=7, loc="upper right", ncol=2)
+    return _save(fig, path)
