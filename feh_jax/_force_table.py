@@ -23,6 +23,7 @@ import os
 
 import equinox as eqx
 import interpax
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -40,7 +41,7 @@ class ForceTable(eqx.Module):
     **Fields:**
 
     - `U`: flow speeds (m/s), shape `(nU,)`, increasing.
-    - `alpha`: angles of attack (rad), shape `(na,)`, increasing from 0.
+    - `alpha`: angles of attack (rad), shape `(na,)`, increasing, starting at exactly 0.
     - `F_D`: drag (N), shape `(nU, na)`, non-negative.
     - `F_L`: lift (N), shape `(nU, na)`.
     - `method`: interpax method name (static), `"cubic"` by default.
@@ -68,6 +69,11 @@ class ForceTable(eqx.Module):
                 f"ForceTable: F_D and F_L must have shape (len(U), len(alpha)) = {want}, "
                 f"got {F_D.shape} and {F_L.shape}"
             )
+        if not isinstance(alpha, jax.core.Tracer) and float(alpha[0]) != 0.0:
+            raise ValueError(
+                f"ForceTable: the alpha grid must start at 0 (negative angles follow by "
+                f"symmetry), got alpha_deg[0] = {float(np.rad2deg(alpha[0]))}"
+            )
         self.U, self.alpha, self.F_D, self.F_L, self.method = U, alpha, F_D, F_L, method
 
     @property
@@ -75,23 +81,42 @@ class ForceTable(eqx.Module):
         return jnp.rad2deg(self.alpha)
 
     def interpolator(self) -> interpax.Interpolator2D:
-        """Build the interpax interpolant once; its derivative coefficients are reused."""
-        f = jnp.stack([self.F_D, self.F_L], axis=-1)
-        return interpax.Interpolator2D(self.U, self.alpha, f, method=self.method, extrap=True)
+        """Build the interpolant once, on the grid mirrored to negative angles.
+
+        $F_D$ is extended as an even function of $\\alpha$ and $F_L - F_L(U, 0)$ as an odd one,
+        so that the cubic interpolant is C1 across $\\alpha = 0$ with no `abs` or `sgn` at all;
+        the third channel carries $F_L(U, 0)$, which a symmetric VI has equal to zero.
+        """
+        a, FD, FL = self.alpha, self.F_D, self.F_L
+        FL0 = FL[:, :1]  # the grid starts at alpha = 0 (checked at construction)
+        G = FL - FL0
+        alpha_full = jnp.concatenate([-a[1:][::-1], a])
+        FD_full = jnp.concatenate([FD[:, 1:][:, ::-1], FD], axis=1)
+        G_full = jnp.concatenate([-G[:, 1:][:, ::-1], G], axis=1)
+        FL0_full = jnp.broadcast_to(FL0, FD_full.shape)
+        f = jnp.stack([FD_full, G_full, FL0_full], axis=-1)
+        return interpax.Interpolator2D(self.U, alpha_full, f, method=self.method, extrap=True)
+
+    def signed(self, U, alpha, interp: interpax.Interpolator2D | None = None, width=None):
+        """Drag and signed lift at a signed angle: $F_D(U, |\\alpha|)$ and
+        $\\mathrm{sgn}(\\alpha)F_L(U, |\\alpha|)$ (N), following the extrapolation policy.
+
+        The sign acts only on the lift at zero incidence, $F_L(U, 0)$, through the smooth
+        $\\tanh(\\alpha/\\varepsilon)$ of width `width` (rad); it is exact elsewhere.
+        """
+        from ._forcing import SIGN_WIDTH, smooth_sign
+
+        interp = self.interpolator() if interp is None else interp
+        width = SIGN_WIDTH if width is None else width
+        Uc = jnp.clip(U, self.U[0], self.U[-1])
+        ac = jnp.clip(alpha, -self.alpha[-1], self.alpha[-1])
+        out = interp(Uc, ac) * (U / Uc) ** 2
+        return out[..., 0], out[..., 1] + out[..., 2] * smooth_sign(alpha, width)
 
     def __call__(self, U, alpha, interp: interpax.Interpolator2D | None = None):
-        """Evaluate $(F_D, F_L)$ at a speed $U$ (m/s) and a non-negative angle (rad).
-
-        Follows the extrapolation policy of this module. Pass a prebuilt `interp` (from
-        [`ForceTable.interpolator`][]) inside a vector field to avoid rebuilding it.
-
-        **Returns:** `(F_D, F_L)` in N, scalars.
-        """
-        interp = self.interpolator() if interp is None else interp
-        Uc = jnp.clip(U, self.U[0], self.U[-1])
-        ac = jnp.clip(alpha, self.alpha[0], self.alpha[-1])
-        out = interp(Uc, ac) * (U / Uc) ** 2
-        return out[..., 0], out[..., 1]
+        """Evaluate the tabulated $(F_D, F_L)$ at $U$ (m/s) and an angle $\\alpha \\ge 0$ (rad), N."""
+        F_D, F_L = self.signed(U, alpha, interp)
+        return F_D, F_L
 
     def outside(self, U, alpha):
         """True where $(U, |\\alpha|)$ lies outside the tabulated grid."""

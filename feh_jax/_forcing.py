@@ -14,11 +14,14 @@ $$F_l = -F_D\\frac{U_\\infty}{U_r} + \\mathrm{sgn}(\\alpha_r)F_L\\frac{\\dot w_L
 
 **Safe forms.** $\\arcsin(\\dot w_L/U_r)$ equals $\\arctan(\\dot w_L/U_\\infty)$ exactly for
 $U_\\infty>0$; `arctan2` is used, which has finite gradients everywhere.
-$\\mathrm{sgn}$ is replaced by $\\tanh(\\alpha_r/\\varepsilon)$ and $|\\alpha_r|$ by
-$\\alpha_r\\tanh(\\alpha_r/\\varepsilon)$, with $\\varepsilon$ = `SIGN_WIDTH` = 0.05 deg. A
-symmetric VI has $F_L(0) = 0$, so the smoothing only acts where the lift is already below
-$F_L'(0)\\,\\varepsilon$; `tests/test_forcing.py` shows that halving or doubling
-$\\varepsilon$ changes the limit-cycle frequency and amplitude by less than 1e-6.
+$F_D(|\\alpha_r|)$ and $\\mathrm{sgn}(\\alpha_r)F_L(|\\alpha_r|)$ are evaluated without `abs`
+or `sgn`: the table is interpolated on its grid mirrored to negative angles, $F_D$ even and
+$F_L - F_L(0)$ odd ([`ForceTable.signed`][]), which is C1 across $\\alpha_r = 0$. Only a
+non-zero lift at zero incidence, $F_L(U, 0)$, needs a sign; there $\\mathrm{sgn}$ is
+$\\tanh(\\alpha_r/\\varepsilon)$ with $\\varepsilon$ = `SIGN_WIDTH` = 0.05 deg. A symmetric VI has
+$F_L(0) = 0$ and the smoothing has no effect at all; `tests/test_forcing.py` shows that for
+a table with $F_L(0) \\neq 0$ halving or doubling $\\varepsilon$ changes the limit cycle by
+less than 1e-4 in frequency and amplitude.
 """
 
 from __future__ import annotations
@@ -57,7 +60,8 @@ def quasi_steady_force(table, interp, U, dw_tip, slope_tip, width=SIGN_WIDTH):
 
     **Arguments:**
 
-    - `table`: the [`ForceTable`][] (N).
+    - `table`: the [`ForceTable`][] (N); its [`ForceTable.signed`][] gives the drag and the
+      signed lift.
     - `interp`: its prebuilt interpolant, `table.interpolator()`.
     - `U`: $U_\\infty$ (m/s).
     - `dw_tip`: $\\dot w(L,t)$ (m/s).
@@ -67,8 +71,7 @@ def quasi_steady_force(table, interp, U, dw_tip, slope_tip, width=SIGN_WIDTH):
     **Returns:** a dict with `F_l`, `F_t` (N), `U_r` (m/s), `alpha_r` (rad).
     """
     U_r, alpha_r = relative_flow(U, dw_tip, slope_tip)
-    s = smooth_sign(alpha_r, width)
-    F_D, F_L = table(U_r, alpha_r * s, interp)
-    F_l = (-F_D * U + s * F_L * dw_tip) / U_r
-    F_t = (-F_D * dw_tip - s * F_L * U) / U_r
+    F_D, sF_L = table.signed(U_r, alpha_r, interp, width)
+    F_l = (-F_D * U + sF_L * dw_tip) / U_r
+    F_t = (-F_D * dw_tip - sF_L * U) / U_r
     return {"F_l": F_l, "F_t": F_t, "U_r": U_r, "alpha_r": alpha_r}

@@ -19,7 +19,7 @@ import numpy as np
 
 from ._beam import Beam, modal_constants
 from ._effects import AbstractEffect
-from ._forcing import quasi_steady_force
+from ._forcing import SIGN_WIDTH, quasi_steady_force
 
 __all__ = [
     "VibrationInducer",
@@ -104,7 +104,8 @@ class Harvester(eqx.Module):
     FluidBeamPosition(beta))`; `effects = ()` is the VI-only base model.
 
     **Fields:** `beam` ([`Beam`][]); `vi` ([`VibrationInducer`][]); `fluid` ([`Fluid`][]);
-    `effects` (tuple of [`AbstractEffect`][], at most one of each name); `n_modes` (static).
+    `effects` (tuple of [`AbstractEffect`][], at most one of each name); `n_modes` (static);
+    `sign_width` (static), the width $\\varepsilon$ (rad) of the smooth sgn of Eq. 9.
     """
 
     beam: Beam
@@ -112,6 +113,7 @@ class Harvester(eqx.Module):
     fluid: Fluid = Fluid()
     effects: tuple[AbstractEffect, ...] = ()
     n_modes: int = eqx.field(static=True, default=1)
+    sign_width: float = eqx.field(static=True, default=SIGN_WIDTH)
 
     def __check_init__(self):
         if int(self.n_modes) != self.n_modes or self.n_modes < 1:
@@ -215,7 +217,7 @@ def _state(model: Harvester, modal: Modal, table, interp, U, t, y) -> ModalState
     w_tip = modal.z_tip @ A
     dw_tip = modal.z_tip @ Adot
     slope_tip = modal.dz_tip @ A
-    f = quasi_steady_force(table, interp, U, dw_tip, slope_tip)
+    f = quasi_steady_force(table, interp, U, dw_tip, slope_tip, model.sign_width)
     return ModalState(
         t=t,
         A=A,
