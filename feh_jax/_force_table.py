@@ -69,7 +69,7 @@ class ForceTable(eqx.Module):
                 f"ForceTable: F_D and F_L must have shape (len(U), len(alpha)) = {want}, "
                 f"got {F_D.shape} and {F_L.shape}"
             )
-        if not isinstance(alpha, jax.core.Tracer) and float(alpha[0]) != 0.0:
+        if not isinstance(alpha, jax.core.Tracer) and float(np.asarray(alpha)[0]) != 0.0:
             raise ValueError(
                 f"ForceTable: the alpha grid must start at 0 (negative angles follow by "
                 f"symmetry), got alpha_deg[0] = {float(np.rad2deg(alpha[0]))}"
