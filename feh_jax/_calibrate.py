@@ -1,0 +1,696 @@
+"""Calibration by gradient descent through the spectral loss (Sec. 3.1, generalised).
+
+`calibrate(model, campaign, free=[...])` fits any subset of the parameters to all records of
+a campaign at once: the records are simulated in one `vmap` over their flow speeds (and
+fluid densities), and the losses of [`feh_jax.spectral_loss`][] are summed.
+
+**Parameter transforms.** The optimiser works on unconstrained, O(1) coordinates:
+
+- positive parameters (`m`, `m_a`, `c_q`, `St`, `F_v`) through their logarithm;
+- signed ones (`gamma`, `k3`, `F_0`, `zeta_s`) scaled by a typical magnitude;
+- `beta` through the *softening coordinate* $u$, with $\\beta = \\beta_{div}(1 - e^u)$.
+  $\\beta_{div}$ is the value at which the rest position loses its static stability (from
+  the Jacobian of the vector field at rest, at the campaign's largest $U$, recomputed as
+  the other parameters move). Then $\\beta < \\beta_{div}$ for every $u$: the optimiser cannot
+  step into divergence. Near divergence the linear frequency obeys
+  $\\omega^2 \\propto \\beta_{div} - \\beta = \\beta_{div}e^u$, so $\\log f$ is nearly linear in
+  $u$: this removes the bad conditioning of $f$ in $\\beta$. A start beyond divergence is
+  moved to $0.99\\,\\beta_{div}$ with a message.
+- force-table corrections (`table`) as a smooth correction field of the force coefficients
+  $\\Delta C_D$, $\\Delta C_L$ on the $(U, \\alpha)$ grid (lift corrections vanish at
+  $\\alpha = 0$, by symmetry), with a regulariser on their second differences and size.
+
+**Failure.** A simulation that fails (solver status, or a non-finite loss) gives a finite
+penalty with a zero gradient, so a line search backs off; it never produces NaN.
+
+**Uncertainty.** At the optimum, the Gauss-Newton approximation of the covariance,
+$(J^TJ)^{-1}$, with $J$ the Jacobian of the per-record frequency and amplitude residuals
+divided by their Cramer-Rao standard deviations for the record's noise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.flatten_util
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from ._data import Campaign, Record
+from ._effects import EFFECTS
+from ._force_table import ForceTable
+from ._loss import LossSettings, make_target, spectral_features, spectral_residuals, stack_targets
+from ._model import Harvester, vector_field
+from ._params import model_from_dict, model_to_dict
+from ._progress import Progress
+from ._simulate import simulate
+from ._spectra import dominant_harmonic
+
+__all__ = ["SimSettings", "CalibrationResult", "calibrate", "divergence_beta", "PARAMETER_KINDS"]
+
+PENALTY = 1e4
+
+# The coefficient keys of params.json and how each is transformed for the optimiser.
+PARAMETER_KINDS = {
+    "gamma": "signed",
+    "beta": "softening",
+    "m": "positive",
+    "m_a": "positive",
+    "zeta_s": "signed",
+    "k3": "signed",
+    "c_q": "positive",
+    "F_0": "signed",
+    "F_v": "positive",
+    "St": "positive",
+    "table": "table",
+}
+_TYPICAL = {"gamma": 0.05, "zeta_s": 0.01, "k3": 1e6, "F_0": 1e-3}
+
+
+class SimSettings(eqx.Module):
+    """How calibration simulates a record: fixed-step Tsit5 of `dt` (s) from the measured
+    amplitude, `transient` (s) discarded, then a `window` (s) sampled at `fs` (Hz).
+
+    At the default dt = 10 ms the limit cycle's frequency and amplitude differ from a tight
+    adaptive solve by 8e-6 and 6e-6 (measured on the default model).
+    """
+
+    dt: float = eqx.field(static=True, default=1e-2)
+    transient: float = eqx.field(static=True, default=3.0)
+    window: float = eqx.field(static=True, default=10.0)
+    fs: float = eqx.field(static=True, default=50.0)
+
+    def max_steps(self) -> int:
+        # Generous headroom over the fixed step count (see the README on adjoints).
+        return 2 * int(np.ceil((self.transient + self.window) / self.dt)) + 16
+
+    def times(self):
+        n = int(round((self.transient + self.window) * self.fs)) + 1
+        ts = np.arange(n) / self.fs
+        return jnp.asarray(ts), jnp.asarray((ts >= self.transient).astype(float))
+
+
+def _effect_of(key):
+    for name, cls in EFFECTS.items():
+        if key in cls.coefficients:
+            return name
+    return None
+
+
+def _get(model, key):
+    if key == "m":
+        return model.vi.m
+    return getattr(model.effect(_effect_of(key)), key)
+
+
+def _set(model, key, value):
+    if key == "m":
+        return eqx.tree_at(lambda h: h.vi.m, model, value)
+    name = _effect_of(key)
+    idx = model.effect_names.index(name)
+    return eqx.tree_at(lambda h: getattr(h.effects[idx], key), model, value)
+
+
+def divergence_beta(model: Harvester, table: ForceTable, U) -> jnp.ndarray:
+    """$\\beta_{div}$: the `fluid_beam_position` coefficient at which the rest position of
+    `model` loses static stability at flow speed `U` (m/s).
+
+    From the Jacobian of the vector field at rest with $\\beta = 0$: the static stiffness
+    $S_0 = -\\partial\\ddot{\\mathbf A}/\\partial\\mathbf A$ (VI lift and axial force included),
+    and $\\beta_{div}$ the smallest positive eigenvalue of $\\mathbf M S_0/(\\zeta\\kappa)$, with
+    $\\kappa = \\rho_f U^2/(\\rho S)$. Differentiable in every parameter.
+    """
+    m0 = _set(model, "beta", 0.0) if "fluid_beam_position" in model.effect_names else model
+    modal = m0.modal()
+    interp = table.interpolator()
+    n = model.n_modes
+    args = (m0, modal, table, interp, jnp.asarray(U, dtype=float))
+    Jac = jax.jacfwd(lambda y: vector_field(0.0, y, args))(jnp.zeros(2 * n))
+    S0 = -Jac[n:, :n]
+    kappa = modal.rho_f * U**2 / modal.rhoS
+    if n == 1:
+        return S0[0, 0] / kappa
+    ev = jnp.linalg.eigvals(modal.M @ S0 / modal.zeta).real
+    return jnp.min(jnp.where(ev > 0, ev, jnp.inf)) / kappa
+
+
+@dataclasses.dataclass
+class CalibrationResult:
+    """What [`calibrate`][] found. Saves to and loads from JSON.
+
+    **Fields:** `parameters` {name: value} (SI); `uncertainty` {name: std};
+    `correlation` (names, matrix); `loss_initial`, `loss_final`; `history` (loss per
+    iteration); `records` (per record: `U`, `frequency_measured_Hz`, `frequency_model_Hz`,
+    `amplitude_measured_m`, `amplitude_model_m`, and the relative errors); `wall_time_s`;
+    `iterations`; `converged`; `message`; `params` (the fitted params.json dict); `table`
+    (the fitted table as {U, alpha_deg, F_D, F_L} lists, when corrected).
+    """
+
+    parameters: dict
+    uncertainty: dict
+    correlation: dict
+    loss_initial: float
+    loss_final: float
+    history: list
+    records: list
+    wall_time_s: float
+    iterations: int
+    converged: bool
+    message: str
+    params: dict
+    table: dict | None = None
+
+    @property
+    def model(self) -> Harvester:
+        return model_from_dict(self.params, source="calibration result")
+
+    def force_table(self, fallback: ForceTable | None = None) -> ForceTable | None:
+        if self.table is None:
+            return fallback
+        t = self.table
+        return ForceTable(
+            np.array(t["U"]),
+            np.deg2rad(np.array(t["alpha_deg"])),
+            np.array(t["F_D"]),
+            np.array(t["F_L"]),
+        )
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def save(self, path) -> None:
+        with open(path, "w") as fh:
+            json.dump(self.to_dict(), fh, indent=2)
+            fh.write("\n")
+
+    @classmethod
+    def load(cls, path) -> CalibrationResult:
+        with open(path) as fh:
+            d = json.load(fh)
+        return cls(**d)
+
+
+def _q_area(model: Harvester, table: ForceTable):
+    """Dynamic pressure times reference area on the table grid (N per unit coefficient)."""
+    return 0.5 * model.fluid.rho_f * table.U[:, None] ** 2 * model.vi.D * model.vi.span
+
+
+def _corrected_table(table, model, dC):
+    qa = _q_area(model, table)
+    dCL = jnp.concatenate([jnp.zeros((dC.shape[1], 1)), dC[1]], axis=1)
+    return ForceTable(
+        table.U, table.alpha, table.F_D + qa * dC[0], table.F_L + qa * dCL, method=table.method
+    )
+
+
+@jax.custom_vjp
+def _sanitize(x):
+    return x
+
+
+def _sanitize_fwd(x):
+    return x, None
+
+
+def _sanitize_bwd(_, g):
+    # A failed simulation's cotangents are NaN; zero them so the optimiser sees a flat,
+    # high penalty instead of poisoning its state.
+    return (jax.tree.map(lambda v: jnp.where(jnp.isfinite(v), v, 0.0), g),)
+
+
+_sanitize.defvjp(_sanitize_fwd, _sanitize_bwd)
+
+
+class _Problem(eqx.Module):
+    """The calibration objective as a pytree: everything the jitted loss needs."""
+
+    model: Harvester
+    table: ForceTable
+    U: jnp.ndarray
+    rho_f: jnp.ndarray
+    w0: jnp.ndarray
+    targets: object
+    ts: jnp.ndarray
+    mask: jnp.ndarray
+    scales: dict
+    settings: LossSettings = eqx.field(static=True)
+    sim: SimSettings = eqx.field(static=True)
+    free: tuple = eqx.field(static=True)
+    table_reg: tuple = eqx.field(static=True)
+    forward: bool = eqx.field(static=True, default=False)
+
+    def physical(self, theta):
+        """Map the optimiser's coordinates to the (model, table)."""
+        model = self.model
+        for k in self.free:
+            kind = PARAMETER_KINDS[k]
+            if kind == "positive":
+                model = _set(model, k, jnp.exp(theta[k]) * self.scales[k])
+            elif kind == "signed":
+                model = _set(model, k, theta[k] * self.scales[k])
+        table = self.table
+        if "table" in self.free:
+            table = _corrected_table(table, model, theta["table"] * self.scales["table"])
+        if "beta" in self.free:
+            bdiv = divergence_beta(model, table, jnp.max(self.U))
+            model = _set(model, "beta", bdiv * (1.0 - jnp.exp(theta["beta"])))
+        return model, table
+
+    def simulate_all(self, model, table):
+        adjoint = diffrax.ForwardMode() if self.forward else None
+
+        def one(U, rho_f, w0):
+            m = eqx.tree_at(lambda h: h.fluid.rho_f, model, rho_f)
+            return simulate(
+                m,
+                table,
+                U,
+                ts=self.ts,
+                w0=w0,
+                adaptive=False,
+                dt=self.sim.dt,
+                throw=False,
+                max_steps=self.sim.max_steps(),
+                adjoint=adjoint,
+            )
+
+        return jax.vmap(one)(self.U, self.rho_f, self.w0)
+
+    def features(self, model, table):
+        traj = self.simulate_all(model, table)
+        feats = jax.vmap(lambda w: spectral_features(self.ts, w, self.settings, mask=self.mask))(
+            traj.w
+        )
+        return feats, traj
+
+    def residuals(self, theta):
+        """All weighted residuals; the loss is their sum of squares."""
+        if not self.forward:  # reverse mode: NaN cotangents of failed lanes are zeroed
+            theta = _sanitize(theta)
+        model, table = self.physical(theta)
+        feats, traj = self.features(model, table)
+        r = jax.vmap(lambda f, t: spectral_residuals(f, t, self.settings))(feats, self.targets)
+        ok = (traj.result == 0) & jnp.all(jnp.isfinite(r), axis=1)
+        fail = jnp.full_like(r, jnp.sqrt(PENALTY / r.shape[1]))
+        r = jnp.where(ok[:, None], r, fail) / jnp.sqrt(r.shape[0])
+        r = r.ravel()
+        if "table" in self.free:
+            dC = theta["table"] * self.scales["table"]
+            smooth, ridge = self.table_reg
+            d2u = dC[:, 2:, :] - 2 * dC[:, 1:-1, :] + dC[:, :-2, :]
+            d2a = dC[:, :, 2:] - 2 * dC[:, :, 1:-1] + dC[:, :, :-2]
+            r = jnp.concatenate(
+                [
+                    r,
+                    jnp.sqrt(smooth) * d2u.ravel(),
+                    jnp.sqrt(smooth) * d2a.ravel(),
+                    jnp.sqrt(ridge) * dC.ravel(),
+                ]
+            )
+        return r
+
+    def loss(self, theta):
+        total = jnp.sum(self.residuals(theta) ** 2)
+        return jnp.where(jnp.isfinite(total), total, PENALTY)
+
+    def feature_residuals(self, p):
+        """Frequency and amplitude residuals over their CRLB standard deviations, for
+        the Gauss-Newton covariance, as a function of the physical scalar parameters."""
+        model = self.model
+        for k, v in p.items():
+            model = _set(model, k, v)
+        feats, _ = self.features(model, self.table)
+        t = self.targets
+        return jnp.stack(
+            [
+                (feats["mean_freq"] - t.mean_freq) / t.sigma_f,
+                (feats["amplitude"] - t.amplitude) / t.sigma_a,
+            ],
+            axis=1,
+        ).ravel()
+
+
+# Module-level jitted functions: repeated calibrations of the same shapes compile once.
+@eqx.filter_jit
+def _res(prob, x, unravel):
+    return prob.residuals(unravel(x))
+
+
+@eqx.filter_jit
+def _jac(prob, x, unravel):
+    return jax.jacfwd(lambda y: prob.residuals(unravel(y)))(x)
+
+
+@eqx.filter_jit
+def _loss(prob, theta):
+    return prob.loss(theta)
+
+
+@eqx.filter_jit
+def _simulate_all(prob, model, table):
+    return prob.simulate_all(model, table)
+
+
+@eqx.filter_jit
+def _feature_jac(prob, p):
+    return jax.jacfwd(prob.feature_residuals)(p)
+
+
+def _levenberg_marquardt(problem, theta, max_iter, tol, patience, bar):
+    """Levenberg-Marquardt on the residual vector, Jacobians by forward-mode AD."""
+    flat, unravel = jax.flatten_util.ravel_pytree(theta)
+    res = lambda prob, x: _res(prob, x, unravel)
+    jac = lambda prob, x: _jac(prob, x, unravel)
+    r = res(problem, flat)
+    loss = float(r @ r)
+    history, lam, stall, k = [loss], 1e-3, 0, 0
+    message = "max_iter reached"
+    for k in range(1, max_iter + 1):
+        J = np.asarray(jac(problem, flat))
+        J = np.where(np.isfinite(J), J, 0.0)  # a failed lane's residual is a constant penalty
+        g = J.T @ np.asarray(r)
+        H = J.T @ J
+        accepted = False
+        for _ in range(12):
+            A = H + lam * np.diag(np.diag(H) + 1e-12)
+            step = np.linalg.solve(A, -g)
+            cand = flat + jnp.asarray(step)
+            rc = res(problem, cand)
+            lc = float(rc @ rc)
+            if np.isfinite(lc) and lc < loss:
+                accepted = True
+                break
+            lam *= 4.0
+        if not accepted:
+            message = "no step reduces the loss (local minimum)"
+            break
+        improvement = (loss - lc) / max(loss, 1e-300)
+        flat, r, loss, lam = cand, rc, lc, max(lam / 3.0, 1e-9)
+        history.append(loss)
+        bar.update(k, loss=loss)
+        if loss < tol:
+            message = f"loss below tol = {tol:g}"
+            break
+        # Gauss-Newton converges fast; two steps without a 2 % gain mean the floor set
+        # by the simulation window is reached.
+        stall = stall + 1 if improvement < 2e-2 else 0
+        if stall >= min(patience, 2) or np.max(np.abs(step)) < 1e-10:
+            message = "converged (improvement below 2 % for 2 steps)"
+            break
+    return unravel(flat), history, k, message
+
+
+def _make_optimizer(optimizer, learning_rate):
+    if isinstance(optimizer, optax.GradientTransformation):
+        return optimizer, False
+    if optimizer == "adam":
+        return optax.adam(learning_rate), False
+    if optimizer == "lbfgs":
+        return optax.lbfgs(), True
+    raise ValueError(
+        f"optimizer must be 'gauss-newton', 'adam', 'lbfgs' or an optax transformation, "
+        f"got {optimizer!r}"
+    )
+
+
+def calibrate(
+    model: Harvester,
+    campaign: Campaign | Record,
+    free=("gamma", "beta"),
+    table: ForceTable | None = None,
+    *,
+    settings: LossSettings | None = None,
+    sim: SimSettings | None = None,
+    optimizer="gauss-newton",
+    learning_rate=0.05,
+    max_iter: int = 100,
+    tol: float = 1e-12,
+    patience: int = 10,
+    table_reg=(1e-2, 1e-4),
+    uncertainty: bool = True,
+    progress: bool = True,
+    log=None,
+) -> CalibrationResult:
+    """Fit the parameters named in `free` to every record of `campaign`.
+
+    **Arguments:**
+
+    - `model`: the starting [`Harvester`][]; its values are the starts.
+    - `campaign`: a [`Campaign`][] (or one [`Record`][]).
+    - `free`: params.json keys (`gamma`, `beta`, `m`, `m_a`, `zeta_s`, `k3`, `c_q`, `F_0`,
+      `F_v`, `St`) and/or `table` for force-table corrections. Effect coefficients need the
+      effect in the model.
+    - `table`: the [`ForceTable`][] (default: the embedded one).
+    - `settings`, `sim`: [`LossSettings`][] and [`SimSettings`][].
+    - `optimizer`: `"gauss-newton"` (default: Levenberg-Marquardt on the residuals, with
+      forward-mode Jacobians, the second-order option), `"lbfgs"` (optax, zoom line search),
+      `"adam"`, or any optax `GradientTransformation`.
+    - `max_iter`, `tol`, `patience`: stop after `max_iter` steps, when the loss falls below
+      `tol`, or when it has not improved by 1e-3 (relative) for `patience` steps.
+    - `table_reg`: `(smooth, ridge)` weights of the correction-field regulariser.
+    - `uncertainty`: compute the Gauss-Newton covariance of the scalar parameters.
+    - `progress`: show a progress bar on stderr.
+
+    **Returns:** a [`CalibrationResult`][].
+    """
+    from ._defaults import default_table
+
+    t_start = time.perf_counter()
+    log = log or (lambda s: None)
+    if isinstance(campaign, Record):
+        campaign = Campaign(name=campaign.name, records=(campaign,))
+    if not isinstance(campaign, Campaign):
+        raise ValueError(f"campaign must be a Campaign or a Record, got {type(campaign).__name__}")
+    free = tuple(free)
+    if not free:
+        raise ValueError("free must name at least one parameter")
+    for k in free:
+        if k not in PARAMETER_KINDS:
+            raise ValueError(f"cannot calibrate {k!r}; known: {sorted(PARAMETER_KINDS)}")
+        eff = _effect_of(k)
+        if eff is not None and eff not in model.effect_names:
+            raise ValueError(
+                f"free parameter {k!r} belongs to effect {eff!r}, which the model lacks"
+            )
+    if len(set(free)) != len(free):
+        raise ValueError(f"free names a parameter twice: {free}")
+    table = default_table() if table is None else table
+    settings = LossSettings() if settings is None else settings
+    sim = SimSettings() if sim is None else sim
+
+    targets = [make_target(r, settings) for r in campaign.records]
+    ts, mask = sim.times()
+    U = jnp.asarray([r.U for r in campaign.records])
+    rho = jnp.asarray(
+        [float(model.fluid.rho_f) if r.rho_f is None else r.rho_f for r in campaign.records]
+    )
+    w0 = jnp.asarray([float(t.amplitude) for t in targets])
+
+    scales, theta = {}, {}
+    messages = []
+    for k in free:
+        kind = PARAMETER_KINDS[k]
+        if kind == "positive":
+            v = float(_get(model, k))
+            scales[k] = v if v > 0 else 1.0
+            theta[k] = jnp.asarray(0.0 if v > 0 else np.log(1e-6))
+        elif kind == "signed":
+            v = float(_get(model, k))
+            scales[k] = abs(v) if v != 0 else _TYPICAL.get(k, 1.0)
+            theta[k] = jnp.asarray(v / scales[k])
+        elif kind == "table":
+            scales[k] = 0.1
+            theta[k] = jnp.zeros((2, table.U.shape[0], table.alpha.shape[0] - 1))
+    problem = _Problem(
+        model=model,
+        table=table,
+        U=U,
+        rho_f=rho,
+        w0=w0,
+        targets=stack_targets(targets),
+        ts=ts,
+        mask=mask,
+        scales=scales,
+        settings=settings,
+        sim=sim,
+        free=free,
+        table_reg=tuple(table_reg),
+        forward=optimizer == "gauss-newton",
+    )
+    if "beta" in free:
+        others = dataclasses.replace(problem, free=tuple(k for k in free if k != "beta"))
+        m_nobeta, tb = others.physical(theta)
+        bdiv = float(divergence_beta(m_nobeta, tb, jnp.max(U)))
+        b0 = float(_get(model, "beta"))
+        if not np.isfinite(bdiv) or bdiv <= 0:
+            raise ValueError(
+                "the rest position is statically unstable even at beta = 0; "
+                "cannot parametrise beta below divergence"
+            )
+        if b0 >= bdiv:
+            msg = (
+                f"start beta = {b0:.4g} is beyond static divergence (beta_div = {bdiv:.4g} "
+                f"at U = {float(jnp.max(U)):.3g} m/s); starting from 0.99 beta_div"
+            )
+            messages.append(msg)
+            log(msg)
+            b0 = 0.99 * bdiv
+        theta["beta"] = jnp.asarray(np.log(1.0 - b0 / bdiv))
+
+    if optimizer == "gauss-newton":
+        _, unravel0 = jax.flatten_util.ravel_pytree(theta)
+        loss_fn = lambda prob, th: jnp.sum(
+            _res(prob, jax.flatten_util.ravel_pytree(th)[0], unravel0) ** 2
+        )
+    else:
+        loss_fn = _loss
+    loss0 = float(loss_fn(problem, theta))
+    # A start whose simulation escapes (no bounded oscillation: typical just below static
+    # divergence) has no gradient; back beta off, doubling its margin to divergence.
+    tries = 0
+    while loss0 >= PENALTY and "beta" in free and tries < 8:
+        theta = dict(theta, beta=theta["beta"] + np.log(2.0))
+        loss0 = float(loss_fn(problem, theta))
+        tries += 1
+    if tries:
+        b_now = float(_get(problem.physical(theta)[0], "beta"))
+        msg = (
+            f"the start gave no bounded oscillation (the tip escaped); beta backed off "
+            f"{tries} time(s) to {b_now:.4g}"
+        )
+        messages.append(msg)
+        log(msg)
+    if loss0 >= PENALTY:
+        raise ValueError(
+            "the starting model gives no bounded oscillation for at least one record "
+            "(solver failure or escape); start closer to the data"
+            + ("" if "beta" in free else ", or free beta")
+        )
+    bar = Progress(max_iter, "calibrate", enabled=progress)
+    if optimizer == "gauss-newton":
+        theta, history, k, message = _levenberg_marquardt(
+            problem, theta, max_iter, tol, patience, bar
+        )
+        best = history[-1]
+        converged = not message.startswith("max_iter")
+    else:
+        opt, is_lbfgs = _make_optimizer(optimizer, learning_rate)
+
+        @eqx.filter_jit
+        def step(prob, opt, theta, state):
+            if is_lbfgs:
+                value, grad = optax.value_and_grad_from_state(prob.loss)(theta, state=state)
+                updates, state = opt.update(
+                    grad, state, theta, value=value, grad=grad, value_fn=prob.loss
+                )
+            else:
+                value, grad = jax.value_and_grad(prob.loss)(theta)
+                updates, state = opt.update(grad, state, theta)
+            return optax.apply_updates(theta, updates), state
+
+        state = opt.init(theta)
+        history = [loss0]
+        best, best_theta, stall = loss0, theta, 0
+        converged, message = False, "max_iter reached"
+        k = 0
+        for k in range(1, max_iter + 1):
+            new_theta, new_state = step(problem, opt, theta, state)
+            value = float(loss_fn(problem, new_theta))
+            if not np.isfinite(value) or value >= PENALTY:
+                message = "a step failed (solver or non-finite loss); kept the best point"
+                if is_lbfgs:
+                    break
+                learning_rate *= 0.5
+                opt, _ = _make_optimizer("adam", learning_rate)
+                state, theta = opt.init(best_theta), best_theta
+                continue
+            theta, state = new_theta, new_state
+            history.append(value)
+            bar.update(k, loss=value)
+            stall = 0 if value < best * (1 - 1e-3) else stall + 1
+            if value < best:
+                best, best_theta = value, theta
+            if value < tol:
+                converged, message = True, f"loss below tol = {tol:g}"
+                break
+            if stall >= patience:
+                converged, message = (
+                    True,
+                    f"no relative improvement above 1e-3 for {patience} steps",
+                )
+                break
+        theta = best_theta
+    bar.close(message)
+    model_fit, table_fit = problem.physical(theta)
+
+    # Per-record frequencies and amplitudes of the fitted model, by harmonic fit.
+    traj = _simulate_all(problem, model_fit, table_fit)
+    ts_np, mask_np = np.asarray(ts), np.asarray(mask) > 0
+    records = []
+    for i, r in enumerate(campaign.records):
+        hm = r.harmonic()
+        w = np.asarray(traj.w[i])
+        if np.all(np.isfinite(w)) and np.std(w[mask_np]) > 0:
+            hs = dominant_harmonic(ts_np[mask_np], w[mask_np])
+        else:
+            hs = {"frequency_Hz": float("nan"), "amplitude_m": float("nan")}
+        records.append(
+            {
+                "name": r.name,
+                "U": r.U,
+                "frequency_measured_Hz": hm["frequency_Hz"],
+                "frequency_model_Hz": hs["frequency_Hz"],
+                "amplitude_measured_m": hm["amplitude_m"],
+                "amplitude_model_m": hs["amplitude_m"],
+                "frequency_error": abs(hs["frequency_Hz"] / hm["frequency_Hz"] - 1),
+                "amplitude_error": abs(hs["amplitude_m"] / hm["amplitude_m"] - 1),
+            }
+        )
+
+    scalar = [k for k in free if k != "table"]
+    params = {k: float(_get(model_fit, k)) for k in scalar}
+    unc, corr = {k: float("nan") for k in scalar}, {"names": scalar, "matrix": None}
+    if uncertainty and scalar:
+        p = {k: jnp.asarray(params[k]) for k in scalar}
+        prob_fit = eqx.tree_at(lambda q: (q.model, q.table), problem, (model_fit, table_fit))
+        prob_fit = dataclasses.replace(prob_fit, forward=True)
+        J = _feature_jac(prob_fit, p)
+        J = np.stack([np.asarray(J[k]) for k in scalar], axis=1)
+        try:
+            cov = np.linalg.pinv(J.T @ J)
+            std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+            unc = {k: float(s) for k, s in zip(scalar, std, strict=True)}
+            with np.errstate(invalid="ignore", divide="ignore"):
+                corr["matrix"] = (cov / np.outer(std, std)).tolist()
+        except np.linalg.LinAlgError:
+            messages.append("Gauss-Newton matrix is singular: parameters not identifiable")
+
+    table_out = None
+    if "table" in free:
+        table_out = {
+            "U": np.asarray(table_fit.U).tolist(),
+            "alpha_deg": np.asarray(table_fit.alpha_deg).round(10).tolist(),
+            "F_D": np.asarray(table_fit.F_D).tolist(),
+            "F_L": np.asarray(table_fit.F_L).tolist(),
+        }
+    return CalibrationResult(
+        parameters=params,
+        uncertainty=unc,
+        correlation=corr,
+        loss_initial=loss0,
+        loss_final=float(best),
+        history=[float(h) for h in history],
+        records=records,
+        wall_time_s=time.perf_counter() - t_start,
+        iterations=k,
+        converged=converged,
+        message="; ".join(messages + [message]),
+        params=model_to_dict(model_fit),
+        table=table_out,
+    )

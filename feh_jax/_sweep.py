@@ -1,0 +1,288 @@
+"""Vectorised parameter sweeps (vmap), linear stability, and sharding across devices.
+
+`sweep(model, table, U=...)` runs one simulation per lane in a single `vmap`: over flow
+speeds, over any other parameter, or over the grid of several. Each lane reports its steady
+amplitude and frequency, the mean power terms, max |alpha_r| and a status, with
+`throw=False` so that one failing lane never fails the batch or fills it with NaN.
+
+When several devices exist, the lanes are sharded over a 1-D `jax.sharding.Mesh` of all of
+them (`NamedSharding(mesh, PartitionSpec("lanes"))`); the results are identical to the
+single-device sweep.
+
+**Linear stability.** The Jacobian of the vector field at rest (`jax.jacfwd`) gives the
+eigenvalues at each speed: a complex pair with a positive real part means galloping grows
+from rest (the onset velocity is where it crosses zero), a positive real eigenvalue means
+static divergence.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from ._calibrate import _set
+from ._force_table import ForceTable
+from ._model import Harvester, vector_field
+from ._power import power_balance
+from ._simulate import Trajectory, simulate
+from ._spectra import oscillation
+
+__all__ = ["STATUS", "SweepResult", "sweep", "rest_eigenvalues", "critical_velocities"]
+
+STATUS = ("ok", "decayed", "static_divergence", "left_table", "solver_failure")
+
+
+def rest_eigenvalues(model: Harvester, table: ForceTable, U):
+    """Eigenvalues (1/s) of the Jacobian of the vector field at rest, at speed `U` (m/s)."""
+    modal = model.modal()
+    args = (model, modal, table, table.interpolator(), jnp.asarray(U, dtype=float))
+    J = jax.jacfwd(lambda y: vector_field(0.0, y, args))(jnp.zeros(2 * model.n_modes))
+    return jnp.linalg.eigvals(J)
+
+
+def _margins(model, table, U):
+    ev = rest_eigenvalues(model, table, U)
+    osc = jnp.abs(ev.imag) > 1e-9
+    growth = jnp.max(jnp.where(osc, ev.real, -jnp.inf))  # galloping from rest if > 0
+    static = jnp.max(jnp.where(osc, -jnp.inf, ev.real))  # static divergence if > 0
+    return growth, static
+
+
+def critical_velocities(model, table, U_min, U_max, n=401):
+    """Onset (galloping from rest) and static-divergence velocities in `[U_min, U_max]`
+    (m/s), from the rest eigenvalues on `n` speeds refined by bisection.
+
+    **Returns:** `{"onset_velocity": ..., "divergence_velocity": ...}`; `None` where no
+    crossing lies in the range, with `onset_below_range` True when the rest position is
+    already unstable to galloping at `U_min`.
+    """
+    Us = np.linspace(U_min, U_max, n)
+    g, s = jax.jit(jax.vmap(lambda u: _margins(model, table, u)))(jnp.asarray(Us))
+    g, s = np.asarray(g), np.asarray(s)
+    fn = jax.jit(lambda u: _margins(model, table, u))
+
+    def crossing(vals, which):
+        idx = np.nonzero((vals[:-1] <= 0) & (vals[1:] > 0))[0]
+        if not len(idx):
+            return None
+        lo, hi = Us[idx[0]], Us[idx[0] + 1]
+        for _ in range(50):
+            mid = 0.5 * (lo + hi)
+            if float(fn(mid)[which]) > 0:
+                hi = mid
+            else:
+                lo = mid
+        return 0.5 * (lo + hi)
+
+    return {
+        "onset_velocity": crossing(g, 0),
+        "divergence_velocity": crossing(s, 1),
+        "onset_below_range": bool(g[0] > 0),
+    }
+
+
+@dataclasses.dataclass
+class SweepResult:
+    """Per-lane results of [`sweep`][] (NumPy arrays of shape `(lanes,)`).
+
+    **Fields:** `axes` {name: values of each lane}; `amplitude_m`, `frequency_Hz`,
+    `P_f_to_VI_W`, `P_f_to_b_W`, `max_abs_alpha_r_deg`; `status` (strings of `STATUS`);
+    `growth_rate` (1/s, largest oscillatory real part at rest); `grid_shape`;
+    `onset_velocity`, `divergence_velocity` (m/s or None, U sweeps only); `n_devices`.
+    """
+
+    axes: dict
+    amplitude_m: np.ndarray
+    frequency_Hz: np.ndarray
+    P_f_to_VI_W: np.ndarray
+    P_f_to_b_W: np.ndarray
+    max_abs_alpha_r_deg: np.ndarray
+    status: list
+    growth_rate: np.ndarray
+    grid_shape: tuple
+    onset_velocity: float | None = None
+    divergence_velocity: float | None = None
+    onset_below_range: bool = False
+    n_devices: int = 1
+
+    @property
+    def U(self):
+        return self.axes["U"]
+
+    def to_dict(self) -> dict:
+        d = {}
+        for k, v in dataclasses.asdict(self).items():
+            if isinstance(v, np.ndarray):
+                d[k] = [None if not np.isfinite(x) else float(x) for x in v]
+            elif k == "axes":
+                d[k] = {a: [float(x) for x in np.asarray(b)] for a, b in v.items()}
+            else:
+                d[k] = v
+        d.update({k: d["axes"][k] for k in d["axes"]})
+        return d
+
+    def save_json(self, path):
+        with open(path, "w") as fh:
+            json.dump(self.to_dict(), fh, indent=2)
+            fh.write("\n")
+
+    def save_npz(self, path):
+        arrays = {k: v for k, v in dataclasses.asdict(self).items() if isinstance(v, np.ndarray)}
+        arrays.update({f"axis_{k}": np.asarray(v) for k, v in self.axes.items()})
+        np.savez(path, status=np.array(self.status), grid_shape=np.array(self.grid_shape), **arrays)
+
+
+@eqx.filter_jit
+def _run_lanes(model, table, x, names, t1, fs, dt, w0):
+    """All lanes in one vmap; module-level so that repeated sweeps compile once."""
+    ts = jnp.asarray(np.arange(int(round(t1 * fs)) + 1) / fs)
+    n_steps = int(np.ceil(t1 / dt))
+
+    def lane(values):
+        m = model
+        U = values[names.index("U")] if "U" in names else None
+        for name, v in zip(names, values, strict=True):
+            if name == "rho_f":
+                m = eqx.tree_at(lambda h: h.fluid.rho_f, m, v)
+            elif name != "U":
+                m = _set(m, name, v)
+        traj = simulate(
+            m,
+            table,
+            U,
+            ts=ts,
+            w0=w0,
+            adaptive=False,
+            dt=dt,
+            throw=False,
+            max_steps=2 * n_steps + 16,
+        )
+        growth, static = _margins(m, table, U)
+        return traj, growth, static
+
+    return jax.vmap(lane)(x)
+
+
+def sweep(
+    model: Harvester,
+    table: ForceTable,
+    U=None,
+    *,
+    t1=30.0,
+    fs=50.0,
+    dt=5e-3,
+    w0=1e-3,
+    discard=0.5,
+    devices=None,
+    critical=True,
+    **params,
+) -> SweepResult:
+    """Sweep flow speed and/or parameters, one vmapped batch of simulations.
+
+    **Arguments:**
+
+    - `model`, `table`: the [`Harvester`][] and [`ForceTable`][].
+    - `U`: flow speeds (m/s); a scalar keeps U fixed while other axes vary.
+    - `**params`: other axes by params.json key (`beta=[...]`, `m=[...]`, `rho_f=[...]`);
+      several axes make a full grid (lanes in C order over `U` then the others).
+    - `t1`, `fs`, `dt`, `w0`: each lane's run (s, Hz, fixed step s, initial tip m).
+    - `discard`: transient fraction for the steady analysis.
+    - `devices`: devices to shard over (default: all of `jax.devices()`).
+    - `critical`: for U sweeps, also find the onset and divergence velocities.
+
+    **Returns:** a [`SweepResult`][].
+    """
+    if U is None:
+        raise ValueError("sweep needs U (m/s): an array of speeds or one speed")
+    axes = {"U": np.atleast_1d(np.asarray(U, dtype=float))}
+    for k, v in params.items():
+        axes[k] = np.atleast_1d(np.asarray(v, dtype=float))
+    for k, v in axes.items():
+        if v.ndim != 1 or v.size == 0:
+            raise ValueError(f"sweep axis {k!r} must be a 1-D array of values")
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"sweep axis {k!r} has non-finite values")
+    if np.any(axes["U"] <= 0):
+        raise ValueError("sweep: every U must be > 0 m/s")
+    names = tuple(axes)
+    grid = list(itertools.product(*axes.values()))
+    values = np.array(grid, dtype=float)
+    shape = tuple(len(v) for v in axes.values())
+    lanes = len(values)
+
+    devices = jax.devices() if devices is None else list(devices)
+    nd = len(devices)
+    pad = (-lanes) % nd
+    padded = np.concatenate([values, np.repeat(values[-1:], pad, axis=0)]) if pad else values
+    x = jnp.asarray(padded)
+    if nd > 1:
+        mesh = Mesh(np.array(devices), ("lanes",))
+        x = jax.device_put(x, NamedSharding(mesh, PartitionSpec("lanes")))
+    traj, growth, static = _run_lanes(
+        model, table, x, names, float(t1), float(fs), float(dt), float(w0)
+    )
+    traj = jax.tree.map(lambda a: np.asarray(a)[:lanes], traj)
+    growth = np.asarray(growth)[:lanes]
+    static = np.asarray(static)[:lanes]
+
+    amp, freq, pvi, pfb, amax = (np.full(lanes, np.nan) for _ in range(5))
+    status = []
+    for i in range(lanes):
+        tr = Trajectory(
+            t=traj.t[i],
+            y=traj.y[i],
+            out={k: v[i] for k, v in traj.out.items()},
+            result=traj.result[i],
+            fraction_outside_table=traj.fraction_outside_table[i],
+            max_abs_alpha_r=traj.max_abs_alpha_r[i],
+            U=traj.U[i],
+        )
+        w = np.asarray(tr.w)
+        if static[i] > 0:
+            # The rest position is statically unstable: the tip settles away from it or
+            # escapes; the linear analysis says which regime this is, whatever the solver did.
+            status.append("static_divergence")
+            continue
+        if int(tr.result) != 0 or not np.all(np.isfinite(w)):
+            status.append("solver_failure")
+            continue
+        amax[i] = np.rad2deg(float(tr.max_abs_alpha_r))
+        o = oscillation(tr, discard)
+        tail = w[int(len(w) * 0.9) :]
+        if np.ptp(tail) < 1e-2 * w0:
+            status.append("decayed")
+            amp[i] = 0.5 * np.ptp(tail)
+            continue
+        elif float(tr.fraction_outside_table) > 0.01:
+            status.append("left_table")
+        else:
+            status.append("ok")
+        amp[i], freq[i] = o["amplitude_m"], o["frequency_Hz"]
+        bal = power_balance(tr, discard)
+        pvi[i], pfb[i] = bal["P_f_to_VI_W"], bal["P_f_to_b_W"]
+
+    res = SweepResult(
+        axes=dict(zip(names, values.T, strict=True)),
+        amplitude_m=amp,
+        frequency_Hz=freq,
+        P_f_to_VI_W=pvi,
+        P_f_to_b_W=pfb,
+        max_abs_alpha_r_deg=amax,
+        status=status,
+        growth_rate=growth,
+        grid_shape=shape,
+        n_devices=nd,
+    )
+    if critical and names == ("U",) and lanes > 1:
+        c = critical_velocities(model, table, float(axes["U"].min()), float(axes["U"].max()))
+        res.onset_velocity = c["onset_velocity"]
+        res.divergence_velocity = c["divergence_velocity"]
+        res.onset_below_range = c["onset_below_range"]
+    return res
