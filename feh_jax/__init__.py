@@ -68,4 +68,33 @@ from ._spectra import oscillation as oscillation
 from ._spectra import steady_part as steady_part
 from ._spectra import whole_periods as whole_periods
 
+from ._calibrate import (
+    CalibrationResult as CalibrationResult,
+    SimSettings as SimSettings,
+    calibrate as calibrate,
+    divergence_beta as divergence_beta,
+)
+from ._data import (
+    Campaign as Campaign,
+    Record as Record,
+    load_campaign as load_campaign,
+    load_record as load_record,
+    save_campaign as save_campaign,
+    validate_record as validate_record,
+)
+from ._loss import (
+    LossSettings as LossSettings,
+    make_target as make_target,
+    spectral_features as spectral_features,
+    spectral_loss as spectral_loss,
+    spectral_residuals as spectral_residuals,
+)
+from ._sweep import (
+    STATUS as STATUS,
+    SweepResult as SweepResult,
+    critical_velocities as critical_velocities,
+    rest_eigenvalues as rest_eigenvalues,
+    sweep as sweep,
+)
+
 __version__ = "0.1.0"

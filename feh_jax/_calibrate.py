@@ -203,7 +203,8 @@ def _q_area(model: Harvester, table: ForceTable):
 
 def _corrected_table(table, model, dC):
     qa = _q_area(model, table)
-    dCL = jnp.concatenate([jnp.zeros((dC.shape[1], 1)), dC[1]], axis=1)
+    # Lift corrections vanish at alpha = 0: the VI is symmetric.
+    dCL = dC[1].at[:, 0].set(0.0)
     return ForceTable(
         table.U, table.alpha, table.F_D + qa * dC[0], table.F_L + qa * dCL, method=table.method
     )
@@ -506,7 +507,7 @@ def calibrate(
             theta[k] = jnp.asarray(v / scales[k])
         elif kind == "table":
             scales[k] = 0.1
-            theta[k] = jnp.zeros((2, table.U.shape[0], table.alpha.shape[0] - 1))
+            theta[k] = jnp.zeros((2, table.U.shape[0], table.alpha.shape[0]))
     problem = _Problem(
         model=model,
         table=table,

@@ -21,11 +21,15 @@ def _rel(a, b):
     return abs(a - b) / abs(b)
 
 
-def reproduce(out_dir, t1=45.0, fs=200.0, figures=True, log=print) -> dict:
+def reproduce(
+    out_dir, t1=45.0, fs=200.0, figures=True, log=print, calibrate_start=(1.5, 0.5), progress=True
+) -> dict:
     """Run the default model, compare with the paper, write `reproduce.json` and figures.
 
     **Arguments:** `out_dir`; `t1` simulated time (s); `fs` output sampling (Hz);
-    `figures` whether to draw Figs. 4, 5, 7; `log` a progress callback.
+    `figures` whether to draw Figs. 4, 5, 7; `log` a progress callback;
+    `calibrate_start` the (gamma, beta) start as multiples of the paper's values for the
+    calibration on the reconstructed record (None skips it).
 
     **Returns:** the `reproduce.json` dict.
     """
@@ -34,7 +38,7 @@ def reproduce(out_dir, t1=45.0, fs=200.0, figures=True, log=print) -> dict:
     model = default_model()
     table = default_table()
 
-    log("[1/4] equivalent beam (Appendix A)")
+    log("[1/5] equivalent beam (Appendix A)")
     beam, info = equivalent_beam(EquivalentBeamProblem(b=model.beam.b, L=model.beam.L))
     eq = {k: float(getattr(beam, k)) for k in ("E", "rho", "h", "b")}
     eq["kkt_residual"] = float(info["kkt_residual"])
@@ -42,19 +46,51 @@ def reproduce(out_dir, t1=45.0, fs=200.0, figures=True, log=print) -> dict:
         k: _rel(eq[k], PAPER["table_A1"][k]) for k in ("E", "rho", "h")
     }
 
-    log("[2/4] modal constants (Eq. 13)")
+    log("[2/5] modal constants (Eq. 13)")
     modal = model.galerkin()
 
-    log(f"[3/4] simulating {t1:g} s at U = {U_DEFAULT} m/s, paper's gamma and beta")
+    log(f"[3/5] simulating {t1:g} s at U = {U_DEFAULT} m/s, paper's gamma and beta")
     traj = simulate(model, table, U_DEFAULT, t1=t1, fs=fs, w0=1e-3)
     if int(traj.result) != 0:
         raise RuntimeError(f"the default simulation failed (diffrax result {int(traj.result)})")
     osc = oscillation(traj)
     bal = power_balance(traj)
 
-    log("[4/4] reconstructed record (Fig. 4) and figures")
+    log("[4/5] reconstructed record (Fig. 4)")
     t_rec, w_rec = reconstructed_record()
     rec = dominant_harmonic(t_rec, w_rec)
+
+    calib = None
+    if calibrate_start is not None:
+        import equinox as eqx
+
+        from ._calibrate import calibrate
+        from ._data import Record
+
+        g0 = PAPER["gamma"] * calibrate_start[0]
+        b0 = PAPER["beta"] * calibrate_start[1]
+        log(f"[5/5] calibrating gamma, beta on the reconstructed record from ({g0:.4g}, {b0:.4g})")
+        start = eqx.tree_at(lambda h: (h.effects[1].gamma, h.effects[2].beta), model, (g0, b0))
+        record = Record(t=t_rec, w=w_rec, U=U_DEFAULT, name="reconstructed_fig4")
+        cr = calibrate(
+            start, record, free=("gamma", "beta"), table=table, log=log, progress=progress
+        )
+        r0 = cr.records[0]
+        calib = {
+            "start": {"gamma": g0, "beta": b0},
+            "gamma": cr.parameters["gamma"],
+            "beta": cr.parameters["beta"],
+            "uncertainty": cr.uncertainty,
+            "paper": {"gamma": PAPER["gamma"], "beta": PAPER["beta"]},
+            "frequency_error": r0["frequency_error"],
+            "amplitude_error": r0["amplitude_error"],
+            "paper_frequency_error": PAPER["frequency_error"],
+            "loss_initial": cr.loss_initial,
+            "loss_final": cr.loss_final,
+            "iterations": cr.iterations,
+            "wall_time_s": cr.wall_time_s,
+            "message": cr.message,
+        }
 
     res = {
         "equivalent_beam": eq,
@@ -93,6 +129,8 @@ def reproduce(out_dir, t1=45.0, fs=200.0, figures=True, log=print) -> dict:
         },
         "wall_time_s": None,
     }
+    if calib is not None:
+        res["calibration"] = calib
     if figures:
         from . import plots
 

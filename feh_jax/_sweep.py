@@ -10,9 +10,10 @@ them (`NamedSharding(mesh, PartitionSpec("lanes"))`); the results are identical 
 single-device sweep.
 
 **Linear stability.** The Jacobian of the vector field at rest (`jax.jacfwd`) gives the
-eigenvalues at each speed: a complex pair with a positive real part means galloping grows
-from rest (the onset velocity is where it crosses zero), a positive real eigenvalue means
-static divergence.
+eigenvalues at each speed: an eigenvalue with a positive real part means motion grows from
+rest (the onset velocity is where the largest real part crosses zero); a negative
+eigenvalue of the static stiffness block means static divergence (the divergence velocity
+is where it crosses zero).
 """
 
 from __future__ import annotations
@@ -48,10 +49,17 @@ def rest_eigenvalues(model: Harvester, table: ForceTable, U):
 
 
 def _margins(model, table, U):
-    ev = rest_eigenvalues(model, table, U)
-    osc = jnp.abs(ev.imag) > 1e-9
-    growth = jnp.max(jnp.where(osc, ev.real, -jnp.inf))  # galloping from rest if > 0
-    static = jnp.max(jnp.where(osc, -jnp.inf, ev.real))  # static divergence if > 0
+    """(growth, static): the largest real part of the rest eigenvalues (> 0: motion grows
+    from rest), and minus the smallest eigenvalue of the static stiffness
+    $S = -\\partial\\ddot{\\mathbf A}/\\partial\\mathbf A$ (> 0: static divergence)."""
+    n = model.n_modes
+    modal = model.modal()
+    args = (model, modal, table, table.interpolator(), jnp.asarray(U, dtype=float))
+    J = jax.jacfwd(lambda y: vector_field(0.0, y, args))(jnp.zeros(2 * n))
+    growth = jnp.max(jnp.linalg.eigvals(J).real)
+    # M S is symmetric for the conservative part; its eigenvalues' signs are S's.
+    S = -J[n:, :n]
+    static = -jnp.min(jnp.linalg.eigvals(modal.M @ S).real)
     return growth, static
 
 
@@ -94,7 +102,7 @@ class SweepResult:
 
     **Fields:** `axes` {name: values of each lane}; `amplitude_m`, `frequency_Hz`,
     `P_f_to_VI_W`, `P_f_to_b_W`, `max_abs_alpha_r_deg`; `status` (strings of `STATUS`);
-    `growth_rate` (1/s, largest oscillatory real part at rest); `grid_shape`;
+    `growth_rate` (1/s, largest real part of the rest eigenvalues); `grid_shape`;
     `onset_velocity`, `divergence_velocity` (m/s or None, U sweeps only); `n_devices`.
     """
 

@@ -131,6 +131,126 @@ def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out):
     click.echo(json.dumps(summary))
 
 
+def _parse_U(spec: str):
+    try:
+        if ":" in spec:
+            a, b, n = spec.split(":")
+            n = int(n)
+            if n < 1:
+                raise ValueError
+            return np.linspace(float(a), float(b), n)
+        return np.array([float(v) for v in spec.split(",")])
+    except ValueError:
+        raise click.BadParameter(
+            f"expected start:stop:count or a comma list, got {spec!r}"
+        ) from None
+
+
+@main.command()
+@click.argument("campaign", type=click.Path(exists=True, dir_okay=False))
+@click.option(
+    "--params", type=click.Path(exists=True, dir_okay=False), help="Starting params.json."
+)
+@click.option("--table", type=click.Path(exists=True, dir_okay=False), help="Force table CSV.")
+@click.option(
+    "--free",
+    default="gamma,beta",
+    show_default=True,
+    help="Comma list of params.json keys, or 'table'.",
+)
+@click.option(
+    "--optimizer",
+    default="gauss-newton",
+    show_default=True,
+    type=click.Choice(["gauss-newton", "lbfgs", "adam"]),
+)
+@click.option("--max-iter", default=100, show_default=True)
+@click.option("--resample", is_flag=True, help="Resample unevenly sampled records.")
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False))
+@click.option("--no-figures", is_flag=True)
+def calibrate(campaign, params, table, free, optimizer, max_iter, resample, out, no_figures):
+    """Calibrate FREE parameters on a campaign; write calibration.json and figures."""
+    from ._calibrate import calibrate as run
+    from ._data import load_campaign
+    from ._params import save_params
+
+    try:
+        camp = load_campaign(campaign, resample=resample)
+        model, tb = _load(params, table)
+        res = run(
+            model,
+            camp,
+            free=[f.strip() for f in free.split(",") if f.strip()],
+            table=tb,
+            optimizer=optimizer,
+            max_iter=max_iter,
+            log=_log,
+        )
+    except ValueError as e:
+        _fail(e)
+    os.makedirs(out, exist_ok=True)
+    res.save(os.path.join(out, "calibration.json"))
+    save_params(res.model, os.path.join(out, "params.json"))
+    ftab = res.force_table()
+    if ftab is not None:
+        ftab.to_csv(os.path.join(out, "force_table.csv"))
+    if not no_figures:
+        from . import plots
+
+        plots.calibration_figures(camp, res, ftab or tb, out)
+    click.echo(
+        json.dumps(
+            {
+                k: res.to_dict()[k]
+                for k in ("parameters", "uncertainty", "loss_initial", "loss_final", "wall_time_s")
+            }
+        )
+    )
+
+
+@main.command()
+@click.option("--params", type=click.Path(exists=True, dir_okay=False))
+@click.option("--table", type=click.Path(exists=True, dir_okay=False))
+@click.option(
+    "--U",
+    "U",
+    default="0.55:0.70:64",
+    show_default=True,
+    help="start:stop:count (ends included) or a comma list (m/s).",
+)
+@click.option("--t1", default=30.0, show_default=True, help="Simulated time per lane (s).")
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False))
+@click.option("--no-figures", is_flag=True)
+def sweep(params, table, U, t1, out, no_figures):
+    """Sweep the flow speed (vmap, sharded over all devices); write sweep.json, sweep.npz."""
+    from ._sweep import sweep as run
+
+    Us = _parse_U(U)
+    try:
+        model, tb = _load(params, table)
+        res = run(model, tb, U=Us, t1=t1)
+    except ValueError as e:
+        _fail(e)
+    os.makedirs(out, exist_ok=True)
+    res.save_json(os.path.join(out, "sweep.json"))
+    res.save_npz(os.path.join(out, "sweep.npz"))
+    if not no_figures:
+        from . import plots
+
+        plots.sweep_figure(res, os.path.join(out, "sweep.png"))
+    counts = {s: res.status.count(s) for s in sorted(set(res.status))}
+    click.echo(
+        json.dumps(
+            {
+                "lanes": len(res.status),
+                "status": counts,
+                "onset_velocity": res.onset_velocity,
+                "divergence_velocity": res.divergence_velocity,
+            }
+        )
+    )
+
+
 @main.command("infer-defaults")
 @click.option(
     "--out",

@@ -10,7 +10,7 @@ import numpy as np  # noqa: E402
 
 from ._spectra import amplitude_spectrum, dominant_harmonic, steady_part  # noqa: E402
 
-__all__ = ["fig4_record", "fig5_comparison", "fig7_power"]
+__all__ = ["fig4_record", "fig5_comparison", "fig7_power", "calibration_figures", "sweep_figure"]
 
 
 def _save(fig, path):
@@ -139,4 +139,70 @@ def fig7_power(traj, balance, path=None, periods=3):
     ax.set_ylabel("power (mW)")
     ax.set_title(f"Power terms; balance (Eq. 18) relative error {balance['relative_error']:.2e}")
     ax.legend(fontsize=7, loc="upper right", ncol=2)
+    return _save(fig, path)
+
+
+def calibration_figures(campaign, result, table, out_dir, discard=0.5):
+    """Fig. 5 for every record of a calibrated campaign (measured against the fitted model)."""
+    import os
+
+    from ._simulate import simulate
+
+    model = result.model
+    paths = []
+    for k, r in enumerate(campaign.records):
+        tr = simulate(model, table, r.U, t1=45.0, fs=100.0, w0=r.harmonic()["amplitude_m"])
+        p = os.path.join(out_dir, f"fig5_record{k:02d}.png")
+        fig5_comparison(
+            r.t,
+            r.w,
+            np.asarray(tr.t),
+            np.asarray(tr.w),
+            p,
+            discard=discard,
+            rec_label=f"measured, U = {r.U:.3f} m/s",
+            mod_label="calibrated model",
+        )
+        paths.append(p)
+    if len(result.history) > 1:
+        fig, ax = plt.subplots(figsize=(5, 3.2))
+        ax.semilogy(result.history, "k.-")
+        ax.set_xlabel("iteration")
+        ax.set_ylabel("loss")
+        ax.set_title("calibration")
+        _save(fig, os.path.join(out_dir, "loss_history.png"))
+    return paths
+
+
+def sweep_figure(res, path=None):
+    """Amplitude, frequency and mean power against U, with each lane's status."""
+    U = np.asarray(res.U)
+    fig, axs = plt.subplots(1, 3, figsize=(13, 3.6))
+    ok = np.array([s == "ok" for s in res.status])
+    for ax, y, lab in zip(
+        axs,
+        (res.amplitude_m * 1e3, res.frequency_Hz, -res.P_f_to_VI_W * 1e3),
+        ("amplitude (mm)", "frequency (Hz)", r"$-\overline{P}_{f\to VI}$ (mW)"),
+        strict=True,
+    ):
+        ax.plot(U[ok], y[ok], "k.-", label="ok")
+        for st, mk in (
+            ("left_table", "o"),
+            ("decayed", "v"),
+            ("static_divergence", "x"),
+            ("solver_failure", "s"),
+        ):
+            sel = np.array([s == st for s in res.status])
+            if sel.any():
+                ax.plot(
+                    U[sel], np.where(np.isfinite(y[sel]), y[sel], 0.0), mk, mfc="none", label=st
+                )
+        if res.divergence_velocity:
+            ax.axvline(res.divergence_velocity, color="r", ls="--", label="divergence (linear)")
+        if res.onset_velocity:
+            ax.axvline(res.onset_velocity, color="b", ls="--", label="onset (linear)")
+        ax.set_xlabel("U (m/s)")
+        ax.set_ylabel(lab)
+    axs[0].legend(fontsize=7)
+    fig.tight_layout()
     return _save(fig, path)

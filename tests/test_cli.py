@@ -78,3 +78,58 @@ def test_simulate_errors(tmp_path):
     assert r.exit_code != 0 and "beam" in r.output
     r = CliRunner().invoke(main, ["simulate", "--U", "-1", "--out", str(tmp_path / "s.csv")])
     assert r.exit_code != 0 and "--U must be > 0" in r.output
+
+
+def test_reproduce_calibrates_on_the_reconstructed_record(reproduced):
+    _, res, text = reproduced
+    c = res["calibration"]
+    assert c["start"]["gamma"] != 0.0626 and c["start"]["beta"] != 3.11
+    assert c["frequency_error"] < 1e-3 and c["amplitude_error"] < 0.02
+    assert abs(c["gamma"] / 0.0626 - 1) < 0.05 and abs(c["beta"] / 3.11 - 1) < 0.05
+    assert "calibrated gamma" in text
+
+
+def test_calibrate_and_sweep_commands(tmp_path):
+    import feh_jax as fj
+
+    m, tb = fj.default_model(), fj.default_table()
+    t, w = fj.reconstructed_record()
+    camp = fj.Campaign("c", (fj.Record(t=t, w=w, U=0.63, name="fig4"),))
+    manifest = fj.save_campaign(camp, tmp_path / "camp")
+    out = tmp_path / "cal"
+    r = CliRunner().invoke(main, ["calibrate", manifest, "--free", "gamma,beta", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    d = json.loads((out / "calibration.json").read_text())
+    assert {
+        "parameters",
+        "uncertainty",
+        "loss_initial",
+        "loss_final",
+        "records",
+        "wall_time_s",
+    } <= set(d)
+    assert {
+        "U",
+        "frequency_measured_Hz",
+        "frequency_model_Hz",
+        "amplitude_measured_m",
+        "amplitude_model_m",
+    } <= set(d["records"][0])
+    assert (out / "fig5_record00.png").exists()
+    r = CliRunner().invoke(main, ["calibrate", manifest, "--free", "nonsense", "--out", str(out)])
+    assert r.exit_code != 0 and "cannot calibrate" in r.output
+    out = tmp_path / "sw"
+    r = CliRunner().invoke(main, ["sweep", "--U", "0.60:0.66:4", "--t1", "15", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    d = json.loads((out / "sweep.json").read_text())
+    assert len(d["U"]) == 4 and d["U"][0] == 0.6 and d["U"][-1] == 0.66
+    assert {
+        "amplitude_m",
+        "frequency_Hz",
+        "status",
+        "onset_velocity",
+        "divergence_velocity",
+    } <= set(d)
+    assert (out / "sweep.png").exists() and (out / "sweep.npz").exists()
+    r = CliRunner().invoke(main, ["sweep", "--U", "a:b", "--out", str(out)])
+    assert r.exit_code != 0

@@ -1,0 +1,142 @@
+"""Calibration acceptance: recovery of gamma and beta from synthetic campaigns."""
+
+import equinox as eqx
+import jax
+import numpy as np
+import pytest
+
+import feh_jax as fj
+
+GAMMA, BETA = 0.0626, 3.11
+
+
+def synth(model, table, U, fs=60.0, T=45.0, noise=0.0, seed=0):
+    tr = fj.simulate(model, table, U, t1=T + 10.0, fs=fs, w0=8e-3)
+    t, w = np.asarray(tr.t), np.asarray(tr.w)
+    sel = t >= 10.0
+    rng = np.random.default_rng(seed)
+    return fj.Record(
+        t=t[sel] - 10.0, w=w[sel] + noise * rng.standard_normal(sel.sum()), U=U, name=f"u{U:.3f}"
+    )
+
+
+def start(model, g, b):
+    return eqx.tree_at(lambda h: (h.effects[1].gamma, h.effects[2].beta), model, (g, b))
+
+
+@pytest.fixture(scope="module")
+def clean(model, table):
+    return synth(model, table, 0.63)
+
+
+@pytest.mark.parametrize("g0,b0", [(1.5 * GAMMA, 0.5 * BETA), (0.5 * GAMMA, 1.08 * BETA)])
+def test_noise_free_recovery_within_1_percent(model, table, clean, g0, b0):
+    """From 50 % off in gamma and beta anywhere from half the true value to just below
+    static divergence (beta_div = 3.40 = 1.09 beta here)."""
+    res = fj.calibrate(start(model, g0, b0), clean, table=table, progress=False, uncertainty=False)
+    assert res.parameters["gamma"] == pytest.approx(GAMMA, rel=0.01)
+    assert res.parameters["beta"] == pytest.approx(BETA, rel=0.01)
+    assert res.loss_final < 1e-4 * res.loss_initial
+
+
+def test_divergent_start_recovers_never_nan(model, table, clean):
+    res = fj.calibrate(
+        start(model, GAMMA, 1.2 * BETA), clean, table=table, progress=False, uncertainty=False
+    )
+    assert "beyond static divergence" in res.message
+    assert np.isfinite(res.loss_final)
+    assert res.parameters["beta"] == pytest.approx(BETA, rel=0.01)
+
+
+def test_noisy_camera_record_within_5_percent(model, table):
+    rec = synth(model, table, 0.63, fs=30.0, noise=2e-4, seed=3)
+    res = fj.calibrate(start(model, 1.5 * GAMMA, 0.5 * BETA), rec, table=table, progress=False)
+    assert res.parameters["gamma"] == pytest.approx(GAMMA, rel=0.05)
+    assert res.parameters["beta"] == pytest.approx(BETA, rel=0.05)
+    assert all(np.isfinite(v) and v > 0 for v in res.uncertainty.values())
+
+
+def test_reconstructed_record_frequency_and_amplitude(model, table, tmp_path):
+    t, w = fj.reconstructed_record()
+    rec = fj.Record(t=t, w=w, U=0.63, name="fig4")
+    res = fj.calibrate(start(model, 1.5 * GAMMA, 0.5 * BETA), rec, table=table, progress=False)
+    r = res.records[0]
+    assert r["frequency_error"] < 1e-3 and r["amplitude_error"] < 0.02
+    p = tmp_path / "c.json"
+    res.save(p)
+    back = fj.CalibrationResult.load(p)
+    assert back.parameters == res.parameters and back.records == res.records
+    assert float(back.model.effect("fluid_beam_position").beta) == pytest.approx(
+        res.parameters["beta"]
+    )
+
+
+def test_m_and_beta_correlated_on_one_record_separated_by_several(model, table):
+    recs = [synth(model, table, U) for U in (0.58, 0.61, 0.63)]
+    m_start = eqx.tree_at(lambda h: h.vi.m, model, model.vi.m * 1.01)
+    one = fj.calibrate(m_start, recs[-1], free=("m", "beta"), table=table, progress=False)
+    many = fj.calibrate(
+        m_start, fj.Campaign("three", tuple(recs)), free=("m", "beta"), table=table, progress=False
+    )
+    rho_one = one.correlation["matrix"][0][1]
+    rho_many = many.correlation["matrix"][0][1]
+    assert abs(rho_one) > 0.99
+    assert abs(rho_many) < abs(rho_one)
+    assert many.uncertainty["m"] < 0.5 * one.uncertainty["m"]
+    assert many.parameters["m"] == pytest.approx(float(model.vi.m), rel=2e-3)
+    assert many.parameters["beta"] == pytest.approx(BETA, rel=5e-3)
+
+
+def test_table_correction_closes_a_lift_error(model, table):
+    """Data from a table with 10 % more lift; a corrected table closes most of the gap."""
+    strong = fj.ForceTable(table.U, table.alpha, table.F_D, 1.1 * table.F_L)
+    rec = synth(model, strong, 0.63)
+    res = fj.calibrate(
+        model,
+        rec,
+        free=("table",),
+        table=table,
+        progress=False,
+        uncertainty=False,
+        table_reg=(1e-4, 1e-6),
+    )
+    assert res.loss_final < 0.05 * res.loss_initial
+    fitted = res.force_table()
+    assert np.all(np.asarray(fitted.F_L)[:, 0] == np.asarray(table.F_L)[:, 0])  # symmetry
+
+
+def test_loss_gradient_matches_finite_differences(model, table, clean):
+    """The calibration objective's reverse-mode gradient, in optimiser coordinates."""
+    from feh_jax import _calibrate as C
+
+    settings, sim = fj.LossSettings(), fj.SimSettings()
+    ts, mask = sim.times()
+    prob = C._Problem(
+        model=model,
+        table=table,
+        U=jax.numpy.asarray([0.63]),
+        rho_f=jax.numpy.asarray([1000.0]),
+        w0=jax.numpy.asarray([8.9e-3]),
+        targets=C.stack_targets([fj.make_target(clean, settings)]),
+        ts=ts,
+        mask=mask,
+        scales={"gamma": GAMMA},
+        settings=settings,
+        sim=sim,
+        free=("gamma",),
+        table_reg=(0.0, 0.0),
+    )
+    f = eqx.filter_jit(lambda p, x: p.loss({"gamma": x}))
+    g = eqx.filter_jit(jax.grad(lambda x, p: p.loss({"gamma": x})))(1.3, prob)
+    h = 1e-7
+    fd = (f(prob, 1.3 + h) - f(prob, 1.3 - h)) / (2 * h)
+    assert float(g) == pytest.approx(float(fd), rel=1e-4)
+
+
+def test_calibrate_errors(model, clean):
+    with pytest.raises(ValueError, match="cannot calibrate"):
+        fj.calibrate(model, clean, free=("colour",))
+    with pytest.raises(ValueError, match="lacks"):
+        fj.calibrate(model, clean, free=("k3",))
+    with pytest.raises(ValueError, match="at least one"):
+        fj.calibrate(model, clean, free=())

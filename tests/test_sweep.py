@@ -1,0 +1,104 @@
+"""Sweeps: per-lane status, linear stability against the sweep, grids, sharding, outputs."""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import feh_jax as fj
+
+U = np.linspace(0.58, 0.68, 6)
+
+
+@pytest.fixture(scope="module")
+def swept(model, table):
+    return fj.sweep(model, table, U=U, t1=20.0)
+
+
+def test_statuses_and_no_nan_sinks(swept):
+    assert set(swept.status) <= set(fj.STATUS)
+    ok = np.array([s == "ok" for s in swept.status])
+    assert ok.sum() >= 3 and "static_divergence" in swept.status
+    assert np.all(np.isfinite(swept.amplitude_m[ok])) and np.all(swept.frequency_Hz[ok] > 0)
+    # The frequency falls towards divergence, where the beta term eats the stiffness.
+    f = swept.frequency_Hz[ok]
+    assert np.all(np.diff(f) < 0)
+
+
+def test_linear_divergence_velocity_matches_the_sweep(swept):
+    Ud = swept.divergence_velocity
+    last_ok = swept.U[[s == "ok" for s in swept.status]].max()
+    first_div = swept.U[[s == "static_divergence" for s in swept.status]].min()
+    assert last_ok < Ud < first_div
+    # Independent check: beta_div(U_d) equals the model's beta at the divergence speed.
+    bdiv = float(fj.divergence_beta(fj.default_model(), fj.default_table(), Ud))
+    assert bdiv == pytest.approx(3.11, rel=1e-6)
+
+
+def test_onset_velocity_with_structural_damping(model, table):
+    damped = model.with_effect(fj.StructuralDamping(zeta_s=0.2))
+    c = fj.critical_velocities(damped, table, 0.3, 0.66)
+    Uo = c["onset_velocity"]
+    assert Uo is not None and 0.3 < Uo < 0.66
+    # A small start: above the linear onset the nonlinear system may hold a limit cycle.
+    res = fj.sweep(damped, table, U=[Uo - 0.08, Uo + 0.04], t1=20.0, w0=1e-5, critical=False)
+    assert res.status[0] == "decayed" or res.status[0] == "left_table"
+    assert res.amplitude_m[0] < 1e-7
+    assert res.status[1] in ("ok", "left_table") and res.amplitude_m[1] > 1e-4
+
+
+def test_default_is_unstable_at_every_speed(swept):
+    """The paper's gamma term is U-independent negative damping: no onset in range."""
+    assert swept.onset_velocity is None and swept.onset_below_range
+
+
+def test_grid_over_other_parameters(model, table):
+    res = fj.sweep(model, table, U=[0.6, 0.63], beta=[2.8, 3.0, 3.11], t1=15.0)
+    assert res.grid_shape == (2, 3) and len(res.status) == 6
+    assert list(res.axes["beta"]) == [2.8, 3.0, 3.11, 2.8, 3.0, 3.11]
+    with pytest.raises(ValueError, match="U must be > 0"):
+        fj.sweep(model, table, U=[-0.1, 0.6])
+    with pytest.raises(ValueError, match="non-finite"):
+        fj.sweep(model, table, U=[0.6], beta=[np.nan])
+
+
+def test_outputs(swept, tmp_path):
+    swept.save_json(tmp_path / "s.json")
+    d = json.loads((tmp_path / "s.json").read_text())
+    assert {
+        "U",
+        "amplitude_m",
+        "frequency_Hz",
+        "status",
+        "onset_velocity",
+        "divergence_velocity",
+    } <= set(d)
+    swept.save_npz(tmp_path / "s.npz")
+    z = np.load(tmp_path / "s.npz")
+    assert np.allclose(z["axis_U"], U, equal_nan=True)
+
+
+def test_sharded_sweep_is_identical_to_single_device(tmp_path, swept):
+    code = textwrap.dedent(f"""
+        import json, numpy as np, jax
+        import feh_jax as fj
+        assert len(jax.devices()) == 2, jax.devices()
+        r = fj.sweep(fj.default_model(), fj.default_table(), U=np.linspace(0.58, 0.68, 6), t1=20.0)
+        json.dump({{"n": r.n_devices, "a": [float(x) for x in r.amplitude_m],
+                    "f": [float(x) for x in r.frequency_Hz], "s": r.status}},
+                  open({str(tmp_path / "out.json")!r}, "w"))
+    """)
+    env = dict(
+        os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=600)
+    d = json.loads((tmp_path / "out.json").read_text())
+    assert d["n"] == 2 and d["s"] == swept.status
+    np.testing.assert_array_equal(np.array(d["a"]), swept.amplitude_m)
+    np.testing.assert_array_equal(np.array(d["f"]), swept.frequency_Hz)
+    assert dataclasses.is_dataclass(swept)
