@@ -20,6 +20,16 @@ from ._beam import cantilever_roots as cantilever_roots
 from ._beam import modal_constants as modal_constants
 from ._beam import mode_shape as mode_shape
 from ._beam import tip_mass_root as tip_mass_root
+from ._calibrate import CalibrationResult as CalibrationResult
+from ._calibrate import SimSettings as SimSettings
+from ._calibrate import calibrate as calibrate
+from ._calibrate import divergence_beta as divergence_beta
+from ._data import Campaign as Campaign
+from ._data import Record as Record
+from ._data import load_campaign as load_campaign
+from ._data import load_record as load_record
+from ._data import save_campaign as save_campaign
+from ._data import validate_record as validate_record
 from ._defaults import PAPER as PAPER
 from ._defaults import U_DEFAULT as U_DEFAULT
 from ._defaults import coefficient_table as coefficient_table
@@ -46,6 +56,11 @@ from ._force_table import ForceTable as ForceTable
 from ._forcing import SIGN_WIDTH as SIGN_WIDTH
 from ._forcing import quasi_steady_force as quasi_steady_force
 from ._forcing import relative_flow as relative_flow
+from ._loss import LossSettings as LossSettings
+from ._loss import make_target as make_target
+from ._loss import spectral_features as spectral_features
+from ._loss import spectral_loss as spectral_loss
+from ._loss import spectral_residuals as spectral_residuals
 from ._model import Fluid as Fluid
 from ._model import Harvester as Harvester
 from ._model import Modal as Modal
@@ -67,34 +82,10 @@ from ._spectra import dominant_harmonic as dominant_harmonic
 from ._spectra import oscillation as oscillation
 from ._spectra import steady_part as steady_part
 from ._spectra import whole_periods as whole_periods
-
-from ._calibrate import (
-    CalibrationResult as CalibrationResult,
-    SimSettings as SimSettings,
-    calibrate as calibrate,
-    divergence_beta as divergence_beta,
-)
-from ._data import (
-    Campaign as Campaign,
-    Record as Record,
-    load_campaign as load_campaign,
-    load_record as load_record,
-    save_campaign as save_campaign,
-    validate_record as validate_record,
-)
-from ._loss import (
-    LossSettings as LossSettings,
-    make_target as make_target,
-    spectral_features as spectral_features,
-    spectral_loss as spectral_loss,
-    spectral_residuals as spectral_residuals,
-)
-from ._sweep import (
-    STATUS as STATUS,
-    SweepResult as SweepResult,
-    critical_velocities as critical_velocities,
-    rest_eigenvalues as rest_eigenvalues,
-    sweep as sweep,
-)
+from ._sweep import STATUS as STATUS
+from ._sweep import SweepResult as SweepResult
+from ._sweep import critical_velocities as critical_velocities
+from ._sweep import rest_eigenvalues as rest_eigenvalues
+from ._sweep import sweep as sweep
 
 __version__ = "0.1.0"

@@ -92,7 +92,6 @@ def test_reproduce_calibrates_on_the_reconstructed_record(reproduced):
 def test_calibrate_and_sweep_commands(tmp_path):
     import feh_jax as fj
 
-    m, tb = fj.default_model(), fj.default_table()
     t, w = fj.reconstructed_record()
     camp = fj.Campaign("c", (fj.Record(t=t, w=w, U=0.63, name="fig4"),))
     manifest = fj.save_campaign(camp, tmp_path / "camp")
