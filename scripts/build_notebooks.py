@@ -89,9 +89,113 @@ plots.fig7_power(traj, bal); plt.show()""",
 ]
 
 
+NB02 = [
+    """md:# 02 - Calibrating gamma and beta by gradient descent through a spectral loss
+
+The paper fits gamma and beta by minimising a loss between measured and simulated spectra
+(Sec. 3.1). feh_jax does it with a loss designed for gradient descent (see
+`feh_jax/_loss.py`) and Levenberg-Marquardt with forward-mode Jacobians.""",
+    """import os
+import numpy as np
+import jax, jax.numpy as jnp, equinox as eqx
+import matplotlib.pyplot as plt
+import feh_jax as fj
+
+FAST = os.environ.get("FEH_JAX_FAST") == "1"
+model, table = fj.default_model(), fj.default_table()
+t, w = fj.reconstructed_record()
+record = fj.Record(t=t, w=w, U=0.63, name="reconstructed Fig. 4 (not measured)")
+settings, sim = fj.LossSettings(), fj.SimSettings()
+target = fj.make_target(record, settings)""",
+    """md:## The loss landscape over (gamma, beta)
+One vmapped batch of simulations over the grid; beta stays below its divergence value.""",
+    """n = 4 if FAST else 13
+gammas = np.linspace(0.03, 0.095, n)
+bdiv = float(fj.divergence_beta(model, table, 0.63))
+betas = np.linspace(1.5, 0.995 * bdiv, n)
+ts, mask = sim.times()
+
+def loss_at(g, b):
+    m = eqx.tree_at(lambda h: (h.effects[1].gamma, h.effects[2].beta), model, (g, b))
+    tr = fj.simulate(m, table, 0.63, ts=ts, w0=float(target.amplitude), adaptive=False,
+                     dt=sim.dt, throw=False)
+    feats = fj.spectral_features(ts, tr.w, settings, mask=mask)
+    return jnp.where(tr.result == 0, fj.spectral_loss(feats, target, settings)[0], jnp.nan)
+
+G, B = np.meshgrid(gammas, betas, indexing="ij")
+L = np.asarray(jax.jit(jax.vmap(loss_at))(jnp.asarray(G.ravel()), jnp.asarray(B.ravel()))).reshape(G.shape)
+fig, ax = plt.subplots(figsize=(6, 4))
+cs = ax.contourf(G, B, np.log10(L), 20)
+plt.colorbar(cs, label="log10 loss")
+ax.plot(0.0626, 3.11, "r*", ms=12, label="paper")
+ax.set_xlabel("gamma"); ax.set_ylabel("beta"); ax.legend(); plt.show()""",
+    """md:## Calibrate from a start 50 % off in gamma and at half of beta""",
+    """start = eqx.tree_at(lambda h: (h.effects[1].gamma, h.effects[2].beta), model, (0.0939, 1.555))
+res = fj.calibrate(start, record, free=("gamma", "beta"), table=table, progress=False)
+print(res.parameters, "+/-", res.uncertainty)
+print("paper: gamma = 0.0626, beta = 3.11;", res.message)
+print("frequency error %.3e, amplitude error %.3e" % (res.records[0]["frequency_error"],
+                                                     res.records[0]["amplitude_error"]))
+plt.semilogy(res.history, "k.-"); plt.xlabel("iteration"); plt.ylabel("loss"); plt.show()""",
+    """md:## m and beta: one record cannot separate them, several flow speeds can""",
+    """def synth(U):
+    tr = fj.simulate(model, table, U, t1=55.0, fs=60.0, w0=8e-3)
+    tt, ww = np.asarray(tr.t), np.asarray(tr.w)
+    return fj.Record(t=tt[tt >= 10] - 10, w=ww[tt >= 10], U=U, name=f"U={U}")
+
+speeds = (0.61, 0.63) if FAST else (0.58, 0.61, 0.63)
+recs = [synth(U) for U in speeds]
+m_start = eqx.tree_at(lambda h: h.vi.m, model, model.vi.m * 1.01)
+one = fj.calibrate(m_start, recs[-1], free=("m", "beta"), table=table, progress=False)
+many = fj.calibrate(m_start, fj.Campaign("several U", tuple(recs)), free=("m", "beta"), table=table, progress=False)
+for name, r in (("one record", one), (f"{len(recs)} records", many)):
+    print(f"{name}: corr(m, beta) = {r.correlation['matrix'][0][1]:+.5f}, std(m) = {r.uncertainty['m']:.2e} kg")""",
+]
+
+NB03 = [
+    """md:# 03 - Sweeps over flow velocity and parameters (vmap), and linear stability""",
+    """import os
+import numpy as np
+import matplotlib.pyplot as plt
+import feh_jax as fj
+from feh_jax import plots
+
+FAST = os.environ.get("FEH_JAX_FAST") == "1"
+model, table = fj.default_model(), fj.default_table()
+n = 8 if FAST else 64
+res = fj.sweep(model, table, U=np.linspace(0.55, 0.70, n), t1=15.0 if FAST else 30.0)
+print({s: res.status.count(s) for s in set(res.status)})
+print("onset:", res.onset_velocity, "(below range)" if res.onset_below_range else "",
+      " divergence: %.4f m/s" % res.divergence_velocity)
+plots.sweep_figure(res); plt.show()""",
+    """md:## The rest eigenvalues against U
+The gamma term is U-independent negative damping, so the rest position gallops at every
+speed; static divergence comes where the beta term cancels the stiffness.""",
+    """Us = np.linspace(0.5, 0.7, 41)
+ev = np.array([np.asarray(fj.rest_eigenvalues(model, table, U)) for U in Us])
+fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
+ax[0].plot(Us, ev.real, "k."); ax[0].set_ylabel("Re (1/s)")
+ax[1].plot(Us, np.abs(ev.imag) / (2 * np.pi), "k."); ax[1].set_ylabel("|Im| / 2 pi (Hz)")
+for a in ax:
+    a.axvline(res.divergence_velocity, color="r", ls="--"); a.set_xlabel("U (m/s)")
+plt.show()""",
+    """md:## A grid over U and beta in one call""",
+    """g = fj.sweep(model, table, U=np.linspace(0.58, 0.64, 3 if FAST else 7),
+             beta=np.linspace(2.6, 3.2, 3 if FAST else 7), t1=15.0)
+F = g.frequency_Hz.reshape(g.grid_shape)
+plt.imshow(F, origin="lower", aspect="auto",
+           extent=[g.axes["beta"].min(), g.axes["beta"].max(), g.axes["U"].min(), g.axes["U"].max()])
+plt.colorbar(label="frequency (Hz)"); plt.xlabel("beta"); plt.ylabel("U (m/s)"); plt.show()""",
+]
+
+
 def main():
     HERE.mkdir(exist_ok=True)
-    books = {"01_reproduce_paper.ipynb": NB01}
+    books = {
+        "01_reproduce_paper.ipynb": NB01,
+        "02_calibration.ipynb": NB02,
+        "03_sweeps.ipynb": NB03,
+    }
     for name, cells in books.items():
         nbf.write(notebook(cells), HERE / name)
         print("wrote", HERE / name)
