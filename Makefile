@@ -17,7 +17,7 @@ demo: $(BIN)/.installed
 	$(BIN)/feh-jax reproduce --out $(OUT)/reproduce
 
 test: $(BIN)/.installed
-	$(BIN)/python -m pytest -q --durations=10
+	$(BIN)/python -m pytest -q -n 2 --durations=10
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check .

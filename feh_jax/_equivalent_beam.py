@@ -98,7 +98,7 @@ def equivalent_beam(problem: EquivalentBeamProblem | None = None, iters: int = 1
     return problem.beam(z[:3]), info
 
 
-def infer_beam_width(target_E=234e9, target_rho=7171.0, target_h=0.316e-3, problem=None, iters=30):
+def infer_beam_width(target_E=234e9, target_rho=7171.0, target_h=0.316e-3, problem=None, iters=8):
     """Infer the beam width $b$ that the paper does not print, from Table A1 itself.
 
     Eq. A2 does not depend on $b$ ($a^2 = Eh^2/(12\\rho)$) but Eq. A3 does, so each $b$ gives

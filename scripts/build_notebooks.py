@@ -145,6 +145,7 @@ plt.semilogy(res.history, "k.-"); plt.xlabel("iteration"); plt.ylabel("loss"); p
 
 speeds = (0.61, 0.63) if FAST else (0.58, 0.61, 0.63)
 recs = [synth(U) for U in speeds]
+# (the tests check this identifiability result with three records; FAST keeps two)
 m_start = eqx.tree_at(lambda h: h.vi.m, model, model.vi.m * 1.01)
 one = fj.calibrate(m_start, recs[-1], free=("m", "beta"), table=table, progress=False)
 many = fj.calibrate(m_start, fj.Campaign("several U", tuple(recs)), free=("m", "beta"), table=table, progress=False)
