@@ -174,6 +174,7 @@ def modal_constants(n: int, quadrature_points: int = 256) -> ModalConstants:
 
 
 def _as_float(x):
+    """Field converter: numeric parameters become float arrays, so grad and vmap see them."""
     return jnp.asarray(x, dtype=float)
 
 

@@ -38,6 +38,8 @@ from typing import ClassVar
 import equinox as eqx
 import jax.numpy as jnp
 
+from ._beam import _as_float
+
 __all__ = [
     "AbstractEffect",
     "AxialTipForce",
@@ -52,10 +54,6 @@ __all__ = [
     "EFFECTS",
     "make_effect",
 ]
-
-
-def _as_float(x):
-    return jnp.asarray(x, dtype=float)
 
 
 class AbstractEffect(eqx.Module):

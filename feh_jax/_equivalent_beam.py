@@ -17,13 +17,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ._beam import Beam, cantilever_roots
+from ._beam import Beam, _as_float, cantilever_roots
 
 __all__ = ["EquivalentBeamProblem", "equivalent_beam", "infer_beam_width"]
-
-
-def _as_float(x):
-    return jnp.asarray(x, dtype=float)
 
 
 class EquivalentBeamProblem(eqx.Module):

@@ -17,7 +17,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ._beam import Beam, modal_constants
+from ._beam import Beam, _as_float, modal_constants
 from ._effects import AbstractEffect
 from ._forcing import SIGN_WIDTH, quasi_steady_force
 
@@ -30,10 +30,6 @@ __all__ = [
     "vector_field",
     "observe",
 ]
-
-
-def _as_float(x):
-    return jnp.asarray(x, dtype=float)
 
 
 class VibrationInducer(eqx.Module):
