@@ -185,7 +185,7 @@ def sweep(
     *,
     t1=30.0,
     fs=50.0,
-    dt=5e-3,
+    dt=1e-2,
     w0=1e-3,
     discard=0.5,
     devices=None,
