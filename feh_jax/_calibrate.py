@@ -290,12 +290,22 @@ class _Problem(eqx.Module):
         )
         return feats, traj
 
-    def residuals(self, theta):
-        """All weighted residuals; the loss is their sum of squares."""
+    def outputs(self, theta):
+        """`(r, fr, w)`: the weighted residuals (the loss is their sum of squares), the
+        frequency and amplitude residuals over their Cramer-Rao deviations (for the
+        covariance), and the simulated records."""
         if not self.forward:  # reverse mode: NaN cotangents of failed lanes are zeroed
             theta = _sanitize(theta)
         model, table = self.physical(theta)
         feats, traj = self.features(model, table)
+        t = self.targets
+        fr = jnp.stack(
+            [
+                (feats["mean_freq"] - t.mean_freq) / t.sigma_f,
+                (feats["amplitude"] - t.amplitude) / t.sigma_a,
+            ],
+            axis=1,
+        ).ravel()
         r = jax.vmap(lambda f, t: spectral_residuals(f, t, self.settings))(feats, self.targets)
         ok = (traj.result == 0) & jnp.all(jnp.isfinite(r), axis=1)
         fail = jnp.full_like(r, jnp.sqrt(PENALTY / r.shape[1]))
@@ -314,38 +324,27 @@ class _Problem(eqx.Module):
                     jnp.sqrt(ridge) * dC.ravel(),
                 ]
             )
-        return r
+        return r, fr, traj.w
+
+    def residuals(self, theta):
+        return self.outputs(theta)[0]
 
     def loss(self, theta):
         total = jnp.sum(self.residuals(theta) ** 2)
         return jnp.where(jnp.isfinite(total), total, PENALTY)
 
-    def feature_residuals(self, p):
-        """Frequency and amplitude residuals over their CRLB standard deviations, for
-        the Gauss-Newton covariance, as a function of the physical scalar parameters."""
-        model = self.model
-        for k, v in p.items():
-            model = _set(model, k, v)
-        feats, _ = self.features(model, self.table)
-        t = self.targets
-        return jnp.stack(
-            [
-                (feats["mean_freq"] - t.mean_freq) / t.sigma_f,
-                (feats["amplitude"] - t.amplitude) / t.sigma_a,
-            ],
-            axis=1,
-        ).ravel()
-
 
 # Module-level jitted functions: repeated calibrations of the same shapes compile once.
+# One forward-mode pass gives the residuals, their Jacobian, the covariance rows and the
+# simulated records, so a Gauss-Newton calibration compiles a single solver graph.
 @eqx.filter_jit
-def _res(prob, x, unravel):
-    return prob.residuals(unravel(x))
+def _eval(prob, x, unravel):
+    def f(y):
+        r, fr, w = prob.outputs(unravel(y))
+        return jnp.concatenate([r, fr]), (r, fr, w)
 
-
-@eqx.filter_jit
-def _jac(prob, x, unravel):
-    return jax.jacfwd(lambda y: prob.residuals(unravel(y)))(x)
+    J, aux = jax.jacfwd(f, has_aux=True)(x)
+    return (J,) + aux
 
 
 @eqx.filter_jit
@@ -354,35 +353,42 @@ def _loss(prob, theta):
 
 
 @eqx.filter_jit
-def _simulate_all(prob, model, table):
-    return prob.simulate_all(model, table)
+def _physical_jac(prob, x, unravel, keys):
+    """d(physical scalar parameters)/d(optimiser coordinates); beta_div couples them."""
 
+    def phys(y):
+        model, _ = prob.physical(unravel(y))
+        return jnp.stack([_get(model, k) for k in keys])
 
-@eqx.filter_jit
-def _feature_jac(prob, p):
-    return jax.jacfwd(prob.feature_residuals)(p)
+    return jax.jacfwd(phys)(x)
 
 
 def _levenberg_marquardt(problem, theta, max_iter, tol, patience, bar):
-    """Levenberg-Marquardt on the residual vector, Jacobians by forward-mode AD."""
+    """Levenberg-Marquardt on the residual vector, Jacobians by forward-mode AD.
+
+    **Returns:** `(theta, history, iterations, message, (J_fr, w))` with the covariance rows'
+    Jacobian and the records simulated at the returned point."""
     flat, unravel = jax.flatten_util.ravel_pytree(theta)
-    res = lambda prob, x: _res(prob, x, unravel)
-    jac = lambda prob, x: _jac(prob, x, unravel)
-    r = res(problem, flat)
+
+    def evaluate(x):
+        J, r, fr, w = _eval(problem, x, unravel)
+        J = np.where(np.isfinite(J), np.asarray(J), 0.0)  # a failed lane's penalty is flat
+        r = np.asarray(r)
+        return J[: len(r)], r, J[len(r) :], np.asarray(w)
+
+    J, r, Jfr, w = evaluate(flat)
     loss = float(r @ r)
     history, lam, stall, k = [loss], 1e-3, 0, 0
     message = "max_iter reached"
     for k in range(1, max_iter + 1):
-        J = np.asarray(jac(problem, flat))
-        J = np.where(np.isfinite(J), J, 0.0)  # a failed lane's residual is a constant penalty
-        g = J.T @ np.asarray(r)
+        g = J.T @ r
         H = J.T @ J
         accepted = False
         for _ in range(12):
             A = H + lam * np.diag(np.diag(H) + 1e-12)
             step = np.linalg.solve(A, -g)
             cand = flat + jnp.asarray(step)
-            rc = res(problem, cand)
+            Jc, rc, Jfrc, wc = evaluate(cand)
             lc = float(rc @ rc)
             if np.isfinite(lc) and lc < loss:
                 accepted = True
@@ -392,7 +398,8 @@ def _levenberg_marquardt(problem, theta, max_iter, tol, patience, bar):
             message = "no step reduces the loss (local minimum)"
             break
         improvement = (loss - lc) / max(loss, 1e-300)
-        flat, r, loss, lam = cand, rc, lc, max(lam / 3.0, 1e-9)
+        flat, J, r, Jfr, w, loss = cand, Jc, rc, Jfrc, wc, lc
+        lam = max(lam / 3.0, 1e-9)
         history.append(loss)
         bar.update(k, loss=loss)
         if loss < tol:
@@ -404,7 +411,7 @@ def _levenberg_marquardt(problem, theta, max_iter, tol, patience, bar):
         if stall >= min(patience, 2) or np.max(np.abs(step)) < 1e-10:
             message = "converged (improvement below 2 % for 2 steps)"
             break
-    return unravel(flat), history, k, message
+    return unravel(flat), history, k, message, (Jfr, w)
 
 
 def _make_optimizer(optimizer, learning_rate):
@@ -544,10 +551,11 @@ def calibrate(
             b0 = 0.99 * bdiv
         theta["beta"] = jnp.asarray(np.log(1.0 - b0 / bdiv))
 
+    _, unravel = jax.flatten_util.ravel_pytree(theta)
     if optimizer == "gauss-newton":
-        _, unravel0 = jax.flatten_util.ravel_pytree(theta)
-        loss_fn = lambda prob, th: jnp.sum(
-            _res(prob, jax.flatten_util.ravel_pytree(th)[0], unravel0) ** 2
+        # The same compiled pass as the Levenberg-Marquardt steps (no second compile).
+        loss_fn = lambda prob, th: float(
+            np.sum(np.asarray(_eval(prob, jax.flatten_util.ravel_pytree(th)[0], unravel)[1]) ** 2)
         )
     else:
         loss_fn = _loss
@@ -575,7 +583,7 @@ def calibrate(
         )
     bar = Progress(max_iter, "calibrate", enabled=progress)
     if optimizer == "gauss-newton":
-        theta, history, k, message = _levenberg_marquardt(
+        theta, history, k, message, (Jfr, w_fit) = _levenberg_marquardt(
             problem, theta, max_iter, tol, patience, bar
         )
         best = history[-1]
@@ -627,16 +635,20 @@ def calibrate(
                 )
                 break
         theta = best_theta
+        fwd = dataclasses.replace(problem, forward=True)
+        J, r_, _, w_fit = _eval(fwd, jax.flatten_util.ravel_pytree(theta)[0], unravel)
+        Jfr = np.asarray(J)[len(r_) :]
     bar.close(message)
     model_fit, table_fit = problem.physical(theta)
+    flat_fit = jax.flatten_util.ravel_pytree(theta)[0]
 
     # Per-record frequencies and amplitudes of the fitted model, by harmonic fit.
-    traj = _simulate_all(problem, model_fit, table_fit)
+    w_fit = np.asarray(w_fit)
     ts_np, mask_np = np.asarray(ts), np.asarray(mask) > 0
     records = []
     for i, r in enumerate(campaign.records):
         hm = r.harmonic()
-        w = np.asarray(traj.w[i])
+        w = w_fit[i]
         if np.all(np.isfinite(w)) and np.std(w[mask_np]) > 0:
             hs = dominant_harmonic(ts_np[mask_np], w[mask_np])
         else:
@@ -658,13 +670,13 @@ def calibrate(
     params = {k: float(_get(model_fit, k)) for k in scalar}
     unc, corr = {k: float("nan") for k in scalar}, {"names": scalar, "matrix": None}
     if uncertainty and scalar:
-        p = {k: jnp.asarray(params[k]) for k in scalar}
-        prob_fit = eqx.tree_at(lambda q: (q.model, q.table), problem, (model_fit, table_fit))
-        prob_fit = dataclasses.replace(prob_fit, forward=True)
-        J = _feature_jac(prob_fit, p)
-        J = np.stack([np.asarray(J[k]) for k in scalar], axis=1)
+        # Covariance in the optimiser's coordinates, mapped to the physical parameters.
+        idx = unravel(jnp.arange(flat_fit.shape[0], dtype=float))
+        cols = [int(idx[k]) for k in scalar]
+        Jt = np.where(np.isfinite(Jfr), Jfr, 0.0)[:, cols]
+        D = np.asarray(_physical_jac(problem, flat_fit, unravel, tuple(scalar)))[:, cols]
         try:
-            cov = np.linalg.pinv(J.T @ J)
+            cov = D @ np.linalg.pinv(Jt.T @ Jt) @ D.T
             std = np.sqrt(np.maximum(np.diag(cov), 0.0))
             unc = {k: float(s) for k, s in zip(scalar, std, strict=True)}
             with np.errstate(invalid="ignore", divide="ignore"):
