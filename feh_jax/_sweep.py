@@ -261,7 +261,12 @@ def sweep(
             status.append("static_divergence")
             continue
         if int(tr.result) != 0 or not np.all(np.isfinite(w)):
-            status.append("solver_failure")
+            # A tip that ran beyond the tabulated angles before the solve broke escaped the
+            # table (linear growth without static divergence); anything else is a failure.
+            a = np.asarray(tr.out["alpha_r"])
+            a = np.abs(a[np.isfinite(a)])
+            escaped = a.size and a.max() > float(table.alpha[-1])
+            status.append("left_table" if escaped else "solver_failure")
             continue
         amax[i] = np.rad2deg(float(tr.max_abs_alpha_r))
         o = oscillation(tr, discard)
