@@ -46,7 +46,7 @@ from ._data import Campaign, Record
 from ._effects import EFFECTS
 from ._force_table import ForceTable
 from ._loss import LossSettings, make_target, spectral_features, spectral_residuals, stack_targets
-from ._model import Harvester, vector_field
+from ._model import Harvester, rest_jacobian
 from ._params import model_from_dict, model_to_dict
 from ._progress import Progress
 from ._simulate import simulate
@@ -127,11 +127,8 @@ def divergence_beta(model: Harvester, table: ForceTable, U) -> jnp.ndarray:
     $\\kappa = \\rho_f U^2/(\\rho S)$. Differentiable in every parameter.
     """
     m0 = _set(model, "beta", 0.0) if "fluid_beam_position" in model.effect_names else model
-    modal = m0.modal()
-    interp = table.interpolator()
     n = model.n_modes
-    args = (m0, modal, table, interp, jnp.asarray(U, dtype=float))
-    Jac = jax.jacfwd(lambda y: vector_field(0.0, y, args))(jnp.zeros(2 * n))
+    Jac, modal = rest_jacobian(m0, table, U)
     S0 = -Jac[n:, :n]
     kappa = modal.rho_f * U**2 / modal.rhoS
     if n == 1:

@@ -14,6 +14,7 @@ $\\omega_{10}^2/(1+\\chi) = K_{11}/M_{11}$.
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -29,6 +30,7 @@ __all__ = [
     "ModalState",
     "vector_field",
     "observe",
+    "rest_jacobian",
 ]
 
 
@@ -270,3 +272,17 @@ def observe(model: Harvester, modal: Modal, table, interp, U, t, y) -> dict:
     for e in model.effects:
         out["P_" + e.name] = e.force(s) @ s.Adot
     return out
+
+
+def rest_jacobian(model: Harvester, table, U):
+    """Jacobian of the vector field at rest, $\\partial f/\\partial y$ at $y = 0$, speed `U` (m/s).
+
+    Shape `(2N, 2N)`; its lower-left block is $-S$, the static stiffness per unit modal mass
+    ($-\\partial\\ddot{\\mathbf A}/\\partial\\mathbf A$, VI lift and axial force included).
+
+    **Returns:** `(J, modal)`, the Jacobian and the [`Modal`][] it was built from.
+    """
+    modal = model.modal()
+    args = (model, modal, table, table.interpolator(), jnp.asarray(U, dtype=float))
+    J = jax.jacfwd(lambda y: vector_field(0.0, y, args))(jnp.zeros(2 * model.n_modes))
+    return J, modal

@@ -30,7 +30,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ._calibrate import _set
 from ._force_table import ForceTable
-from ._model import Harvester, vector_field
+from ._model import Harvester, rest_jacobian
 from ._power import power_balance
 from ._simulate import Trajectory, simulate
 from ._spectra import oscillation
@@ -42,10 +42,7 @@ STATUS = ("ok", "decayed", "static_divergence", "left_table", "solver_failure")
 
 def rest_eigenvalues(model: Harvester, table: ForceTable, U):
     """Eigenvalues (1/s) of the Jacobian of the vector field at rest, at speed `U` (m/s)."""
-    modal = model.modal()
-    args = (model, modal, table, table.interpolator(), jnp.asarray(U, dtype=float))
-    J = jax.jacfwd(lambda y: vector_field(0.0, y, args))(jnp.zeros(2 * model.n_modes))
-    return jnp.linalg.eigvals(J)
+    return jnp.linalg.eigvals(rest_jacobian(model, table, U)[0])
 
 
 def _margins(model, table, U):
@@ -53,9 +50,7 @@ def _margins(model, table, U):
     from rest), and minus the smallest eigenvalue of the static stiffness
     $S = -\\partial\\ddot{\\mathbf A}/\\partial\\mathbf A$ (> 0: static divergence)."""
     n = model.n_modes
-    modal = model.modal()
-    args = (model, modal, table, table.interpolator(), jnp.asarray(U, dtype=float))
-    J = jax.jacfwd(lambda y: vector_field(0.0, y, args))(jnp.zeros(2 * n))
+    J, modal = rest_jacobian(model, table, U)
     growth = jnp.max(jnp.linalg.eigvals(J).real)
     # M S is symmetric for the conservative part; its eigenvalues' signs are S's.
     S = -J[n:, :n]
