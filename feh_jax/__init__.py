@@ -37,6 +37,9 @@ from ._defaults import default_model as default_model
 from ._defaults import default_table as default_table
 from ._defaults import reconstructed_record as reconstructed_record
 from ._defaults import shell_coefficients as shell_coefficients
+from ._diagnose import DiagnoseSettings as DiagnoseSettings
+from ._diagnose import Diagnosis as Diagnosis
+from ._diagnose import diagnose as diagnose
 from ._effects import EFFECTS as EFFECTS
 from ._effects import AbstractEffect as AbstractEffect
 from ._effects import AddedMass as AddedMass
@@ -73,6 +76,8 @@ from ._params import model_from_dict as model_from_dict
 from ._params import model_to_dict as model_to_dict
 from ._params import save_params as save_params
 from ._power import power_balance as power_balance
+from ._signatures import extra_lines as extra_lines
+from ._signatures import signature as signature
 from ._simulate import Trajectory as Trajectory
 from ._simulate import initial_state as initial_state
 from ._simulate import sample_times as sample_times
@@ -87,5 +92,6 @@ from ._sweep import SweepResult as SweepResult
 from ._sweep import critical_velocities as critical_velocities
 from ._sweep import rest_eigenvalues as rest_eigenvalues
 from ._sweep import sweep as sweep
+from ._synthetic import synthetic_campaign as synthetic_campaign
 
 __version__ = "0.1.0"

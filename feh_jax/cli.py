@@ -251,6 +251,76 @@ def sweep(params, table, U, t1, out, no_figures):
     )
 
 
+@main.command()
+@click.argument("campaign", type=click.Path(exists=True, dir_okay=False))
+@click.option(
+    "--params", type=click.Path(exists=True, dir_okay=False), help="Starting params.json."
+)
+@click.option("--table", type=click.Path(exists=True, dir_okay=False), help="Force table CSV.")
+@click.option(
+    "--free",
+    default=None,
+    help="Comma list of keys calibrated throughout (default: the model's own coefficients).",
+)
+@click.option(
+    "--candidates", default=None, help="Comma list of effects to try (default: all missing)."
+)
+@click.option("--window", default=10.0, show_default=True, help="Window (s) simulated and cut.")
+@click.option("--transient", default=3.0, show_default=True, help="Simulated transient (s).")
+@click.option("--threshold", default=10.0, show_default=True, help="BIC drop that counts.")
+@click.option("--max-effects", default=3, show_default=True)
+@click.option("--resample", is_flag=True, help="Resample unevenly sampled records.")
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False))
+@click.option("--no-figures", is_flag=True)
+def diagnose(
+    campaign,
+    params,
+    table,
+    free,
+    candidates,
+    window,
+    transient,
+    threshold,
+    max_effects,
+    resample,
+    out,
+    no_figures,
+):
+    """Find the effects the model lacks; write diagnosis.json, params.json and figures."""
+    from ._data import load_campaign
+    from ._diagnose import DiagnoseSettings
+    from ._diagnose import diagnose as run
+    from ._params import save_params
+
+    def split(x):
+        return None if x is None else [f.strip() for f in x.split(",") if f.strip()]
+
+    try:
+        camp = load_campaign(campaign, resample=resample)
+        model, tb = _load(params, table)
+        d = run(
+            model,
+            camp,
+            tb,
+            free=split(free),
+            candidates=split(candidates),
+            settings=DiagnoseSettings(
+                window=window, transient=transient, threshold=threshold, max_effects=max_effects
+            ),
+            log=_log,
+        )
+    except ValueError as e:
+        _fail(e)
+    os.makedirs(out, exist_ok=True)
+    d.save(os.path.join(out, "diagnosis.json"))
+    save_params(d.model, os.path.join(out, "params.json"))
+    if not no_figures:
+        from . import plots
+
+        plots.diagnosis_figures(d, out)
+    click.echo(json.dumps({"named_effects": d.named_effects, "verdict": d.verdict}))
+
+
 @main.command("infer-defaults")
 @click.option(
     "--out",

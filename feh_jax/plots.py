@@ -10,7 +10,14 @@ import numpy as np  # noqa: E402
 
 from ._spectra import amplitude_spectrum, dominant_harmonic, steady_part  # noqa: E402
 
-__all__ = ["fig4_record", "fig5_comparison", "fig7_power", "calibration_figures", "sweep_figure"]
+__all__ = [
+    "fig4_record",
+    "fig5_comparison",
+    "fig7_power",
+    "calibration_figures",
+    "sweep_figure",
+    "diagnosis_figures",
+]
 
 
 def _save(fig, path):
@@ -206,3 +213,68 @@ def sweep_figure(res, path=None):
     axs[0].legend(fontsize=7)
     fig.tight_layout()
     return _save(fig, path)
+
+
+def diagnosis_figures(diag, out_dir):
+    """The figures of a [`Diagnosis`][]: `disagreement.png` (data, starting model and final
+    model per feature against U), `spectra.png` (amplitude spectra per record, before and
+    after) and `gap.png` (chi^2 per step)."""
+    import os
+
+    paths = []
+    per = diag.disagreement["per_record"]
+    U = np.array([p["U"] for p in per])
+    fin = diag.gap_final
+    panels = [
+        ("frequency (Hz)", "frequency_data_Hz", "frequency_model_Hz", "frequency_error"),
+        ("amplitude (mm)", "amplitude_data_m", "amplitude_model_m", "amplitude_error"),
+        ("offset (mm)", "offset_data_m", "offset_model_m", None),
+        ("2nd harmonic / 1st", "h2_data", "h2_model", None),
+        ("3rd harmonic / 1st", "h3_data", "h3_model", None),
+    ]
+    fig, axs = plt.subplots(1, 5, figsize=(17, 3.4))
+    for ax, (lab, kd, km, kf) in zip(axs, panels, strict=True):
+        sc = 1e3 if "(mm)" in lab else 1.0
+        d = np.array([p[kd] for p in per]) * sc
+        m0 = np.array([p[km] for p in per]) * sc
+        ax.plot(U, d, "ko", label="data")
+        ax.plot(U, m0, "rx", ms=8, label="start model (calibrated)")
+        if kf is not None:
+            ax.plot(U, d * (1 + np.array(fin[kf])), "b+", ms=10, label="final model")
+        ax.set_xlabel("U (m/s)")
+        ax.set_title(lab, fontsize=9)
+    axs[0].legend(fontsize=7)
+    fig.suptitle(
+        f"Where the model disagrees (largest: {diag.disagreement['largest']})", fontsize=10
+    )
+    paths.append(_save(fig, os.path.join(out_dir, "disagreement.png")))
+
+    sp = diag.spectra
+    if sp:
+        n = len(sp["records"])
+        fig, axs = plt.subplots(n, 1, figsize=(8, 2.4 * n), squeeze=False)
+        for i, ax in enumerate(axs[:, 0]):
+            t, w = sp["records"][i]
+            f, a = amplitude_spectrum(t, w)
+            ax.semilogy(f, a * 1e3 + 1e-9, "k-", lw=0.8, label="data")
+            for key, style, lab in (("initial", "r--", "start"), ("final", "b-", "final")):
+                fm, am = amplitude_spectrum(sp["t"], sp[key][i])
+                ax.semilogy(fm, am * 1e3 + 1e-9, style, lw=0.9, label=f"{lab} model")
+            for ln in diag.lines[i]:
+                ax.axvline(ln["frequency_Hz"], color="g", lw=0.6, ls=":")
+            ax.set_ylim(1e-4, None)
+            ax.set_ylabel("amplitude (mm)")
+            ax.set_title(f"U = {sp['U'][i]:.3f} m/s", fontsize=9)
+        axs[-1, 0].set_xlabel("frequency (Hz)")
+        axs[0, 0].legend(fontsize=7)
+        paths.append(_save(fig, os.path.join(out_dir, "spectra.png")))
+
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    chis = [diag.gap_initial["chi2"]] + [s["loss_after"] for s in diag.steps]
+    labels = ["start"] + [s["effect"] for s in diag.steps]
+    ax.semilogy(range(len(chis)), chis, "ko-")
+    ax.set_xticks(range(len(chis)), labels, rotation=20, fontsize=7)
+    ax.set_ylabel("chi^2 (data scatter units)")
+    ax.set_title("the gap after each named effect", fontsize=9)
+    paths.append(_save(fig, os.path.join(out_dir, "gap.png")))
+    return paths

@@ -132,3 +132,28 @@ def test_calibrate_and_sweep_commands(tmp_path):
     assert (out / "sweep.png").exists() and (out / "sweep.npz").exists()
     r = CliRunner().invoke(main, ["sweep", "--U", "a:b", "--out", str(out)])
     assert r.exit_code != 0
+
+
+def test_diagnose_command(tmp_path, model, table):
+    """`feh-jax diagnose` on a saved campaign with a hidden lift offset: the JSON keys of the
+    issue, the params.json of the final model and the figures."""
+    import feh_jax as fj
+
+    truth = model.with_effect(fj.LiftOffset(F_0=2e-3))
+    camp = fj.synthetic_campaign(truth, table, (0.59, 0.63), T=14.0, fs=60.0, seed=8)
+    manifest = fj.save_campaign(camp, tmp_path / "camp")
+    out = tmp_path / "diag"
+    args = ["diagnose", str(manifest), "--out", str(out), "--window", "6", "--transient", "2"]
+    r = CliRunner().invoke(main, args + ["--candidates", "lift_offset"])
+    assert r.exit_code == 0, r.output
+    d = json.loads((out / "diagnosis.json").read_text())
+    assert d["named_effects"] == ["lift_offset"]
+    step = d["steps"][0]
+    for k in ("effect", "coefficients", "uncertainty", "loss_before", "loss_after", "score"):
+        assert k in step
+    assert d["gap_final"]["chi2"] < d["gap_initial"]["chi2"] and d["verdict"]
+    assert "lift_offset" in json.loads((out / "params.json").read_text())["effects"]
+    for f in ("disagreement.png", "spectra.png", "gap.png"):
+        assert (out / f).stat().st_size > 0
+    r = CliRunner().invoke(main, ["diagnose", str(manifest), "--out", str(out)])
+    assert r.exit_code != 0 and "fewer than two windows" in r.output

@@ -1,0 +1,940 @@
+"""The discrepancy workflow: locate where model and data disagree, name the missing effect,
+add it, recalibrate, and repeat.
+
+`diagnose(model, campaign)` does, per round:
+
+1. **Calibrate** the current model's free parameters (the given model's, in round 0).
+2. **Locate** the disagreement: per record and as trends over U, the
+   [signature](feh_jax._signatures) of data and model (frequency, amplitude, offset, 2nd and
+   3rd harmonics, extra spectral lines), each residual in units of the data's own scatter.
+3. **Score** every candidate effect of the library that the model lacks: add it, recalibrate
+   its coefficients together with the free parameters, and compare by the **Bayesian
+   information criterion**
+   $$\\mathrm{BIC} = \\chi^2 + k\\ln n,\\qquad \\chi^2 = \\sum_{i,j}\\Big(\\frac{s_{ij}^{model}
+   - s_{ij}^{data}}{\\sigma_{ij}}\\Big)^2,$$
+   with $s_{ij}$ feature $j$ of record $i$, $\\sigma_{ij}$ its scatter over windows of the
+   record, $n$ the number of residuals and $k$ the number of free parameters. The score of
+   a candidate is $-\\Delta\\mathrm{BIC}$ against the recalibrated current model.
+4. **Name** the best candidate if its score exceeds `threshold` (10: "very strong" evidence
+   on the scale of Kass and Raftery, 1995). Candidates whose BIC is within `threshold` of
+   the best are reported as **indistinguishable** from it; the one added is then the first
+   with a physically admissible coefficient (no negative damping, mass or drag), in the
+   library's order, and the workflow predicts the records (flow speeds) that would tell
+   them apart.
+5. **Add** it and go on until no candidate is significant or `max_effects` are named.
+
+**Speed.** The model carries every candidate effect from the start, with zero
+coefficients; a candidate is a choice of free coordinates. So all candidates of a round
+are recalibrated together, in one compiled, `vmap`ped forward-mode Levenberg-Marquardt
+step over candidates and records, and every round reuses the same compiled graph.
+
+**Starts from the data.** Coefficients start at zero (the effect absent), except where
+the fit is not convex there: `St` of `vortex_shedding` starts from the extra spectral line
+($St = f_{line}D/U$) and `F_v` from the line's amplitude through the linear forced response.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._calibrate import _get, _set, divergence_beta
+from ._data import Campaign, Record
+from ._effects import EFFECTS
+from ._force_table import ForceTable
+from ._loss import LossSettings
+from ._model import Harvester
+from ._params import model_to_dict
+from ._progress import Progress
+from ._signatures import FEATURES, extra_lines, record_signature, signature
+from ._simulate import simulate
+
+__all__ = ["DiagnoseSettings", "Diagnosis", "diagnose", "CANDIDATES"]
+
+# Every calibratable scalar, in a fixed order: the columns of the parameter vector.
+KEYS = ("m", "gamma", "beta", "zeta_s", "m_a", "k3", "c_q", "F_0", "F_v", "St")
+# Typical magnitudes of the signed coordinates (value = start + scale * theta); they set
+# only the conditioning, since Levenberg-Marquardt is scaled by the diagonal of J^T J.
+_SCALE = {
+    "gamma": 0.05,
+    "zeta_s": 0.01,
+    "m_a": 1e-3,
+    "k3": 1e6,
+    "c_q": 10.0,
+    "F_0": 1e-3,
+    "F_v": 1e-3,
+}
+_LOG = ("m", "St")  # positive: value = start * exp(theta)
+# Signs that a physical effect of that name cannot have.
+_ADMISSIBLE = {"zeta_s": 1.0, "m_a": 1.0, "c_q": 1.0}
+# Candidates: the effects of the library with coefficients.
+CANDIDATES = tuple(n for n, c in EFFECTS.items() if c.coefficients)
+_FAIL = 1e3  # residual (in scatter units) of a record whose simulation failed
+
+# What each effect changes first: the signature that points to it (for the report).
+SIGNATURES = {
+    "fluid_beam_velocity": "amplitude (energy input or removal proportional to velocity)",
+    "fluid_beam_position": "frequency falling with U as U^2 (a flow-induced negative stiffness)",
+    "structural_damping": "amplitude (a U-independent viscous damping)",
+    "added_mass": "frequency lowered by the same factor at every U",
+    "cubic_stiffness": "frequency depending on amplitude, 3rd harmonic",
+    "quadratic_damping": "amplitude, growing with the velocity squared",
+    "lift_offset": "a mean offset of the tip, 2nd harmonic",
+    "vortex_shedding": "an extra spectral line at St U / D",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class DiagnoseSettings:
+    """How `diagnose` simulates and decides.
+
+    **Fields:** `dt` fixed Tsit5 step (s); `transient` discarded (s); `window` simulated
+    and measured window (s; records are cut into windows of this length to measure their
+    scatter, so each record must be at least two windows long); `fs` sampling rate of the
+    simulation (Hz, default: the highest of the records'); `threshold` the BIC difference
+    that counts as significant; `max_effects`; `max_iter` Levenberg-Marquardt iterations
+    per round; `max_lines` extra spectral lines tracked per record; `features` the
+    signature features that enter chi^2 (of `FEATURES` and `"lines"`). Leave out what the
+    data cannot carry: a record reconstructed from a fitted sine has no harmonics to match.
+    """
+
+    dt: float = 1e-2
+    transient: float = 3.0
+    window: float = 10.0
+    fs: float | None = None
+    threshold: float = 10.0
+    max_effects: int = 3
+    max_iter: int = 30
+    max_lines: int = 2
+    features: tuple = FEATURES + ("lines",)
+
+
+def _full_model(model: Harvester) -> Harvester:
+    """The model with every candidate effect present (zero coefficients where absent)."""
+    for name in CANDIDATES:
+        if name not in model.effect_names:
+            model = model.with_effect(EFFECTS[name]())
+    return model
+
+
+def _reduced(full: Harvester, keep) -> Harvester:
+    """`full` without the candidate effects that are not in `keep`."""
+    for name in CANDIDATES:
+        if name not in keep and name in full.effect_names:
+            full = full.without_effect(name)
+    return full
+
+
+class _Problem(eqx.Module):
+    """Everything one compiled evaluation needs: data, starts and the full model."""
+
+    model: Harvester
+    table: ForceTable
+    U: jnp.ndarray
+    rho_f: jnp.ndarray
+    w0: jnp.ndarray
+    a_ref: jnp.ndarray
+    lines: jnp.ndarray
+    target: jnp.ndarray
+    weight: jnp.ndarray
+    ts: jnp.ndarray
+    mask: jnp.ndarray
+    v0: jnp.ndarray
+    scale: jnp.ndarray
+    u0: jnp.ndarray
+    U_div: jnp.ndarray
+    settings: LossSettings = eqx.field(static=True)
+    dt: float = eqx.field(static=True)
+    max_steps: int = eqx.field(static=True)
+
+    def physical(self, theta, active):
+        """The model at coordinates `theta` (P,); `active` (P,) marks the free ones."""
+        model = self.model
+        for i, k in enumerate(KEYS):
+            if k == "beta":
+                continue
+            if k in _LOG:
+                v = self.v0[i] * jnp.exp(theta[i])
+            else:
+                v = self.v0[i] + self.scale[i] * theta[i]
+            model = _set(model, k, v)
+        ib = KEYS.index("beta")
+        # The softening chart beta = beta_div (1 - e^u) keeps a free beta below divergence.
+        bdiv = divergence_beta(model, self.table, self.U_div)
+        soft = bdiv * (1.0 - jnp.exp(self.u0 + theta[ib]))
+        return _set(model, "beta", jnp.where(active[ib], soft, self.v0[ib]))
+
+    def values(self, theta, active):
+        model = self.physical(theta, active)
+        return jnp.stack([_get(model, k) for k in KEYS])
+
+    def residuals(self, theta, active):
+        model = self.physical(theta, active)
+
+        def one(U, rho_f, w0, lines, a_ref):
+            m = eqx.tree_at(lambda h: h.fluid.rho_f, model, rho_f)
+            tr = simulate(
+                m,
+                self.table,
+                U,
+                ts=self.ts,
+                w0=w0,
+                adaptive=False,
+                dt=self.dt,
+                throw=False,
+                max_steps=self.max_steps,
+                adjoint=diffrax.ForwardMode(),
+            )
+            s = signature(self.ts, tr.w, lines, a_ref, self.settings, mask=self.mask)
+            return s, tr.w, tr.result
+
+        s, w, res = jax.vmap(one)(self.U, self.rho_f, self.w0, self.lines, self.a_ref)
+        r = (s - self.target) * self.weight
+        ok = (res == 0) & jnp.all(jnp.isfinite(r), axis=1)
+        r = jnp.where(ok[:, None], r, _FAIL * (self.weight > 0))
+        return r.ravel(), w
+
+
+@eqx.filter_jit
+def _evaluate(prob, theta, E, active):
+    """Residuals, their Jacobian in the free coordinates and the simulated windows, for a
+    batch of candidates: `theta` (K, P), `E` (K, P, p) selecting p free coordinates."""
+
+    def one(th, e, act):
+        def f(x):
+            r, w = prob.residuals(th + e @ x, act)
+            return r, (r, w)
+
+        J, (r, w) = jax.jacfwd(f, has_aux=True)(jnp.zeros(e.shape[1]))
+        return r, J, w
+
+    return jax.vmap(one)(theta, E, active)
+
+
+@eqx.filter_jit
+def _values(prob, theta, E, active):
+    """Physical values of all keys and their Jacobian in the free coordinates."""
+
+    def one(th, e, act):
+        f = lambda x: prob.values(th + e @ x, act)
+        return f(jnp.zeros(e.shape[1])), jax.jacfwd(f)(jnp.zeros(e.shape[1]))
+
+    return jax.vmap(one)(theta, E, active)
+
+
+def _lm(prob, theta, E, active, max_iter, bar, base_iter=0):
+    """Levenberg-Marquardt on every candidate at once (one compiled call per iteration).
+
+    **Returns:** `(theta, chi2, r, J, w, iterations)`."""
+
+    def ev(th):
+        r, J, w = _evaluate(prob, jnp.asarray(th), E, active)
+        r, J = np.array(r), np.array(J)
+        return r, np.where(np.isfinite(J), J, 0.0), np.array(w)
+
+    theta = np.array(theta, dtype=float)
+    En = np.asarray(E)
+    r, J, w = ev(theta)
+    chi = np.sum(r**2, axis=1)
+    K = theta.shape[0]
+    lam = np.full(K, 1e-3)
+    stall = np.zeros(K, int)
+    done = np.zeros(K, bool)
+    it = 0
+    for it in range(1, max_iter + 1):
+        steps = np.zeros((K, En.shape[2]))
+        for k in np.flatnonzero(~done):
+            H = J[k].T @ J[k]
+            g = J[k].T @ r[k]
+            A = H + lam[k] * np.diag(np.diag(H)) + 1e-12 * np.eye(len(g))
+            steps[k] = np.linalg.lstsq(A, -g, rcond=None)[0]
+        cand = theta + np.einsum("kpq,kq->kp", En, steps)
+        rc, Jc, wc = ev(cand)
+        chic = np.sum(rc**2, axis=1)
+        for k in np.flatnonzero(~done):
+            if np.isfinite(chic[k]) and chic[k] < chi[k]:
+                gain = chi[k] - chic[k]
+                theta[k], r[k], J[k], w[k], chi[k] = cand[k], rc[k], Jc[k], wc[k], chic[k]
+                lam[k] = max(lam[k] / 3.0, 1e-9)
+                # A gain below half a unit of chi^2 cannot change a decision taken at a
+                # threshold of several units.
+                stall[k] = stall[k] + 1 if gain < max(1e-3 * chi[k], 0.5) else 0
+            else:
+                lam[k] *= 4.0
+                stall[k] += lam[k] > 1e6
+            done[k] = stall[k] >= 2 or lam[k] > 1e8 or not np.any(En[k])
+        bar.update(base_iter + it, chi2=float(np.min(chi)))
+        if done.all():
+            break
+    return theta, chi, r, J, w, it
+
+
+def _selection(free):
+    """The (P, p) matrix selecting the coordinates of `free` (zero-padded to p later)."""
+    E = np.zeros((len(KEYS), len(free)))
+    for j, k in enumerate(free):
+        E[KEYS.index(k), j] = 1.0
+    return E
+
+
+@dataclasses.dataclass
+class Diagnosis:
+    """What [`diagnose`][] found. Saves to JSON (`diagnosis.json`).
+
+    **Fields:** `steps` (per named effect: `effect`, `coefficients`, `uncertainty`,
+    `loss_before`, `loss_after`, `score`, `evidence`, `indistinguishable_from`, and the
+    gaps); `named_effects`; `gap_initial`, `gap_final`; `verdict`; `disagreement` (the
+    located mismatch of the calibrated starting model); `candidates` (every round's scores);
+    `criterion`; `params` (the final params.json dict); `lines` (extra spectral lines per
+    record); `wall_time_s`; `starts` (the data-derived starts, e.g. St from the lines).
+    """
+
+    steps: list
+    named_effects: list
+    gap_initial: dict
+    gap_final: dict
+    verdict: str
+    disagreement: dict
+    candidates: list
+    criterion: str
+    params: dict
+    lines: list
+    wall_time_s: float
+    starts: dict = dataclasses.field(default_factory=dict)
+    spectra: dict = dataclasses.field(default_factory=dict, repr=False)
+
+    @property
+    def model(self) -> Harvester:
+        from ._params import model_from_dict
+
+        return model_from_dict(self.params, source="diagnosis")
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d.pop("spectra")
+        return d
+
+    def save(self, path) -> None:
+        with open(path, "w") as fh:
+            json.dump(self.to_dict(), fh, indent=2)
+            fh.write("\n")
+
+
+def _gap(chi, r, prob, sig_model, n_feat):
+    """The gap of one fitted candidate: chi^2 and per-record errors."""
+    target = np.asarray(prob.target)
+    f_err = np.exp(sig_model[:, 0] - target[:, 0]) - 1.0
+    a_err = np.exp(sig_model[:, 1] - target[:, 1]) - 1.0
+    groups = _group_chi2(r.reshape(len(target), n_feat), n_feat)
+    return {
+        "chi2": float(chi),
+        "chi2_per_residual": float(chi / max(np.count_nonzero(np.asarray(prob.weight)), 1)),
+        "chi2_by_feature": groups,
+        "frequency_error": [float(v) for v in f_err],
+        "amplitude_error": [float(v) for v in a_err],
+        "max_abs_frequency_error": float(np.max(np.abs(f_err))),
+        "max_abs_amplitude_error": float(np.max(np.abs(a_err))),
+    }
+
+
+def _group_chi2(r2d, n_feat):
+    names = list(FEATURES) + ["lines"] * (n_feat - len(FEATURES))
+    out = {}
+    for j, nm in enumerate(names):
+        out[nm] = out.get(nm, 0.0) + float(np.sum(r2d[:, j] ** 2))
+    return out
+
+
+def _model_signature(r, prob):
+    """Model features back from whitened residuals (where the weight is nonzero)."""
+    W = np.asarray(prob.weight)
+    R, F = W.shape
+    rr = r.reshape(R, F)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(W > 0, rr / np.where(W > 0, W, 1.0), 0.0) + np.asarray(prob.target)
+    return s
+
+
+def _trend(U, y):
+    """Least-squares slope of y against U (per m/s); 0 for a single speed."""
+    U = np.asarray(U, float)
+    if len(np.unique(U)) < 2:
+        return 0.0
+    return float(np.polyfit(U, y, 1)[0])
+
+
+def diagnose(
+    model: Harvester,
+    campaign: Campaign | Record,
+    table: ForceTable | None = None,
+    *,
+    free=None,
+    candidates=None,
+    settings: DiagnoseSettings | None = None,
+    loss_settings: LossSettings | None = None,
+    progress: bool = True,
+    log=None,
+) -> Diagnosis:
+    """Find the effects that `model` lacks to explain `campaign` (see the module docstring).
+
+    **Arguments:**
+
+    - `model`: the starting [`Harvester`][]; its effects' coefficients are the starts.
+    - `campaign`: a [`Campaign`][] or one [`Record`][]; each record must hold at least two
+      windows of `settings.window` seconds of steady motion.
+    - `table`: the [`ForceTable`][] (default: the embedded one).
+    - `free`: parameter keys calibrated with every candidate (default: the coefficients of
+      the model's own effects, e.g. `gamma` and `beta` for the paper's model; none for the
+      VI-only base).
+    - `candidates`: effect names to try (default: every effect of the library with
+      coefficients that the model lacks).
+    - `settings`: [`DiagnoseSettings`][]; `loss_settings`: the [`LossSettings`][] of the
+      frequency feature.
+    - `progress`: show a progress bar on stderr; `log`: a callable for messages.
+
+    **Returns:** a [`Diagnosis`][].
+
+    **Raises:** `ValueError` for an unknown candidate or free key, or records too short.
+    """
+    from ._defaults import default_table
+
+    t_start = time.perf_counter()
+    log = log or (lambda s: None)
+    settings = DiagnoseSettings() if settings is None else settings
+    lset = LossSettings() if loss_settings is None else loss_settings
+    table = default_table() if table is None else table
+    if isinstance(campaign, Record):
+        campaign = Campaign(name=campaign.name, records=(campaign,))
+    if not isinstance(campaign, Campaign):
+        raise ValueError(f"campaign must be a Campaign or a Record, got {type(campaign).__name__}")
+    if free is None:
+        free = [k for e in model.effects for k in e.coefficients]
+    free = list(free)
+    for k in free:
+        if k not in KEYS:
+            raise ValueError(f"cannot calibrate {k!r}; known: {list(KEYS)}")
+    own = set(model.effect_names)
+    if candidates is None:
+        candidates = [c for c in CANDIDATES if c not in own]
+    candidates = list(candidates)
+    for c in candidates:
+        if c not in CANDIDATES:
+            raise ValueError(f"unknown candidate {c!r}; candidates: {list(CANDIDATES)}")
+        if c in own:
+            raise ValueError(f"candidate {c!r} is already in the model")
+    unknown = set(settings.features) - set(FEATURES) - {"lines"}
+    if unknown:
+        raise ValueError(f"unknown features {sorted(unknown)}; known: {list(FEATURES) + ['lines']}")
+    model.check()
+    full = _full_model(model)
+    for k in free:
+        if k != "m" and next(n for n, c in EFFECTS.items() if k in c.coefficients) not in own:
+            raise ValueError(f"free parameter {k!r} belongs to an effect the model lacks")
+
+    # ---------------------------------------------------------------- the data
+    recs = campaign.records
+    harm = [r.harmonic() for r in recs]
+    f0 = np.array([h["frequency_Hz"] for h in harm])
+    a_ref = np.array([h["amplitude_m"] for h in harm])
+    L = settings.max_lines
+    lines = np.zeros((len(recs), L))
+    line_ok = np.zeros((len(recs), L), bool)
+    found = []
+    for i, r in enumerate(recs):
+        ls = extra_lines(*r.steady(), f0[i], max_lines=L)
+        found.append(ls)
+        for j, ln in enumerate(ls):
+            lines[i, j], line_ok[i, j] = ln["frequency_Hz"], True
+    lines = np.where(line_ok, lines, 0.5 * f0[:, None])  # an unused slot: weight 0 below
+    means, stds = [], []
+    for i, r in enumerate(recs):
+        mu, sd, _ = record_signature(r, lines[i], a_ref[i], settings.window, lset)
+        means.append(mu)
+        stds.append(sd)
+    target, std = np.array(means), np.array(stds)
+    n_feat = target.shape[1]
+    fs_rec = np.array([r.fs for r in recs])
+    valid = np.ones_like(target, bool)
+    # A harmonic above 0.45 of the Nyquist rate of the record is aliased: not a feature.
+    valid[:, 3] = 2 * f0 < 0.45 * fs_rec
+    valid[:, 4] = 3 * f0 < 0.45 * fs_rec
+    valid[:, 5:] = line_ok
+    for j, nm in enumerate(FEATURES):
+        valid[:, j] &= nm in settings.features
+    valid[:, 5:] &= "lines" in settings.features
+    # Shrink each record's scatter toward the pooled one: a few windows give a noisy std.
+    pooled = np.sqrt(
+        np.array(
+            [np.mean(std[valid[:, j], j] ** 2) if valid[:, j].any() else 1.0 for j in range(n_feat)]
+        )
+    )
+    sigma = np.sqrt(0.5 * std**2 + 0.5 * pooled[None, :] ** 2) + 1e-9
+    weight = np.where(valid, 1.0 / sigma, 0.0)
+    n_res = int(valid.sum())
+
+    fs = settings.fs or float(max(50.0, fs_rec.max()))
+    n = int(round((settings.transient + settings.window) * fs)) + 1
+    ts = np.arange(n) / fs
+    mask = (ts >= settings.transient).astype(float)
+    rho = np.array([float(model.fluid.rho_f) if r.rho_f is None else r.rho_f for r in recs])
+    U = np.array([r.U for r in recs])
+
+    # ---------------------------------------------------------------- starts
+    v0 = np.array([float(_get(full, k)) for k in KEYS])
+    scale = np.array([_SCALE.get(k, 1.0) for k in KEYS])
+    starts = {c: [{}] for c in candidates}  # per candidate, the starts to try {key: value}
+    if "vortex_shedding" in candidates:
+        sh = _shedding_starts(full, found, U, f0)
+        if not sh:
+            candidates.remove("vortex_shedding")
+            starts.pop("vortex_shedding")
+            log("vortex_shedding: no extra spectral line in any record; not a candidate")
+        else:
+            v0[KEYS.index("St")], v0[KEYS.index("F_v")] = sh[0]["St"], sh[0]["F_v"]
+            starts["vortex_shedding"] = sh
+            log(
+                "vortex_shedding: starts from the extra lines, St = "
+                + ", ".join(f"{x['St']:.4g}" for x in sh)
+            )
+    U_div = float(np.max(U))
+    ib = KEYS.index("beta")
+    bdiv0 = float(divergence_beta(_set(full, "beta", 0.0), table, U_div))
+    if v0[ib] >= bdiv0:
+        log(f"start beta {v0[ib]:.4g} is beyond divergence ({bdiv0:.4g}); using 0.99 beta_div")
+        v0[ib] = 0.99 * bdiv0
+    u0 = np.log(1.0 - v0[ib] / bdiv0)
+    prob = _Problem(
+        model=full,
+        table=table,
+        U=jnp.asarray(U),
+        rho_f=jnp.asarray(rho),
+        w0=jnp.asarray(a_ref),
+        a_ref=jnp.asarray(a_ref),
+        lines=jnp.asarray(lines),
+        target=jnp.asarray(target),
+        weight=jnp.asarray(weight),
+        ts=jnp.asarray(ts),
+        mask=jnp.asarray(mask),
+        v0=jnp.asarray(v0),
+        scale=jnp.asarray(scale),
+        u0=jnp.asarray(u0),
+        U_div=jnp.asarray(U_div),
+        settings=lset,
+        dt=float(settings.dt),
+        max_steps=2 * int(np.ceil(ts[-1] / settings.dt)) + 16,
+    )
+    # Fixed width of the free block, so that every round reuses one compiled graph.
+    p_max = len(free) + settings.max_effects * 2
+
+    def batch(sets):
+        E = np.zeros((len(sets), len(KEYS), p_max))
+        act = np.zeros((len(sets), len(KEYS)), bool)
+        for k, fr in enumerate(sets):
+            E[k, :, : len(fr)] = _selection(fr)
+            act[k] = [key in fr for key in KEYS]
+        return jnp.asarray(E), jnp.asarray(act)
+
+    def keys_of(name):
+        return list(EFFECTS[name].coefficients)
+
+    def start_theta(theta, over):
+        th = theta.copy()
+        for k, v in over.items():
+            i = KEYS.index(k)
+            if k == "beta":
+                th[i] = np.log(max(1.0 - v / bdiv0, 1e-6)) - u0
+            elif k in _LOG:
+                th[i] = np.log(v / v0[i])
+            else:
+                th[i] = (v - v0[i]) / scale[i]
+        return th
+
+    # ---------------------------------------------------------------- rounds
+    theta = np.zeros(len(KEYS))
+    named, steps, rounds = [], [], []
+    remaining = list(candidates)
+    bar = Progress(settings.max_iter * (settings.max_effects + 1), "diagnose", enabled=progress)
+    it_total = 0
+    gap_initial = disagreement = spectra_initial = None
+    k_batch = 1 + sum(len(starts[c]) for c in remaining)
+    order = {c: i for i, c in enumerate(CANDIDATES)}
+    for rnd in range(settings.max_effects + 1):
+        # Lane 0 recalibrates the current model; then one lane per candidate and start.
+        lanes = [(None, list(free), {})] + [
+            (c, list(free) + keys_of(c), st) for c in remaining for st in starts[c]
+        ]
+        # Padded to a fixed batch with idle lanes: one compiled graph serves every round.
+        sets = [ln[1] for ln in lanes] + [[]] * (k_batch - len(lanes))
+        E, act = batch(sets)
+        th0 = np.stack(
+            [start_theta(theta, ln[2]) for ln in lanes] + [theta] * (k_batch - len(lanes))
+        )
+        th, chi, r, J, w, its = _lm(prob, th0, E, act, settings.max_iter, bar, it_total)
+        it_total += its
+        vals, D = (np.asarray(a) for a in _values(prob, jnp.asarray(th), E, act))
+        if rnd == 0:
+            r_raw = np.asarray(_evaluate(prob, jnp.asarray(th0), E, act)[0])[0]
+            raw = _gap(float(r_raw @ r_raw), r_raw, prob, _model_signature(r_raw, prob), n_feat)
+            sig0 = _model_signature(r[0], prob)
+            gap_initial = _gap(chi[0], r[0], prob, sig0, n_feat)
+            gap_initial["before_calibration"] = {
+                "chi2": raw["chi2"],
+                "frequency_error": raw["frequency_error"],
+                "amplitude_error": raw["amplitude_error"],
+            }
+            disagreement = _locate(prob, sig0, target, sigma, valid, U, found, f0, a_ref)
+            spectra_initial = w[0]
+        p0 = len(sets[0])
+        cur = (chi[0], r[0], w[0], th[0], J[0][:, :p0], D[0][:, :p0])
+        scores, lane_of = [], {}
+        for c in remaining:
+            idx = [i for i, ln in enumerate(lanes) if ln[0] == c]
+            c_i = min(idx, key=lambda i: chi[i])  # the best of its starts
+            lane_of[c] = c_i
+            coefs = {k: float(vals[c_i, KEYS.index(k)]) for k in keys_of(c)}
+            scores.append(
+                {
+                    "effect": c,
+                    "chi2": float(chi[c_i]),
+                    "score": float(chi[0] - chi[c_i] - len(keys_of(c)) * np.log(n_res)),
+                    "coefficients": coefs,
+                    # A negative damping, mass or drag coefficient is not that effect.
+                    "admissible": all(
+                        coefs[k] * _ADMISSIBLE[k] >= 0 for k in coefs if k in _ADMISSIBLE
+                    ),
+                }
+            )
+        rounds.append(
+            {"round": rnd, "chi2_current": float(chi[0]), "k_current": len(free), "scores": scores}
+        )
+        sig = [s for s in scores if s["score"] > settings.threshold]
+        named_ok = [s for s in sig if s["admissible"]]
+        if not named_ok:
+            break
+        best = max(sig, key=lambda s: s["score"])
+        tied = [s for s in sig if best["score"] - s["score"] < settings.threshold]
+        if not any(s["admissible"] for s in tied):
+            # The best explanations need an unphysical sign: name the best physical one.
+            best = max(named_ok, key=lambda s: s["score"])
+            tied = [s for s in sig if best["score"] - s["score"] < settings.threshold]
+        tied.sort(key=lambda s: (not s["admissible"], order[s["effect"]]))
+        pick = tied[0]
+        c_i = lane_of[pick["effect"]]
+        p_used = len(sets[c_i])
+        unc = _uncertainty(J[c_i][:, :p_used], D[c_i][:, :p_used], chi[c_i], n_res)
+        unc = {k: unc[KEYS.index(k)] for k in keys_of(pick["effect"])}
+        g_before = _gap(chi[0], r[0], prob, _model_signature(r[0], prob), n_feat)
+        g_after = _gap(chi[c_i], r[c_i], prob, _model_signature(r[c_i], prob), n_feat)
+        evidence = {
+            nm: {
+                "chi2_before": g_before["chi2_by_feature"][nm],
+                "chi2_after": g_after["chi2_by_feature"][nm],
+            }
+            for nm in g_before["chi2_by_feature"]
+        }
+        lead = max(
+            evidence, key=lambda nm: evidence[nm]["chi2_before"] - evidence[nm]["chi2_after"]
+        )
+        others = [s["effect"] for s in tied[1:]]
+        step = {
+            "effect": pick["effect"],
+            "coefficients": pick["coefficients"],
+            "uncertainty": unc,
+            "loss_before": float(chi[0]),
+            "loss_after": float(chi[c_i]),
+            "score": pick["score"],
+            "evidence": {
+                "signature": SIGNATURES[pick["effect"]],
+                "largest_reduction": lead,
+                "chi2_by_feature": evidence,
+            },
+            "indistinguishable_from": others,
+            "inadmissible": [s["effect"] for s in tied if not s["admissible"]],
+            # Admissible candidates that closed at least half as much of the gap: checked
+            # again at the end, in place of this effect, with everything else refitted.
+            "_alternatives": [
+                (s["effect"], th[lane_of[s["effect"]]].copy())
+                for s in scores
+                if s["admissible"]
+                and s["effect"] != pick["effect"]
+                and s["effect"] not in others
+                and chi[0] - s["chi2"] >= 0.5 * (chi[0] - chi[c_i])
+            ],
+            "gap_before": g_before,
+            "gap_after": g_after,
+        }
+        if others:
+            step["discriminating_measurement"] = _discriminate(
+                prob,
+                [s["effect"] for s in tied],
+                [th[lane_of[s["effect"]]] for s in tied],
+                [act[lane_of[s["effect"]]] for s in tied],
+                sigma,
+                a_ref,
+                log,
+            )
+        steps.append(step)
+        named.append(pick["effect"])
+        log(
+            f"round {rnd}: named {pick['effect']} (score {pick['score']:.1f}, chi2 "
+            f"{chi[0]:.4g} -> {chi[c_i]:.4g})"
+            + (f"; indistinguishable from {others}" if others else "")
+        )
+        free = list(free) + keys_of(pick["effect"])
+        theta = th[c_i]
+        # An indistinguishable partner is the same term here: adding it later cannot help.
+        remaining = [c for c in remaining if c != pick["effect"] and c not in others]
+        cur = (chi[c_i], r[c_i], w[c_i], th[c_i], J[c_i][:, :p_used], D[c_i][:, :p_used])
+        if len(named) >= settings.max_effects or not remaining:
+            break
+    # ---------------------------------------------------------------- swap check
+    # An effect named early may have an equally good substitute once the later effects are
+    # in: refit the final model with each named effect replaced by its alternatives.
+    chi_f, th_f = cur[0], cur[3]
+    swaps = []
+    for st in steps:
+        for alt, th_alt in st.pop("_alternatives"):
+            if alt in named:
+                continue
+            # Start where the alternative was fitted, the effects named later still absent:
+            # the path the workflow would have taken had it named the alternative.
+            fr = [k for k in free if k not in keys_of(st["effect"])] + keys_of(alt)
+            swaps.append((st, alt, fr, th_alt))
+    for c0 in range(0, len(swaps), k_batch):
+        chunk = swaps[c0 : c0 + k_batch]
+        sets = [sw[2] for sw in chunk] + [[]] * (k_batch - len(chunk))
+        E, act = batch(sets)
+        th0 = np.stack([sw[3] for sw in chunk] + [th_f] * (k_batch - len(chunk)))
+        th, chi, r, J, w, its = _lm(prob, th0, E, act, settings.max_iter, bar, it_total)
+        it_total += its
+        for i, (st, alt, _fr, _) in enumerate(chunk):
+            d_bic = (
+                chi[i] - chi_f + (len(keys_of(alt)) - len(keys_of(st["effect"]))) * np.log(n_res)
+            )
+            st.setdefault("swap_check", {})[alt] = {
+                "chi2": float(chi[i]),
+                "delta_bic": float(d_bic),
+            }
+            if d_bic < settings.threshold:
+                st["indistinguishable_from"].append(alt)
+                log(f"swap check: {alt} explains the data as well as {st['effect']}")
+                E_f, act_f = batch([free] * k_batch)
+                st["discriminating_measurement"] = _discriminate(
+                    prob, [st["effect"], alt], [th_f, th[i]], [act_f[0], act[i]], sigma, a_ref, log
+                )
+    bar.close("done")
+
+    chi_f, r_f, w_f, th_f, J_f, D_f = cur
+    gap_final = _gap(chi_f, r_f, prob, _model_signature(r_f, prob), n_feat)
+    unc_f = _uncertainty(J_f, D_f, chi_f, n_res) if J_f.shape[1] else [0.0] * len(KEYS)
+    E_f, act_f = batch([free] * k_batch)
+    vals_f = np.asarray(_values(prob, jnp.asarray(np.tile(th_f, (k_batch, 1))), E_f, act_f)[0])[0]
+    fitted = full
+    for i, k in enumerate(KEYS):
+        fitted = _set(fitted, k, float(vals_f[i]))
+    final_model = _reduced(fitted, own | set(named))
+    # The named effects' coefficients refitted together at the end, with their deviations.
+    for st in steps:
+        ks = keys_of(st["effect"])
+        st["coefficients_final"] = {k: float(vals_f[KEYS.index(k)]) for k in ks}
+        st["uncertainty_final"] = {k: float(unc_f[KEYS.index(k)]) for k in ks}
+    verdict = _verdict(named, steps, rounds, gap_initial, gap_final, settings)
+    return Diagnosis(
+        steps=steps,
+        named_effects=named,
+        gap_initial=gap_initial,
+        gap_final=gap_final,
+        verdict=verdict,
+        disagreement=disagreement,
+        candidates=rounds,
+        criterion=(
+            f"BIC = chi2 + k ln n with n = {n_res} residuals; a candidate is named when it "
+            f"lowers the BIC by more than {settings.threshold:g}"
+        ),
+        params=model_to_dict(final_model),
+        lines=[[dict(ln, U=float(U[i])) for ln in found[i]] for i in range(len(recs))],
+        wall_time_s=time.perf_counter() - t_start,
+        starts={c: v for c, v in starts.items() if v != [{}]},
+        spectra={
+            "t": ts[mask > 0],
+            "initial": np.asarray(spectra_initial)[:, mask > 0],
+            "final": np.asarray(w_f)[:, mask > 0],
+            "records": [r.steady() for r in recs],
+            "U": U,
+        },
+    )
+
+
+def _shedding_starts(full, found, U, f0, tol=0.03):
+    r"""Starts for `vortex_shedding` from the extra lines: one per value of St that the lines
+    of the records share (within `tol`, relative), most supported first.
+
+    Each line gives $St = f_{line}D/U$ and, through the linear forced response of the mode at
+    the record's own frequency $f_0$, $F_v = a_{line}\,\zeta\,|\omega_0^2-\omega_{line}^2|/z_1(L)^2$.
+    Combination tones of the limit cycle with the shedding frequency are lines too; only the
+    shedding line keeps one St across flow speeds, so that is the cluster tried first.
+    """
+    D = float(full.vi.D)
+    modal = full.modal()
+    z1, zeta = float(modal.z_tip[0]), float(modal.zeta)
+    pts = []
+    for i, ls in enumerate(found):
+        for ln in ls:
+            fl, al = ln["frequency_Hz"], ln["amplitude_m"]
+            dw2 = abs((2 * np.pi * f0[i]) ** 2 - (2 * np.pi * fl) ** 2)
+            pts.append((fl * D / U[i], al * zeta * dw2 / z1**2, i, al))
+    clusters = []
+    for St, Fv, i, _al in sorted(pts, key=lambda p: -p[3]):
+        for c in clusters:
+            if abs(St / c["St"] - 1) < tol:
+                c["members"].append((St, Fv, i))
+                break
+        else:
+            clusters.append({"St": St, "members": [(St, Fv, i)]})
+    out = []
+    for c in clusters:
+        St = np.median([m[0] for m in c["members"]])
+        Fv = np.median([m[1] for m in c["members"]])
+        out.append(
+            {"St": float(St), "F_v": float(Fv), "_support": len({m[2] for m in c["members"]})}
+        )
+    out.sort(key=lambda c: -c["_support"])
+    return [{"St": c["St"], "F_v": c["F_v"]} for c in out[:2]]
+
+
+def _uncertainty(J, D, chi, n_res):
+    """Standard deviations of all keys: the Gauss-Newton covariance $(J^TJ)^{-1}$ in the free
+    coordinates, inflated by the reduced chi^2 when the fit is worse than the scatter, and
+    mapped to the physical values by their Jacobian `D`."""
+    p = J.shape[1]
+    cov = np.linalg.pinv(J.T @ J) * max(1.0, chi / max(n_res - p, 1))
+    cov_v = D @ cov @ D.T
+    return np.sqrt(np.maximum(np.diag(cov_v), 0.0)).tolist()
+
+
+def _locate(prob, sig_model, target, sigma, valid, U, found, f0, a_ref):
+    """The disagreement of the calibrated starting model, per record and as trends."""
+    names = list(FEATURES) + [f"line_{j}" for j in range(target.shape[1] - len(FEATURES))]
+    z = np.where(valid, (sig_model - target) / sigma, 0.0)
+    per_record = []
+    for i in range(len(U)):
+        per_record.append(
+            {
+                "U": float(U[i]),
+                "frequency_data_Hz": float(np.exp(target[i, 0])),
+                "frequency_model_Hz": float(np.exp(sig_model[i, 0])),
+                "amplitude_data_m": float(np.exp(target[i, 1])),
+                "amplitude_model_m": float(np.exp(sig_model[i, 1])),
+                "offset_data_m": float(target[i, 2] * a_ref[i]),
+                "offset_model_m": float(sig_model[i, 2] * a_ref[i]),
+                "h2_data": float(target[i, 3]),
+                "h2_model": float(sig_model[i, 3]),
+                "h3_data": float(target[i, 4]),
+                "h3_model": float(sig_model[i, 4]),
+                "extra_lines_Hz": [ln["frequency_Hz"] for ln in found[i]],
+                "z": {nm: float(z[i, j]) for j, nm in enumerate(names) if valid[i, j]},
+            }
+        )
+    dlogf = sig_model[:, 0] - target[:, 0]
+    dloga = sig_model[:, 1] - target[:, 1]
+    chi_feat = {nm: float(np.sum(z[:, j] ** 2)) for j, nm in enumerate(names)}
+    worst = max(chi_feat, key=chi_feat.get)
+    return {
+        "per_record": per_record,
+        "trends": {
+            "frequency_error_per_mps": _trend(U, dlogf),
+            "amplitude_error_per_mps": _trend(U, dloga),
+            "offset_per_mps": _trend(U, sig_model[:, 2] - target[:, 2]),
+        },
+        "chi2_by_feature": chi_feat,
+        "largest": worst,
+        "records_with_extra_lines": int(sum(bool(x) for x in found)),
+    }
+
+
+def _discriminate(prob, names, thetas, actives, sigma, a_ref, log):
+    """Which flow speed would tell tied candidates apart: their predicted signatures at
+    speeds around the measured ones, in units of the data's scatter."""
+    U = np.asarray(prob.U)
+    # Candidate speeds: below the lowest measured (the stiffness terms differ most there)
+    # and between the measured ones; none above the highest (divergence may lie there).
+    grid = np.unique(np.round(np.concatenate([np.linspace(0.75, 1.0, 4) * U.min(), U]), 4))
+    Rg = len(grid)
+    pr = dataclasses.replace(
+        prob,
+        U=jnp.asarray(grid),
+        rho_f=jnp.full(Rg, float(prob.rho_f[0])),
+        w0=jnp.full(Rg, float(np.mean(a_ref))),
+        a_ref=jnp.full(Rg, float(np.mean(a_ref))),
+        lines=jnp.repeat(prob.lines[:1], Rg, axis=0),
+        target=jnp.zeros((Rg, prob.target.shape[1])),
+        weight=jnp.ones((Rg, prob.target.shape[1])),
+    )
+    preds = np.stack(
+        [np.asarray(_predict(pr, jnp.asarray(t), a)) for t, a in zip(thetas, actives, strict=True)]
+    )
+    s_pooled = np.sqrt(np.mean(sigma**2, axis=0))
+    sep = np.abs(preds[0][:, :2] - preds[1:][:, :, :2]) / s_pooled[:2]
+    sep = np.max(sep, axis=(0, 2))  # per speed, the best-separated of f and A
+    j = int(np.argmax(sep))
+    out = {
+        "U": float(grid[j]),
+        "separation_sigma": float(sep[j]),
+        "predictions": {
+            nm: {
+                "frequency_Hz": float(np.exp(preds[n][j, 0])),
+                "amplitude_m": float(np.exp(preds[n][j, 1])),
+            }
+            for n, nm in enumerate(names)
+        },
+    }
+    if sep[j] < 3.0:
+        out["note"] = (
+            "no tip record at any speed from "
+            f"{grid.min():.3g} to {grid.max():.3g} m/s separates them by 3 sigma: "
+            "they act as the same term; only a different measurement (or a physical "
+            "argument on the sign of the coefficient) decides"
+        )
+    else:
+        out["note"] = (
+            f"a record at U = {grid[j]:.3g} m/s separates them by {sep[j]:.0f} sigma of the "
+            "measured scatter"
+        )
+    log(out["note"])
+    return out
+
+
+@eqx.filter_jit
+def _predict(prob, theta, active):
+    r, _ = prob.residuals(theta, active)
+    return r.reshape(prob.U.shape[0], -1)
+
+
+def _verdict(named, steps, rounds, gap_initial, gap_final, settings):
+    if not named:
+        return (
+            "The model is adequate for these data: no candidate effect lowers the BIC by "
+            f"more than {settings.threshold:g} (chi2 {gap_initial['chi2']:.4g} over "
+            f"{len(gap_initial['frequency_error'])} record(s))."
+        )
+    parts = []
+    for s in steps:
+        p = s["effect"]
+        if s["indistinguishable_from"]:
+            p += " (indistinguishable from " + ", ".join(s["indistinguishable_from"]) + ")"
+        parts.append(p)
+    return (
+        "Named " + ", then ".join(parts) + f"; chi2 fell from {gap_initial['chi2']:.4g} to "
+        f"{gap_final['chi2']:.4g}, the largest frequency error from "
+        f"{100 * gap_initial['max_abs_frequency_error']:.3g} % to "
+        f"{100 * gap_final['max_abs_frequency_error']:.3g} % and the largest amplitude error "
+        f"from {100 * gap_initial['max_abs_amplitude_error']:.3g} % to "
+        f"{100 * gap_final['max_abs_amplitude_error']:.3g} %."
+    )

@@ -1,0 +1,145 @@
+"""Signatures: the features of a tip record that point to a missing physical effect.
+
+Where [`feh_jax.spectral_loss`][] is built to steer a calibration, the signature is built to
+*locate* a disagreement and to weigh it against the measurement's own scatter. Per record it
+holds, in this order:
+
+| feature | definition | what moves it |
+|---|---|---|
+| `log_frequency` | $\\log\\bar f$, the mean of the sharpened spectrum (Hz) | stiffness, mass, $\\beta$ |
+| `log_amplitude` | $\\log A$, $A = \\sqrt{2\\,\\mathrm{var}\\,w}$ (m) | damping, $\\gamma$ |
+| `offset` | $\\mu / A_{ref}$, the mean over a reference amplitude | a steady side force |
+| `h2`, `h3` | $(|X(k\\bar f)|^2 - N)/|X(\\bar f)|^2$ for $k = 2, 3$ | asymmetry, cubic terms |
+| `line_j` | $(|X(f_j)|^2 - N)/|X(\\bar f)|^2$ at the measured extra lines $f_j$ | forcing at other frequencies |
+
+$N = \\sigma_n^2\\sum_n h_n^2$ is the expected power of white measurement noise of variance
+$\\sigma_n^2$ under the Hann window $h$: subtracting it makes the power ratios of a noisy
+record unbiased (zero for a pure sine in noise), so a noise-free simulation can match them.
+
+$X(f)$ is the Hann-windowed discrete-time Fourier transform. Every feature is differentiable
+in the record (the frequencies $k\\bar f$ move with $\\bar f$).
+
+**Scatter.** A measured record is cut into non-overlapping windows of the simulation's
+window length; the signature of the record is the mean over its windows, and the standard
+deviation over windows (pooled over the records) is the scale against which a model's
+mismatch is judged. It holds the camera noise and the leakage of a finite window, both of
+which a simulated window of the same length also has.
+
+**Extra lines** are peaks of the record's amplitude spectrum that are not near a multiple of
+the fundamental (or its alias about a multiple of the sampling rate), with a power above the noise floor at a false-alarm probability of 1 % over
+the whole band (for Gaussian noise the periodogram is exponential, so the threshold is
+$\\ln(N_{bins}/0.01)$ times the mean noise power).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._loss import LossSettings, spectral_features
+from ._spectra import amplitude_spectrum
+
+__all__ = ["FEATURES", "signature", "record_signature", "extra_lines"]
+
+FEATURES = ("log_frequency", "log_amplitude", "offset", "h2", "h3")
+# Tiny additive terms keep log and abs differentiable at zero.
+_TINY = 1e-30
+
+
+def _dtft_abs(t, x, f):
+    """|X(f)| of the already windowed samples `x` at the (traced) frequency `f` (Hz)."""
+    ph = 2 * jnp.pi * f * (t - t[0])
+    re = jnp.sum(jnp.cos(ph) * x)
+    im = jnp.sum(jnp.sin(ph) * x)
+    return jnp.sqrt(re**2 + im**2 + _TINY)
+
+
+def signature(t, w, lines, a_ref, settings: LossSettings | None = None, mask=None, noise_var=0.0):
+    """The signature vector of one record (one sample; vmap for many).
+
+    **Arguments:** `t` (s), `w` (m); `lines` extra-line frequencies (Hz, shape `(L,)`);
+    `a_ref` reference amplitude for the offset (m); [`LossSettings`][] for the mean
+    frequency; a 0/1 `mask` selecting the window (default all); `noise_var` the variance of
+    the measurement noise (m^2; 0 for a simulation).
+
+    **Returns:** shape `(5 + L,)`: the features of `FEATURES`, then one per line.
+    """
+    settings = LossSettings() if settings is None else settings
+    t, w = jnp.asarray(t), jnp.asarray(w)
+    if mask is None:
+        mask = jnp.ones_like(t)
+    base = spectral_features(t, w, settings, mask=mask)
+    n = jnp.sum(mask)
+    idx = jnp.cumsum(mask) - 1
+    hann = mask * 0.5 * (1 - jnp.cos(2 * jnp.pi * (idx + 0.5) / n))
+    x = (w - base["offset"]) * hann
+    f = base["mean_freq"]
+    noise = noise_var * jnp.sum(hann**2)
+    p1 = _dtft_abs(t, x, f) ** 2
+    harm = jnp.stack([(_dtft_abs(t, x, k * f) ** 2 - noise) / p1 for k in (2.0, 3.0)])
+    lin = jax.vmap(lambda fl: (_dtft_abs(t, x, fl) ** 2 - noise) / p1)(jnp.asarray(lines))
+    head = jnp.stack([jnp.log(f), jnp.log(base["amplitude"]), base["offset"] / a_ref])
+    return jnp.concatenate([head, harm, lin])
+
+
+def extra_lines(t, w, f0, max_lines=2, false_alarm=0.01, guard=0.08, f_max=None):
+    """Spectral lines of a record that are not harmonics of its fundamental (host-side).
+
+    **Arguments:** `t` (s), `w` (m); `f0` the fundamental (Hz); at most `max_lines`;
+    `false_alarm` probability over the band; `guard` the relative half-width around each
+    multiple of `f0` (and around 0) that is excluded; `f_max` band edge (Hz, default 0.45 of
+    the sampling rate).
+
+    **Returns:** a list of `{frequency_Hz, amplitude_m}`, strongest first.
+    """
+    t, w = np.asarray(t, float), np.asarray(w, float)
+    fs = (len(t) - 1) / (t[-1] - t[0])
+    f_max = 0.45 * fs if f_max is None else f_max
+    f, amp = amplitude_spectrum(t, w)
+    band = (f > 0) & (f < f_max)
+    # Harmonics k f0 and their aliases |k f0 - m fs| are not extra lines.
+    harm = np.arange(0, 9)[:, None] * f0 + np.arange(-3, 4)[None, :] * fs
+    harm = np.abs(harm).ravel()
+    near = np.min(np.abs(f[:, None] - harm[None, :]), axis=1) < guard * f0
+    power = amp**2
+    noise = np.median(power[band]) / np.log(2.0)  # mean of an exponential from its median
+    thresh = np.log(band.sum() / false_alarm) * noise
+    cand = band & ~near & (power > thresh)
+    peaks = [
+        i
+        for i in np.flatnonzero(cand)
+        if 0 < i < len(amp) - 1 and amp[i] >= amp[i - 1] and amp[i] >= amp[i + 1]
+    ]
+    peaks.sort(key=lambda i: -amp[i])
+    return [{"frequency_Hz": float(f[i]), "amplitude_m": float(amp[i])} for i in peaks[:max_lines]]
+
+
+def _windows(t, w, length):
+    """Non-overlapping windows of `length` (s): `(t_win, w_win)` arrays `(n_win, n)`."""
+    fs = (len(t) - 1) / (t[-1] - t[0])
+    n = int(round(length * fs))
+    k = len(t) // n
+    if k < 2:
+        raise ValueError(
+            f"a record of {t[-1] - t[0]:.3g} s holds fewer than two windows of {length:g} s; "
+            "the scatter of its signature cannot be measured (record longer, or shorten the "
+            "simulation window)"
+        )
+    return t[: k * n].reshape(k, n), w[: k * n].reshape(k, n)
+
+
+def record_signature(record, lines, a_ref, window, settings: LossSettings | None = None):
+    """Mean and standard deviation of a record's [`signature`][] over windows of `window` s,
+    with the noise variance taken from the residual of the record's harmonic fit.
+
+    **Returns:** `(mean, std, n_windows)`; arrays of shape `(5 + L,)`.
+    """
+    t, w = record.steady()
+    tw, ww = _windows(t, w, window)
+    nv = record.harmonic()["rms_residual_m"] ** 2
+    sig = jax.vmap(lambda a, b: signature(a, b, jnp.asarray(lines), a_ref, settings, noise_var=nv))(
+        jnp.asarray(tw), jnp.asarray(ww)
+    )
+    sig = np.asarray(sig)
+    return sig.mean(axis=0), sig.std(axis=0, ddof=1), sig.shape[0]
