@@ -127,11 +127,14 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="one setting per effect")
     ap.add_argument("--skip-confusion", action="store_true")
+    ap.add_argument("--skip-timing", action="store_true")
     ap.add_argument("--out", default="benchmarks/diagnose.json")
     a = ap.parse_args()
     table = fj.default_table()
-    out = {"timing": timing(table)}
-    print(json.dumps(out["timing"], indent=1), flush=True)
+    out = {}
+    if not a.skip_timing:
+        out["timing"] = timing(table)
+        print(json.dumps(out["timing"], indent=1), flush=True)
     if not a.skip_confusion:
         rows, conf = confusion(table, a.quick)
         out["runs"], out["confusion"] = rows, conf

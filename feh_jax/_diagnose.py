@@ -112,7 +112,7 @@ class DiagnoseSettings:
     threshold: float = 10.0
     max_effects: int = 3
     max_iter: int = 30
-    max_lines: int = 2
+    max_lines: int = 3
     features: tuple = FEATURES + ("lines",)
 
 
@@ -490,6 +490,7 @@ def diagnose(
     v0 = np.array([float(_get(full, k)) for k in KEYS])
     scale = np.array([_SCALE.get(k, 1.0) for k in KEYS])
     starts = {c: [{}] for c in candidates}  # per candidate, the starts to try {key: value}
+    shedding_support = []
     if "vortex_shedding" in candidates:
         sh = _shedding_starts(full, found, U, f0)
         if not sh:
@@ -498,7 +499,8 @@ def diagnose(
             log("vortex_shedding: no extra spectral line in any record; not a candidate")
         else:
             v0[KEYS.index("St")], v0[KEYS.index("F_v")] = sh[0]["St"], sh[0]["F_v"]
-            starts["vortex_shedding"] = sh
+            starts["vortex_shedding"] = [{"St": x["St"], "F_v": x["F_v"]} for x in sh]
+            shedding_support = sh
             log(
                 "vortex_shedding: starts from the extra lines, St = "
                 + ", ".join(f"{x['St']:.4g}" for x in sh)
@@ -761,7 +763,11 @@ def diagnose(
         params=model_to_dict(final_model),
         lines=[[dict(ln, U=float(U[i])) for ln in found[i]] for i in range(len(recs))],
         wall_time_s=time.perf_counter() - t_start,
-        starts={c: v for c, v in starts.items() if v != [{}]},
+        starts={
+            c: (shedding_support if c == "vortex_shedding" else v)
+            for c, v in starts.items()
+            if v != [{}]
+        },
         spectra={
             "t": ts[mask > 0],
             "initial": np.asarray(spectra_initial)[:, mask > 0],
@@ -772,41 +778,57 @@ def diagnose(
     )
 
 
-def _shedding_starts(full, found, U, f0, tol=0.03):
-    r"""Starts for `vortex_shedding` from the extra lines: one per value of St that the lines
-    of the records share (within `tol`, relative), most supported first.
+def _shedding_starts(full, found, U, f0, tol_Hz=0.08, k_max=4, n_starts=3):
+    r"""Starts for `vortex_shedding` from the extra lines of the records.
 
-    Each line gives $St = f_{line}D/U$ and, through the linear forced response of the mode at
-    the record's own frequency $f_0$, $F_v = a_{line}\,\zeta\,|\omega_0^2-\omega_{line}^2|/z_1(L)^2$.
-    Combination tones of the limit cycle with the shedding frequency are lines too; only the
-    shedding line keeps one St across flow speeds, so that is the cluster tried first.
+    A shedding force at $f_v = St\,U/D$ shows in the tip record as a line at $f_v$ and as
+    combination tones $|f_v \pm k f_0|$ with the limit cycle at $f_0$, and the tones are
+    often stronger than the line itself. Every line of every record, read as such a tone
+    ($|k| \le$ `k_max`), proposes an St; an St is supported by a record when one of its
+    lines lies within `tol_Hz` of a tone of $St\,U/D$. The best-supported St values (records,
+    then lines) are the starts, and each gets $F_v$ from the linear forced response of the
+    mode at the matched line, $F_v = a\,\zeta\,|\omega_0^2-\omega_v^2|/z_1(L)^2$.
     """
     D = float(full.vi.D)
     modal = full.modal()
     z1, zeta = float(modal.z_tip[0]), float(modal.zeta)
-    pts = []
+    ks = np.arange(-k_max, k_max + 1)
+    props = []
     for i, ls in enumerate(found):
         for ln in ls:
-            fl, al = ln["frequency_Hz"], ln["amplitude_m"]
-            dw2 = abs((2 * np.pi * f0[i]) ** 2 - (2 * np.pi * fl) ** 2)
-            pts.append((fl * D / U[i], al * zeta * dw2 / z1**2, i, al))
-    clusters = []
-    for St, Fv, i, _al in sorted(pts, key=lambda p: -p[3]):
-        for c in clusters:
-            if abs(St / c["St"] - 1) < tol:
-                c["members"].append((St, Fv, i))
-                break
-        else:
-            clusters.append({"St": St, "members": [(St, Fv, i)]})
+            fv = ln["frequency_Hz"] + ks * f0[i]
+            props += [float(x * D / U[i]) for x in fv if x > 0.5]
+    if not props:
+        return []
+    scored = []
+    for St in props:
+        recs, nlines, amps = 0, 0, []
+        for j, ls in enumerate(found):
+            fv = St * U[j] / D
+            tones = np.abs(fv + ks * f0[j])
+            hit = [ln for ln in ls if np.min(np.abs(tones - ln["frequency_Hz"])) < tol_Hz]
+            recs += bool(hit)
+            nlines += len(hit)
+            # The line at f_v itself (k = 0), when seen, sets the force.
+            direct = [ln for ln in ls if abs(ln["frequency_Hz"] - fv) < tol_Hz]
+            if direct:
+                dw2 = abs((2 * np.pi * f0[j]) ** 2 - (2 * np.pi * fv) ** 2)
+                amps.append(direct[0]["amplitude_m"] * zeta * dw2 / z1**2)
+        scored.append((recs, nlines, St, np.median(amps) if amps else None))
+    scored.sort(key=lambda x: (-x[0], -x[1]))
     out = []
-    for c in clusters:
-        St = np.median([m[0] for m in c["members"]])
-        Fv = np.median([m[1] for m in c["members"]])
-        out.append(
-            {"St": float(St), "F_v": float(Fv), "_support": len({m[2] for m in c["members"]})}
-        )
-    out.sort(key=lambda c: -c["_support"])
-    return [{"St": c["St"], "F_v": c["F_v"]} for c in out[:2]]
+    for recs, nlines, St, Fv in scored:
+        if any(abs(St / o["St"] - 1) < 0.02 for o in out):
+            continue
+        if Fv is None:  # no direct line: size the force from the strongest tone
+            j = int(np.argmax([max([ln["amplitude_m"] for ln in ls], default=0) for ls in found]))
+            a = max(ln["amplitude_m"] for ln in found[j])
+            fv = St * U[j] / D
+            Fv = a * zeta * abs((2 * np.pi * f0[j]) ** 2 - (2 * np.pi * fv) ** 2) / z1**2
+        out.append({"St": float(St), "F_v": float(Fv), "support": [int(recs), int(nlines)]})
+        if len(out) == n_starts:
+            break
+    return out
 
 
 def _uncertainty(J, D, chi, n_res):
@@ -881,12 +903,34 @@ def _discriminate(prob, names, thetas, actives, sigma, a_ref, log):
         [np.asarray(_predict(pr, jnp.asarray(t), a)) for t, a in zip(thetas, actives, strict=True)]
     )
     s_pooled = np.sqrt(np.mean(sigma**2, axis=0))
-    sep = np.abs(preds[0][:, :2] - preds[1:][:, :, :2]) / s_pooled[:2]
-    sep = np.max(sep, axis=(0, 2))  # per speed, the best-separated of f and A
-    j = int(np.argmax(sep))
+    # Per partner and speed, the better separated of frequency and amplitude, in sigma.
+    sep = np.max(np.abs(preds[0][:, :2] - preds[1:][:, :, :2]) / s_pooled[:2], axis=2)
+
+    def note(s_best, U_best):
+        if s_best < 3.0:
+            return (
+                f"no tip record at any speed from {grid.min():.3g} to {grid.max():.3g} m/s "
+                "separates them by 3 sigma: they act as the same term; only another kind of "
+                "measurement (or a physical argument on the sign of the coefficient) decides"
+            )
+        return (
+            f"a record at U = {U_best:.3g} m/s separates them by {s_best:.0f} sigma of the "
+            "measured scatter"
+        )
+
+    partners = {}
+    for n, nm in enumerate(names[1:]):
+        j = int(np.argmax(sep[n]))
+        partners[nm] = {
+            "U": float(grid[j]),
+            "separation_sigma": float(sep[n, j]),
+            "note": note(sep[n, j], grid[j]),
+        }
+    n_best = int(np.argmax(sep.max(axis=1)))
+    j = int(np.argmax(sep[n_best]))
     out = {
         "U": float(grid[j]),
-        "separation_sigma": float(sep[j]),
+        "separation_sigma": float(sep[n_best, j]),
         "predictions": {
             nm: {
                 "frequency_Hz": float(np.exp(preds[n][j, 0])),
@@ -894,20 +938,10 @@ def _discriminate(prob, names, thetas, actives, sigma, a_ref, log):
             }
             for n, nm in enumerate(names)
         },
+        "partners": partners,
+        "note": "; ".join(f"{nm}: {v['note']}" for nm, v in partners.items()),
     }
-    if sep[j] < 3.0:
-        out["note"] = (
-            "no tip record at any speed from "
-            f"{grid.min():.3g} to {grid.max():.3g} m/s separates them by 3 sigma: "
-            "they act as the same term; only a different measurement (or a physical "
-            "argument on the sign of the coefficient) decides"
-        )
-    else:
-        out["note"] = (
-            f"a record at U = {grid[j]:.3g} m/s separates them by {sep[j]:.0f} sigma of the "
-            "measured scatter"
-        )
-    log(out["note"])
+    log(f"{names[0]} against " + out["note"])
     return out
 
 

@@ -40,7 +40,7 @@ import numpy as np
 from ._loss import LossSettings, spectral_features
 from ._spectra import amplitude_spectrum
 
-__all__ = ["FEATURES", "signature", "record_signature", "extra_lines"]
+__all__ = ["FEATURES", "signature", "record_signature", "extra_lines", "noise_variance"]
 
 FEATURES = ("log_frequency", "log_amplitude", "offset", "h2", "h3")
 # Tiny additive terms keep log and abs differentiable at zero.
@@ -115,6 +115,21 @@ def extra_lines(t, w, f0, max_lines=2, false_alarm=0.01, guard=0.08, f_max=None)
     return [{"frequency_Hz": float(f[i]), "amplitude_m": float(amp[i])} for i in peaks[:max_lines]]
 
 
+def noise_variance(t, w):
+    """Variance (m^2) of the white measurement noise of a record, from the median of its
+    Hann periodogram over the band: robust to the lines, which fill few bins.
+
+    The periodogram of white noise is exponential with mean $\\sigma^2\\sum h_n^2$ (in
+    $|X|^2$), and the median of an exponential is $\\ln 2$ times its mean.
+    """
+    t, w = np.asarray(t, float), np.asarray(w, float)
+    _, amp = amplitude_spectrum(t, w)
+    h = np.hanning(len(w))
+    # amplitude_spectrum returns 2|X| / sum(h); back to |X|^2, then to the variance.
+    X2 = (amp[1:] * h.sum() / 2.0) ** 2
+    return float(np.median(X2) / np.log(2.0) / np.sum(h**2))
+
+
 def _windows(t, w, length):
     """Non-overlapping windows of `length` (s): `(t_win, w_win)` arrays `(n_win, n)`."""
     fs = (len(t) - 1) / (t[-1] - t[0])
@@ -131,13 +146,13 @@ def _windows(t, w, length):
 
 def record_signature(record, lines, a_ref, window, settings: LossSettings | None = None):
     """Mean and standard deviation of a record's [`signature`][] over windows of `window` s,
-    with the noise variance taken from the residual of the record's harmonic fit.
+    with the noise variance of [`noise_variance`][].
 
     **Returns:** `(mean, std, n_windows)`; arrays of shape `(5 + L,)`.
     """
     t, w = record.steady()
     tw, ww = _windows(t, w, window)
-    nv = record.harmonic()["rms_residual_m"] ** 2
+    nv = noise_variance(t, w)
     sig = jax.vmap(lambda a, b: signature(a, b, jnp.asarray(lines), a_ref, settings, noise_var=nv))(
         jnp.asarray(tw), jnp.asarray(ww)
     )

@@ -248,7 +248,8 @@ for r in d.candidates:
     print(f"   chi^2 {s['loss_before']:.4g} -> {s['loss_after']:.4g}; indistinguishable from {s['indistinguishable_from']}")
     if "discriminating_measurement" in s:
         m = s["discriminating_measurement"]
-        print("   ->", m["note"])
+        for partner, v in m["partners"].items():
+            print(f"   -> {partner}: {v['note']}")
         for name, p in m["predictions"].items():
             print(f"      {name}: f = {p['frequency_Hz']:.3f} Hz, a = {p['amplitude_m']*1e3:.2f} mm at U = {m['U']:.3f} m/s")""",
     """md:## 4. The shrinking gap""",
@@ -269,7 +270,9 @@ print(f"named {step['effect']}, indistinguishable from {step['indistinguishable_
       f"a record at U = {U_new:.3f} m/s is asked for")
 extra = fj.synthetic_campaign(paper, table, (U_new,), T=20.0 if FAST else 45.0, fs=60.0, noise=2e-4, seed=4)
 both = fj.Campaign(name="two speeds", records=(record,) + extra.records)
-d2 = fj.diagnose(vi_only, both, table, settings=settings, progress=False)
+# FAST (the tests) tries only the terms in question; the full run tries every candidate.
+cands = ("fluid_beam_velocity", "fluid_beam_position", "added_mass") if FAST else None
+d2 = fj.diagnose(vi_only, both, table, settings=settings, candidates=cands, progress=False)
 print(d2.verdict)
 for s in d2.steps:
     print(f"{s['effect']}: indistinguishable from {s['indistinguishable_from']}")""",

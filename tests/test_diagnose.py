@@ -45,6 +45,10 @@ def test_paper_case_names_the_fluid_beam_terms(model, table, vi_only):
     assert set(d.named_effects) == {"fluid_beam_velocity", "fluid_beam_position"}
     fbv = next(s for s in d.steps if s["effect"] == "fluid_beam_velocity")
     assert "structural_damping" in fbv["indistinguishable_from"]
+    # The same term: no tip record at any speed separates them.
+    assert (
+        fbv["discriminating_measurement"]["partners"]["structural_damping"]["separation_sigma"] < 3
+    )
     assert closed(d)
     assert d.gap_final["max_abs_frequency_error"] < 1e-3
     assert d.steps[-1]["coefficients_final"]
@@ -69,7 +73,7 @@ def test_added_mass_against_fluid_beam_position(table, vi_only, effect, coef, no
     assert closed(d)
 
 
-@pytest.mark.parametrize("k3,noise,seed", [(3e6, 2e-4, 1)])
+@pytest.mark.parametrize("k3,noise,seed", [(1.5e6, 3e-4, 2)])
 def test_cubic_stiffness(model, table, k3, noise, seed):
     """Cubic stiffness shifts the frequency with amplitude, and so with U. At the larger noise
     quadratic damping explains nearly as much; then the tie must be reported, with the speed
@@ -93,14 +97,15 @@ def test_lift_offset(model, table):
 
 
 def test_vortex_shedding_starts_St_from_the_line(model, table):
-    """The extra lines (the shedding line St U / D and its combination tones) start St and
-    F_v; the effect is named first, significantly, and the gap shrinks. (The fitted St can settle on a
-    combination tone; the README lists this limit.)"""
+    """The extra lines (the shedding line St U / D and its combination tones with the limit
+    cycle) start St and F_v; the effect is named first, significantly, and the gap shrinks."""
     d = run(model, model.with_effect(fj.VortexShedding(F_v=1e-2, St=0.3)), table, seed=5)
     assert d.named_effects[0] == "vortex_shedding"
     assert d.disagreement["records_with_extra_lines"] >= 2
-    assert d.starts["vortex_shedding"]
+    # A start from the lines, reading them as the shedding line or its combination tones.
+    assert any(abs(x["St"] / 0.3 - 1) < 0.01 for x in d.starts["vortex_shedding"])
     step = d.steps[0]
+    assert abs(step["coefficients_final"]["St"] / 0.3 - 1) < 0.05
     # Significant by the workflow's own criterion (the BIC drop), and the gap shrinks.
     assert step["score"] > FAST.threshold
     assert step["loss_after"] < step["loss_before"]
