@@ -50,7 +50,7 @@ def main(argv):
                 os.path.join(BIN, "feh-jax"), "reproduce", "--out", os.path.join("out", "reproduce")
             )
         elif argv[0] == "test":
-            run(py, "-m", "pytest", "-q", "-n", "2", "--durations=10")
+            run(py, "-m", "pytest", "-q", "-n", "2", "--dist", "worksteal", "--durations=10")
         elif argv[0] == "lint":
             run(os.path.join(BIN, "ruff"), "check", ".")
             run(os.path.join(BIN, "ruff"), "format", "--check", ".")

@@ -22,6 +22,9 @@ add it, recalibrate, and repeat.
    library's order, and the workflow predicts the records (flow speeds) that would tell
    them apart.
 5. **Add** it and go on until no candidate is significant or `max_effects` are named.
+6. **Check** the result: a *swap check* puts each strong alternative in place of each named
+   effect (it may replace it, or be reported as indistinguishable), and a *backward check*
+   drops a named effect without which the BIC rises by less than `threshold`.
 
 **Speed.** The model carries every candidate effect from the start, with zero
 coefficients; a candidate is a choice of free coordinates. So all candidates of a round
@@ -95,7 +98,10 @@ SIGNATURES = {
 class DiagnoseSettings:
     """How `diagnose` simulates and decides.
 
-    **Fields:** `dt` fixed Tsit5 step (s); `transient` discarded (s); `window` simulated
+    **Fields:** `dt` fixed Tsit5 step (s; default: 10 ms, or 12 steps per period of the
+    fastest record's fundamental when that is shorter: at 6 steps per period, 10 ms at 14 Hz,
+    the amplitude bias of the step was large enough for a spurious γ to be named);
+    `transient` discarded (s); `window` simulated
     and measured window (s; records are cut into windows of this length to measure their
     scatter, so each record must be at least two windows long); `fs` sampling rate of the
     simulation (Hz, default: the highest of the records'); `threshold` the BIC difference
@@ -105,7 +111,7 @@ class DiagnoseSettings:
     data cannot carry: a record reconstructed from a fitted sine has no harmonics to match.
     """
 
-    dt: float = 1e-2
+    dt: float | None = None
     transient: float = 3.0
     window: float = 10.0
     fs: float | None = None
@@ -268,8 +274,10 @@ def _lm(prob, theta, E, active, max_iter, bar, base_iter=0):
                 stall[k] = stall[k] + 1 if gain < max(1e-3 * chi[k], 0.5) else 0
             else:
                 lam[k] *= 4.0
-                stall[k] += lam[k] > 1e6
-            done[k] = stall[k] >= 2 or lam[k] > 1e8 or not np.any(En[k])
+                stall[k] += lam[k] > 1e3
+            # Done: no gain twice, steps shrunk to nothing (lambda 1e4 after ~7 rejections),
+            # or no gradient at all (a failed simulation's flat penalty).
+            done[k] = stall[k] >= 2 or lam[k] > 1e4 or not np.any(En[k]) or not np.any(J[k])
         bar.update(base_iter + it, chi2=float(np.min(chi)))
         if done.all():
             break
@@ -293,7 +301,8 @@ class Diagnosis:
     gaps); `named_effects`; `gap_initial`, `gap_final`; `verdict`; `disagreement` (the
     located mismatch of the calibrated starting model); `candidates` (every round's scores);
     `criterion`; `params` (the final params.json dict); `lines` (extra spectral lines per
-    record); `wall_time_s`; `starts` (the data-derived starts, e.g. St from the lines).
+    record); `wall_time_s`; `starts` (the data-derived starts, e.g. St from the lines);
+    `removed` (steps named, then dropped by the backward check).
     """
 
     steps: list
@@ -308,6 +317,7 @@ class Diagnosis:
     lines: list
     wall_time_s: float
     starts: dict = dataclasses.field(default_factory=dict)
+    removed: list = dataclasses.field(default_factory=list)
     spectra: dict = dataclasses.field(default_factory=dict, repr=False)
 
     @property
@@ -480,6 +490,7 @@ def diagnose(
     n_res = int(valid.sum())
 
     fs = settings.fs or float(max(50.0, fs_rec.max()))
+    dt = settings.dt or float(min(1e-2, 1.0 / (12.0 * f0.max())))
     n = int(round((settings.transient + settings.window) * fs)) + 1
     ts = np.arange(n) / fs
     mask = (ts >= settings.transient).astype(float)
@@ -529,8 +540,8 @@ def diagnose(
         u0=jnp.asarray(u0),
         U_div=jnp.asarray(U_div),
         settings=lset,
-        dt=float(settings.dt),
-        max_steps=2 * int(np.ceil(ts[-1] / settings.dt)) + 16,
+        dt=dt,
+        max_steps=2 * int(np.ceil(ts[-1] / dt)) + 16,
     )
     # Fixed width of the free block, so that every round reuses one compiled graph.
     p_max = len(free) + settings.max_effects * 2
@@ -625,7 +636,7 @@ def diagnose(
         if not any(s["admissible"] for s in tied):
             # The best explanations need an unphysical sign: name the best physical one.
             best = max(named_ok, key=lambda s: s["score"])
-            tied = [s for s in sig if best["score"] - s["score"] < settings.threshold]
+            tied = [s for s in sig if abs(best["score"] - s["score"]) < settings.threshold]
         tied.sort(key=lambda s: (not s["admissible"], order[s["effect"]]))
         pick = tied[0]
         c_i = lane_of[pick["effect"]]
@@ -709,6 +720,7 @@ def diagnose(
             # the path the workflow would have taken had it named the alternative.
             fr = [k for k in free if k not in keys_of(st["effect"])] + keys_of(alt)
             swaps.append((st, alt, fr, th_alt))
+    best_swap = None
     for c0 in range(0, len(swaps), k_batch):
         chunk = swaps[c0 : c0 + k_batch]
         sets = [sw[2] for sw in chunk] + [[]] * (k_batch - len(chunk))
@@ -716,6 +728,7 @@ def diagnose(
         th0 = np.stack([sw[3] for sw in chunk] + [th_f] * (k_batch - len(chunk)))
         th, chi, r, J, w, its = _lm(prob, th0, E, act, settings.max_iter, bar, it_total)
         it_total += its
+        vals_s, D_s = (np.asarray(a) for a in _values(prob, jnp.asarray(th), E, act))
         for i, (st, alt, _fr, _) in enumerate(chunk):
             d_bic = (
                 chi[i] - chi_f + (len(keys_of(alt)) - len(keys_of(st["effect"]))) * np.log(n_res)
@@ -724,6 +737,10 @@ def diagnose(
                 "chi2": float(chi[i]),
                 "delta_bic": float(d_bic),
             }
+            if d_bic < 0 and (best_swap is None or d_bic < best_swap[0]):
+                p_used = len(sets[i])
+                lane = (chi[i], r[i], w[i], th[i], J[i][:, :p_used], D_s[i][:, :p_used])
+                best_swap = (float(d_bic), st, alt, list(sets[i]), lane, vals_s[i])
             if d_bic < settings.threshold:
                 st["indistinguishable_from"].append(alt)
                 log(f"swap check: {alt} explains the data as well as {st['effect']}")
@@ -731,6 +748,59 @@ def diagnose(
                 st["discriminating_measurement"] = _discriminate(
                     prob, [st["effect"], alt], [th_f, th[i]], [act_f[0], act[i]], sigma, a_ref, log
                 )
+    if best_swap is not None:
+        # The alternative explains the data better than the effect named earlier (the order
+        # of the rounds favoured the latter): put it in its place.
+        d_bic, st, alt, fr, lane, vals_alt = best_swap
+        old_name = st["effect"]
+        log(f"swap check: {alt} replaces {old_name} (BIC lower by {-d_bic:.1f})")
+        named[named.index(old_name)] = alt
+        st["replaced"] = {"effect": old_name, "delta_bic": d_bic}
+        st["effect"] = alt
+        st["coefficients"] = {k: float(vals_alt[KEYS.index(k)]) for k in keys_of(alt)}
+        st["evidence"]["signature"] = SIGNATURES[alt]
+        st["indistinguishable_from"] = [c for c in st["indistinguishable_from"] if c != alt]
+        st.pop("discriminating_measurement", None)
+        if -d_bic < settings.threshold:
+            st["indistinguishable_from"].append(old_name)
+            act_new, act_old = (batch([x])[1][0] for x in (fr, free))
+            st["discriminating_measurement"] = _discriminate(
+                prob, [alt, old_name], [lane[3], th_f], [act_new, act_old], sigma, a_ref, log
+            )
+        free = fr
+        cur = lane
+    # ---------------------------------------------------------------- backward check
+    # An effect named early can become unnecessary once later ones are in (it absorbed part
+    # of their signature): refit without each named effect, drop it if the BIC allows.
+    if named:
+        chi_f, th_f = cur[0], cur[3]
+        outs = []
+        for nm in named:
+            th_o = th_f.copy()
+            for k in keys_of(nm):
+                th_o[KEYS.index(k)] = 0.0  # the start value: the effect absent
+            outs.append((nm, [k for k in free if k not in keys_of(nm)], th_o))
+        sets = [o[1] for o in outs] + [[]] * (k_batch - len(outs))
+        E, act = batch(sets)
+        th0 = np.stack([o[2] for o in outs] + [th_f] * (k_batch - len(outs)))
+        th, chi, r, J, w, its = _lm(prob, th0, E, act, settings.max_iter, bar, it_total)
+        _, D_b = (np.asarray(a) for a in _values(prob, jnp.asarray(th), E, act))
+        d_bic = [chi[i] - chi_f - len(keys_of(o[0])) * np.log(n_res) for i, o in enumerate(outs)]
+        i = int(np.argmin(d_bic))
+        for st, db in zip(
+            (next(s for s in steps if s["effect"] == o[0]) for o in outs), d_bic, strict=True
+        ):
+            st["backward_delta_bic"] = float(db)
+        if d_bic[i] < settings.threshold:
+            nm = outs[i][0]
+            log(f"backward check: {nm} is not needed once the others are in (dBIC {d_bic[i]:.1f})")
+            st = next(s for s in steps if s["effect"] == nm)
+            st["removed"] = True
+            named.remove(nm)
+            steps = [s for s in steps if s is not st] + [st]
+            free = outs[i][1]
+            p_used = len(free)
+            cur = (chi[i], r[i], w[i], th[i], J[i][:, :p_used], D_b[i][:, :p_used])
     bar.close("done")
 
     chi_f, r_f, w_f, th_f, J_f, D_f = cur
@@ -743,11 +813,22 @@ def diagnose(
         fitted = _set(fitted, k, float(vals_f[i]))
     final_model = _reduced(fitted, own | set(named))
     # The named effects' coefficients refitted together at the end, with their deviations.
+    removed = [s for s in steps if s.get("removed")]
+    steps = [s for s in steps if not s.get("removed")]
     for st in steps:
         ks = keys_of(st["effect"])
         st["coefficients_final"] = {k: float(vals_f[KEYS.index(k)]) for k in ks}
         st["uncertainty_final"] = {k: float(unc_f[KEYS.index(k)]) for k in ks}
     verdict = _verdict(named, steps, rounds, gap_initial, gap_final, settings)
+    if removed:
+        verdict += (
+            " Dropped by the backward check: "
+            + ", ".join(
+                f"{s['effect']} (BIC up by only {s['backward_delta_bic']:.1f} without it)"
+                for s in removed
+            )
+            + "."
+        )
     return Diagnosis(
         steps=steps,
         named_effects=named,
@@ -756,6 +837,7 @@ def diagnose(
         verdict=verdict,
         disagreement=disagreement,
         candidates=rounds,
+        removed=removed,
         criterion=(
             f"BIC = chi2 + k ln n with n = {n_res} residuals; a candidate is named when it "
             f"lowers the BIC by more than {settings.threshold:g}"

@@ -21,3 +21,12 @@ def table():
 @pytest.fixture(scope="session")
 def zero_table(table):
     return fj.ForceTable(table.U, table.alpha, 0 * table.F_D, 0 * table.F_L)
+
+
+# The longest tests first: with work stealing (`-n 2 --dist worksteal`) no worker is left
+# alone with a long test at the end of the run.
+_LONG = ("test_notebooks.py", "test_diagnose.py")
+
+
+def pytest_collection_modifyitems(items):
+    items.sort(key=lambda it: 0 if it.path.name in _LONG else 1)

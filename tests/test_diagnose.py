@@ -123,7 +123,9 @@ def test_null_case_names_nothing(model, table, tmp_path):
 
 
 def test_two_effects(model, table):
-    truth = model.with_effect(fj.CubicStiffness(k3=2e6)).with_effect(fj.LiftOffset(F_0=2e-3))
+    """At k3 = 2e6 the choice between cubic stiffness and quadratic damping flipped with the
+    solver step (README, limits); at 3e6 the cubic term is clear."""
+    truth = model.with_effect(fj.CubicStiffness(k3=3e6)).with_effect(fj.LiftOffset(F_0=2e-3))
     d = run(model, truth, table, seed=7)
     assert set(d.named_effects) == {"cubic_stiffness", "lift_offset"}
     for s in d.steps:
