@@ -860,7 +860,7 @@ def diagnose(
     )
 
 
-def _shedding_starts(full, found, U, f0, tol_Hz=0.08, k_max=4, n_starts=3):
+def _shedding_starts(full, found, U, f0, tol_Hz=0.08, k_max=4, n_starts=2):
     r"""Starts for `vortex_shedding` from the extra lines of the records.
 
     A shedding force at $f_v = St\,U/D$ shows in the tip record as a line at $f_v$ and as

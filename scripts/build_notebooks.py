@@ -266,6 +266,9 @@ diagnose again.""",
     """pair = ("fluid_beam_position", "added_mass")
 step = next(s for s in d.steps if s["effect"] in pair)
 U_new = step["discriminating_measurement"]["U"]
+# The notebook is also the test of this single-speed case (it runs in the test suite).
+assert {"fluid_beam_position", "added_mass"} <= {step["effect"], *step["indistinguishable_from"]}
+assert abs(U_new - fj.U_DEFAULT) > 1e-3 and step["discriminating_measurement"]["separation_sigma"] > 3
 print(f"named {step['effect']}, indistinguishable from {step['indistinguishable_from']}; "
       f"a record at U = {U_new:.3f} m/s is asked for")
 extra = fj.synthetic_campaign(paper, table, (U_new,), T=20.0 if FAST else 45.0, fs=60.0, noise=2e-4, seed=4)
@@ -275,7 +278,12 @@ cands = ("fluid_beam_velocity", "fluid_beam_position", "added_mass") if FAST els
 d2 = fj.diagnose(vi_only, both, table, settings=settings, candidates=cands, progress=False)
 print(d2.verdict)
 for s in d2.steps:
-    print(f"{s['effect']}: indistinguishable from {s['indistinguishable_from']}")""",
+    print(f"{s['effect']}: indistinguishable from {s['indistinguishable_from']}")
+# With the second speed the pair is told apart: fluid_beam_position is named, and added_mass
+# is no longer an equivalent of it. (A small added mass may still be named after it: the
+# reconstructed record is a fitted sine, not a run of this model.)
+fbp2 = next(s for s in d2.steps if s["effect"] == "fluid_beam_position")
+assert "added_mass" not in fbp2["indistinguishable_from"]""",
 ]
 
 
