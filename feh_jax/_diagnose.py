@@ -238,7 +238,8 @@ def _values(prob, theta, E, active):
 def _lm(prob, theta, E, active, max_iter, bar, base_iter=0):
     """Levenberg-Marquardt on every candidate at once (one compiled call per iteration).
 
-    **Returns:** `(theta, chi2, r, J, w, iterations)`."""
+    **Returns:** `(theta, chi2, r, J, w, iterations, r_start)`, `r_start` the residuals at
+    the start."""
 
     def ev(th):
         r, J, w = _evaluate(prob, jnp.asarray(th), E, active)
@@ -248,6 +249,7 @@ def _lm(prob, theta, E, active, max_iter, bar, base_iter=0):
     theta = np.array(theta, dtype=float)
     En = np.asarray(E)
     r, J, w = ev(theta)
+    r_start = r.copy()
     chi = np.sum(r**2, axis=1)
     K = theta.shape[0]
     lam = np.full(K, 1e-3)
@@ -281,7 +283,12 @@ def _lm(prob, theta, E, active, max_iter, bar, base_iter=0):
         bar.update(base_iter + it, chi2=float(np.min(chi)))
         if done.all():
             break
-    return theta, chi, r, J, w, it
+    return theta, chi, r, J, w, it, r_start
+
+
+def _active(free):
+    """The (P,) mask of the coordinates of `free`."""
+    return np.array([k in free for k in KEYS])
 
 
 def _selection(free):
@@ -551,7 +558,7 @@ def diagnose(
         act = np.zeros((len(sets), len(KEYS)), bool)
         for k, fr in enumerate(sets):
             E[k, :, : len(fr)] = _selection(fr)
-            act[k] = [key in fr for key in KEYS]
+            act[k] = _active(fr)
         return jnp.asarray(E), jnp.asarray(act)
 
     def keys_of(name):
@@ -589,11 +596,11 @@ def diagnose(
         th0 = np.stack(
             [start_theta(theta, ln[2]) for ln in lanes] + [theta] * (k_batch - len(lanes))
         )
-        th, chi, r, J, w, its = _lm(prob, th0, E, act, settings.max_iter, bar, it_total)
+        th, chi, r, J, w, its, r_start = _lm(prob, th0, E, act, settings.max_iter, bar, it_total)
         it_total += its
         vals, D = (np.asarray(a) for a in _values(prob, jnp.asarray(th), E, act))
         if rnd == 0:
-            r_raw = np.asarray(_evaluate(prob, jnp.asarray(th0), E, act)[0])[0]
+            r_raw = r_start[0]
             raw = _gap(float(r_raw @ r_raw), r_raw, prob, _model_signature(r_raw, prob), n_feat)
             sig0 = _model_signature(r[0], prob)
             gap_initial = _gap(chi[0], r[0], prob, sig0, n_feat)
@@ -726,7 +733,7 @@ def diagnose(
         sets = [sw[2] for sw in chunk] + [[]] * (k_batch - len(chunk))
         E, act = batch(sets)
         th0 = np.stack([sw[3] for sw in chunk] + [th_f] * (k_batch - len(chunk)))
-        th, chi, r, J, w, its = _lm(prob, th0, E, act, settings.max_iter, bar, it_total)
+        th, chi, r, J, w, its, r_start = _lm(prob, th0, E, act, settings.max_iter, bar, it_total)
         it_total += its
         vals_s, D_s = (np.asarray(a) for a in _values(prob, jnp.asarray(th), E, act))
         for i, (st, alt, _fr, _) in enumerate(chunk):
@@ -744,9 +751,14 @@ def diagnose(
             if d_bic < settings.threshold:
                 st["indistinguishable_from"].append(alt)
                 log(f"swap check: {alt} explains the data as well as {st['effect']}")
-                E_f, act_f = batch([free] * k_batch)
                 st["discriminating_measurement"] = _discriminate(
-                    prob, [st["effect"], alt], [th_f, th[i]], [act_f[0], act[i]], sigma, a_ref, log
+                    prob,
+                    [st["effect"], alt],
+                    [th_f, th[i]],
+                    [jnp.asarray(_active(free)), act[i]],
+                    sigma,
+                    a_ref,
+                    log,
                 )
     if best_swap is not None:
         # The alternative explains the data better than the effect named earlier (the order
@@ -763,7 +775,7 @@ def diagnose(
         st.pop("discriminating_measurement", None)
         if -d_bic < settings.threshold:
             st["indistinguishable_from"].append(old_name)
-            act_new, act_old = (batch([x])[1][0] for x in (fr, free))
+            act_new, act_old = (jnp.asarray(_active(x)) for x in (fr, free))
             st["discriminating_measurement"] = _discriminate(
                 prob, [alt, old_name], [lane[3], th_f], [act_new, act_old], sigma, a_ref, log
             )
@@ -783,7 +795,7 @@ def diagnose(
         sets = [o[1] for o in outs] + [[]] * (k_batch - len(outs))
         E, act = batch(sets)
         th0 = np.stack([o[2] for o in outs] + [th_f] * (k_batch - len(outs)))
-        th, chi, r, J, w, its = _lm(prob, th0, E, act, settings.max_iter, bar, it_total)
+        th, chi, r, J, w, its, r_start = _lm(prob, th0, E, act, settings.max_iter, bar, it_total)
         _, D_b = (np.asarray(a) for a in _values(prob, jnp.asarray(th), E, act))
         d_bic = [chi[i] - chi_f - len(keys_of(o[0])) * np.log(n_res) for i, o in enumerate(outs)]
         i = int(np.argmin(d_bic))
