@@ -13,6 +13,9 @@ $\\omega_{10}^2/(1+\\chi) = K_{11}/M_{11}$.
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -146,6 +149,75 @@ class Harvester(eqx.Module):
             lambda h: h.effects, self, tuple(e for e in self.effects if e.name != name)
         )
 
+    # ------------------------------------------------------------ parameters by path
+    def _locate(self, path: str):
+        """The accessor of `path` (a params.json path such as `effects.cubic_stiffness.k3`)."""
+        if not isinstance(path, str) or not path:
+            raise TypeError(f"a parameter path must be a non-empty string, got {path!r}")
+        parts = path.split(".")
+        getters = []
+        node = self
+        for i, part in enumerate(parts):
+            where = ".".join(parts[: i + 1])
+            if isinstance(node, tuple):
+                names = [getattr(e, "name", None) for e in node]
+                if part not in names:
+                    raise ValueError(_unknown(where, part, names))
+                idx = names.index(part)
+                getters.append(lambda x, idx=idx: x[idx])
+                node = node[idx]
+                continue
+            fields = [
+                f.name for f in dataclasses.fields(node) if not f.metadata.get("static", False)
+            ]
+            if part not in fields:
+                raise ValueError(_unknown(where, part, fields))
+            getters.append(lambda x, part=part: getattr(x, part))
+            node = getattr(node, part)
+        if isinstance(node, eqx.Module | tuple):
+            raise ValueError(f"{path!r} names a block, not a parameter")
+
+        def get(h):
+            for g in getters:
+                h = g(h)
+            return h
+
+        return get
+
+    def get(self, path: str) -> jnp.ndarray:
+        """The value of one parameter by its params.json path, e.g. `beam.L`, `vi.m`,
+        `effects.cubic_stiffness.k3` (SI units).
+
+        **Raises:** `ValueError` naming the closest valid path for an unknown one.
+        """
+        return self._locate(path)(self)
+
+    def set(self, path: str, value) -> Harvester:
+        """A copy with the parameter at `path` replaced by `value` (SI units); traceable,
+        so grad and vmap see `value`."""
+        return eqx.tree_at(self._locate(path), self, _as_float(value))
+
+    def parameter_paths(self) -> tuple[str, ...]:
+        """Every parameter path of this model, in params.json order."""
+        out = []
+
+        def walk(node, prefix):
+            if isinstance(node, tuple):
+                for e in node:
+                    walk(e, f"{prefix}{e.name}.")
+                return
+            for f in dataclasses.fields(node):
+                if f.metadata.get("static", False):
+                    continue
+                v = getattr(node, f.name)
+                if isinstance(v, eqx.Module | tuple):
+                    walk(v, f"{prefix}{f.name}.")
+                else:
+                    out.append(prefix + f.name)
+
+        walk(self, "")
+        return tuple(out)
+
     # ------------------------------------------------------------ modal data
     def modal(self) -> Modal:
         """The modal matrices (Eq. 13 and its $N$-mode generalisation)."""
@@ -207,6 +279,12 @@ class Harvester(eqx.Module):
         if np.any(np.asarray(self.modal().m_tip) < 0):
             raise ValueError("total tip mass (vi.m plus added_mass.m_a) must be >= 0")
         return self
+
+
+def _unknown(where, part, options):
+    close = difflib.get_close_matches(part, [str(o) for o in options], n=1)
+    hint = f"; did you mean {close[0]!r}?" if close else ""
+    return f"unknown parameter path {where!r}{hint} (valid here: {sorted(map(str, options))})"
 
 
 def _state(model: Harvester, modal: Modal, table, interp, U, t, y) -> ModalState:

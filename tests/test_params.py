@@ -72,3 +72,35 @@ def test_default_files_are_consistent():
     assert "notes" in d  # extra keys are allowed
     t, w = fj.reconstructed_record()
     assert t[-1] == pytest.approx(45.0) and np.std(w) > 5e-3
+
+
+def test_parameter_paths_get_set(model):
+    """Every params.json path reads back what model_to_dict writes, and `set` is traceable."""
+    import jax
+
+    d = fj.model_to_dict(model)
+    paths = model.parameter_paths()
+    assert "effects.fluid_beam_position.beta" in paths and "vi.m" in paths
+    for p in paths:
+        node = d
+        for part in p.split("."):
+            node = node[part]
+        assert float(model.get(p)) == node
+    m2 = model.set("effects.fluid_beam_position.beta", 2.5)
+    assert float(m2.effect("fluid_beam_position").beta) == 2.5
+    assert float(model.get("effects.fluid_beam_position.beta")) == 3.11
+    g = jax.grad(lambda L: model.set("beam.L", L).beam.omega(1)[0])(model.beam.L)
+    eps = 1e-7
+    fd = (
+        model.set("beam.L", model.beam.L + eps).beam.omega(1)[0]
+        - model.set("beam.L", model.beam.L - eps).beam.omega(1)[0]
+    ) / (2 * eps)
+    assert abs(g - fd) < 1e-5 * abs(fd)
+
+
+@pytest.mark.parametrize("bad", ["beam.Lenght", "effects.cubic.k3", "vi", "effects"])
+def test_parameter_path_errors(model, bad):
+    with pytest.raises(ValueError):
+        model.get(bad)
+    with pytest.raises(TypeError):
+        model.get(3)
