@@ -24,6 +24,8 @@ from ._calibrate import CalibrationResult as CalibrationResult
 from ._calibrate import SimSettings as SimSettings
 from ._calibrate import calibrate as calibrate
 from ._calibrate import divergence_beta as divergence_beta
+from ._compile import cache_dir as cache_dir
+from ._compile import enable_compilation_cache as enable_compilation_cache
 from ._data import Campaign as Campaign
 from ._data import Record as Record
 from ._data import load_campaign as load_campaign
@@ -95,3 +97,12 @@ from ._sweep import sweep as sweep
 from ._synthetic import synthetic_campaign as synthetic_campaign
 
 __version__ = "0.1.0"
+
+
+def __getattr__(name):
+    # `fj.plots` without importing matplotlib at `import feh_jax` (start-up time).
+    if name == "plots":
+        import importlib
+
+        return importlib.import_module(".plots", __name__)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -6,12 +6,15 @@ float64 (enabled when `feh_jax` is imported).
 
 from __future__ import annotations
 
+import functools
+
 import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._compile import bucket, errors_as_nan
 from ._force_table import ForceTable
 from ._model import Harvester, observe, vector_field
 
@@ -65,11 +68,13 @@ def initial_state(model: Harvester, w0=1e-3, v0=0.0):
 
 
 @eqx.filter_jit
-def _solve(model, table, U, y0, ts, solver, controller, dt0, max_steps, throw, adjoint):
+def _solve(model, table, U, y0, w0, v0, ts, n, solver, controller, dt0, max_steps, adjoint):
+    """One solve, saved at `ts`; only the first `n` samples are real (the rest repeat the last
+    time, padding to a size bucket), so the summaries are masked to them."""
     modal = model.modal()
     interp = table.interpolator()
-    U = jnp.asarray(U, dtype=float)
-    U = eqx.error_if(U, U <= 0, "flow speed U must be > 0")
+    if y0 is None:
+        y0 = initial_state(model, w0, v0)
     args = (model, modal, table, interp, U)
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
@@ -82,21 +87,31 @@ def _solve(model, table, U, y0, ts, solver, controller, dt0, max_steps, throw, a
         saveat=diffrax.SaveAt(ts=ts),
         stepsize_controller=controller,
         max_steps=max_steps,
-        throw=throw,
+        throw=False,
         adjoint=adjoint,
     )
     ys = sol.ys
     out = jax.vmap(lambda t, y: observe(model, modal, table, interp, U, t, y))(ts, ys)
-    outside = table.outside(out["U_r"], out["alpha_r"])
+    real = jnp.arange(ts.shape[0]) < n
+    outside = table.outside(out["U_r"], out["alpha_r"]) & real
     return Trajectory(
         t=ts,
         y=ys,
         out=out,
         result=sol.result._value,
-        fraction_outside_table=jnp.mean(outside.astype(float)),
-        max_abs_alpha_r=jnp.max(jnp.abs(out["alpha_r"])),
+        fraction_outside_table=jnp.sum(outside.astype(float)) / n,
+        max_abs_alpha_r=jnp.max(jnp.where(real, jnp.abs(out["alpha_r"]), 0.0)),
         U=U,
     )
+
+
+def _traced(x):
+    """Python floats as float64 arrays, so that new values are traced, not compiled in."""
+    return jnp.asarray(x, dtype=float) if isinstance(x, float | int) and type(x) is not bool else x
+
+
+def _concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
 
 
 def simulate(
@@ -118,6 +133,7 @@ def simulate(
     max_steps: int = 2**20,
     throw: bool = True,
     adjoint=None,
+    _n=None,
 ) -> Trajectory:
     """Integrate the harvester from rest-plus-perturbation and sample it.
 
@@ -135,26 +151,83 @@ def simulate(
     - `throw`: raise on solver failure; with False, `Trajectory.result` carries the status.
     - `adjoint`: a diffrax adjoint; `RecursiveCheckpointAdjoint()` by default.
 
+    **Compilation:** U, the initial state, every model and table parameter, `rtol`, `atol`
+    and `dt` are traced values: new values reuse the compiled program. The number of samples
+    is padded to a size bucket (`feh_jax._compile.bucket`), so a new `t1` or `fs` compiles at
+    most once per bucket; the returned `Trajectory` holds only the real samples. A new
+    solver, `adaptive`, `max_steps`, `adjoint`, `n_modes` or set of effects compiles anew.
+
     **Returns:** a [`Trajectory`][].
     """
     if ts is None:
         if t1 is None:
             raise ValueError("give either t1 (with fs) or ts")
         ts = sample_times(float(t1), float(fs))
-    ts = jnp.asarray(ts, dtype=float)
+    if not isinstance(ts, jax.core.Tracer):
+        ts = np.asarray(ts, dtype=float)
     if ts.ndim != 1 or ts.shape[0] < 2:
         raise ValueError(f"ts must be 1-D with at least 2 times, got shape {ts.shape}")
-    if y0 is None:
-        y0 = initial_state(model, w0, v0)
-    y0 = jnp.asarray(y0, dtype=float)
-    if y0.shape != (2 * model.n_modes,):
-        raise ValueError(f"y0 must have shape ({2 * model.n_modes},), got {y0.shape}")
+    # `_n` (private): `ts` is already padded beyond its first `_n` real samples (sweeps).
+    n = ts.shape[0] if _n is None else _n
+    if isinstance(ts, np.ndarray) and _n is None:
+        # Pad the saved times to a bucket by repeating the last one: the solve still ends at
+        # the real t1, and the extra samples are cut off below.
+        ts = np.concatenate([ts, np.full(bucket(n) - n, ts[-1])])
+    ts = jnp.asarray(ts, dtype=float)
+    if y0 is not None:
+        y0 = jnp.asarray(y0, dtype=float)
+        if y0.shape != (2 * model.n_modes,):
+            raise ValueError(f"y0 must have shape ({2 * model.n_modes},), got {y0.shape}")
+    U = jnp.asarray(U, dtype=float)
+    if not _concrete(U):
+        U = eqx.error_if(U, U <= 0, "flow speed U must be > 0")
+    elif not bool(U > 0):
+        raise ValueError(f"flow speed U must be > 0, got {float(U)}")
+    model, table = jax.tree.map(_traced, (model, table))
     solver = diffrax.Tsit5() if solver is None else solver
     if adaptive:
-        controller = diffrax.PIDController(rtol=rtol, atol=atol)
+        controller = diffrax.PIDController(rtol=_traced(rtol), atol=_traced(atol))
         dt0 = None
     else:
         controller = diffrax.ConstantStepSize()
-        dt0 = float(dt)
+        dt0 = _traced(dt)
     adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
-    return _solve(model, table, U, y0, ts, solver, controller, dt0, max_steps, throw, adjoint)
+    with errors_as_nan():
+        tr = _solve(
+            model,
+            table,
+            U,
+            y0,
+            _traced(w0),
+            _traced(v0),
+            ts,
+            jnp.asarray(n, dtype=float),
+            solver,
+            controller,
+            dt0,
+            max_steps,
+            adjoint,
+        )
+    if _n is None and ts.shape[0] != n:
+        tr = _first(tr, n)
+    if throw:
+        tr = _raise_on_failure(tr)
+    return tr
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _first(tr: Trajectory, n: int) -> Trajectory:
+    """The first `n` samples of a padded trajectory (one small program per size)."""
+    size = tr.t.shape[0]
+    return jax.tree.map(lambda a: a[:n] if a.ndim and a.shape[0] == size else a, tr)
+
+
+def _raise_on_failure(tr: Trajectory) -> Trajectory:
+    """Raise the solver's message on failure: in Python when the result is concrete, else
+    (under the user's jit or vmap) through `eqx.error_if`."""
+    if _concrete(tr.result):
+        code = int(np.max(np.asarray(tr.result)))
+        if code != 0:
+            raise RuntimeError(f"simulate: {diffrax.RESULTS._index_to_message[code]}")
+        return tr
+    return eqx.error_if(tr, tr.result != 0, "simulate: the solver failed (see Trajectory.result)")

@@ -29,6 +29,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ._calibrate import _set
+from ._compile import bucket, errors_as_nan
 from ._force_table import ForceTable
 from ._model import Harvester, rest_jacobian
 from ._power import power_balance
@@ -58,6 +59,11 @@ def _margins(model, table, U):
     return growth, static
 
 
+# Module-level, so that a new model value or speed range reuses the compiled programs.
+_margins_one = eqx.filter_jit(_margins)
+_margins_lanes = eqx.filter_jit(jax.vmap(_margins, in_axes=(None, None, 0)))
+
+
 def critical_velocities(model, table, U_min, U_max, n=401):
     """Onset (galloping from rest) and static-divergence velocities in `[U_min, U_max]`
     (m/s), from the rest eigenvalues on `n` speeds refined by bisection.
@@ -67,9 +73,13 @@ def critical_velocities(model, table, U_min, U_max, n=401):
     already unstable to galloping at `U_min`.
     """
     Us = np.linspace(U_min, U_max, n)
-    g, s = jax.jit(jax.vmap(lambda u: _margins(model, table, u)))(jnp.asarray(Us))
+    with errors_as_nan():
+        g, s = _margins_lanes(model, table, jnp.asarray(Us))
     g, s = np.asarray(g), np.asarray(s)
-    fn = jax.jit(lambda u: _margins(model, table, u))
+
+    def fn(u):
+        with errors_as_nan():
+            return _margins_one(model, table, jnp.asarray(u, dtype=float))
 
     def crossing(vals, which):
         idx = np.nonzero((vals[:-1] <= 0) & (vals[1:] > 0))[0]
@@ -143,10 +153,9 @@ class SweepResult:
 
 
 @eqx.filter_jit
-def _run_lanes(model, table, x, names, t1, fs, dt, w0):
-    """All lanes in one vmap; module-level so that repeated sweeps compile once."""
-    ts = jnp.asarray(np.arange(int(round(t1 * fs)) + 1) / fs)
-    n_steps = int(np.ceil(t1 / dt))
+def _run_lanes(model, table, x, names, ts, n, dt, w0, max_steps):
+    """All lanes in one vmap; module-level so that repeated sweeps compile once. `ts` is
+    padded to a size bucket beyond its `n` real samples (`feh_jax._compile`)."""
 
     def lane(values):
         m = model
@@ -165,7 +174,8 @@ def _run_lanes(model, table, x, names, t1, fs, dt, w0):
             adaptive=False,
             dt=dt,
             throw=False,
-            max_steps=2 * n_steps + 16,
+            max_steps=max_steps,
+            _n=n,
         )
         growth, static = _margins(m, table, U)
         return traj, growth, static
@@ -224,16 +234,40 @@ def sweep(
 
     devices = jax.devices() if devices is None else list(devices)
     nd = len(devices)
-    pad = (-lanes) % nd
+    # Lanes and samples are padded to size buckets, so that a new number of lanes or a new
+    # t1 or fs compiles once per bucket; the padding lanes repeat the last one.
+    size = bucket(lanes, minimum=8)
+    pad = size + (-size) % nd - lanes
     padded = np.concatenate([values, np.repeat(values[-1:], pad, axis=0)]) if pad else values
     x = jnp.asarray(padded)
     if nd > 1:
         mesh = Mesh(np.array(devices), ("lanes",))
         x = jax.device_put(x, NamedSharding(mesh, PartitionSpec("lanes")))
-    traj, growth, static = _run_lanes(
-        model, table, x, names, float(t1), float(fs), float(dt), float(w0)
+    n = int(round(float(t1) * float(fs))) + 1
+    ts = np.arange(n) / float(fs)
+    ts = np.concatenate([ts, np.full(bucket(n) - n, ts[-1])])
+    max_steps = bucket(2 * int(np.ceil(float(t1) / float(dt))) + 16)
+    with errors_as_nan():
+        traj, growth, static = _run_lanes(
+            model,
+            table,
+            x,
+            names,
+            jnp.asarray(ts),
+            jnp.asarray(n),
+            jnp.asarray(float(dt)),
+            jnp.asarray(float(w0)),
+            max_steps,
+        )
+    samples = traj.t.shape[1]
+    traj = jax.tree.map(
+        lambda a: (
+            np.asarray(a)[:lanes, :n]
+            if a.ndim > 1 and a.shape[1] == samples
+            else np.asarray(a)[:lanes]
+        ),
+        traj,
     )
-    traj = jax.tree.map(lambda a: np.asarray(a)[:lanes], traj)
     growth = np.asarray(growth)[:lanes]
     static = np.asarray(static)[:lanes]
 

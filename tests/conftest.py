@@ -1,3 +1,5 @@
+import os
+
 import jax
 
 # As in diffrax's test suite: float64 for the whole session (feh_jax also enables it on import).
@@ -6,6 +8,12 @@ jax.config.update("jax_enable_x64", True)
 import pytest  # noqa: E402
 
 import feh_jax as fj  # noqa: E402
+
+# One persistent compilation cache for every test worker (pytest-xdist), the notebooks'
+# kernels and the CLI subprocesses (they inherit FEH_JAX_CACHE_DIR): a program compiled by
+# one of them is loaded by the others. FEH_JAX_NO_CACHE=1 turns it off.
+os.environ.setdefault("FEH_JAX_CACHE_DIR", str(fj.cache_dir()))
+fj.enable_compilation_cache()
 
 
 @pytest.fixture(scope="session")
@@ -30,3 +38,41 @@ _LONG = ("test_notebooks.py", "test_diagnose.py")
 
 def pytest_collection_modifyitems(items):
     items.sort(key=lambda it: 0 if it.path.name in _LONG else 1)
+
+
+class CompileCount:
+    """Counts XLA compilations by program name while active (a jax.monitoring listener)."""
+
+    def __init__(self):
+        self.names = []
+        self.active = False
+
+    def __call__(self, event, duration, **kw):
+        if self.active and event == "/jax/core/compile/backend_compile_duration":
+            self.names.append(kw.get("fun_name", "?"))
+
+    def count(self, name=None):
+        return sum(1 for n in self.names if name is None or name in n)
+
+
+@pytest.fixture
+def compiles():
+    """`with compiles() as c: ...; c.count("_solve")`: compilations inside the block."""
+    import contextlib
+
+    from jax import monitoring
+
+    counter = CompileCount()
+    monitoring.register_event_duration_secs_listener(counter)
+
+    @contextlib.contextmanager
+    def block():
+        counter.names.clear()
+        counter.active = True
+        try:
+            yield counter
+        finally:
+            counter.active = False
+
+    yield block
+    counter.active = False

@@ -196,3 +196,55 @@ def test_input_errors(model, table):
         fj.simulate(model, table, 0.63, t1=1.0, y0=jnp.zeros(3))
     with pytest.raises(ValueError, match="fs > 0"):
         fj.sample_times(1.0, -5.0)
+
+
+def test_new_values_do_not_recompile(model, table, compiles):
+    # 20 speeds, new initial states and a new parameter value: one compilation of the solve.
+    # (t1 = 3.3 s at 40 Hz is a size no other test uses, so the first call compiles here.)
+    with compiles() as c:
+        for k, U in enumerate(np.linspace(0.56, 0.66, 20)):
+            m = eqx.tree_at(lambda h: h.effects[2].beta, model, 3.0 + 0.005 * k)
+            fj.simulate(
+                m,
+                table,
+                float(U),
+                t1=3.3,
+                fs=40.0,
+                w0=1e-3 * (1 + k / 20),
+                dt=1e-2,
+                adaptive=False,
+                throw=False,
+            )
+    assert c.count("_solve") == 1
+    first = len(c.names)
+    with compiles() as c:
+        fj.simulate(model, table, 0.6, t1=3.3, fs=40.0, w0=2e-3, dt=9e-3, adaptive=False)
+    assert c.count() == 0, c.names
+    assert first >= 1
+
+
+def test_new_length_compiles_once_per_bucket(model, table, compiles):
+    # 3.4 s and 3.9 s at 40 Hz (137 and 157 samples) share the 192-sample bucket: the solve
+    # compiles at most once; only the tiny cut to the real length is per length.
+    with compiles() as c:
+        trs = [
+            fj.simulate(model, table, 0.6, t1=t1, fs=40.0, dt=1e-2, adaptive=False)
+            for t1 in (3.4, 3.9)
+        ]
+    assert c.count("_solve") <= 1
+    assert [tr.t.shape[0] for tr in trs] == [137, 157]
+    assert float(trs[0].t[-1]) == pytest.approx(3.4)
+    # The padding is invisible: the shared samples agree with the shorter run's.
+    np.testing.assert_allclose(trs[1].w[:137], trs[0].w, rtol=0, atol=1e-12)
+    assert fj._compile.bucket(137) == fj._compile.bucket(157) == 192
+
+
+def test_summaries_ignore_padding(model, table):
+    # fraction_outside_table is over the real samples only: against a table that the tip
+    # leaves, the fraction of a run equals the fraction counted from its own samples.
+    strong = fj.ForceTable(table.U, table.alpha, table.F_D, 2.0 * table.F_L)
+    tr = fj.simulate(model, strong, 0.63, t1=7.0, fs=50.0, dt=1e-2, adaptive=False)
+    out = np.asarray(strong.outside(tr.out["U_r"], tr.out["alpha_r"]))
+    assert tr.t.shape[0] == 351
+    assert float(tr.fraction_outside_table) == pytest.approx(out.mean(), abs=1e-15)
+    assert float(tr.max_abs_alpha_r) == pytest.approx(np.abs(np.asarray(tr.out["alpha_r"])).max())

@@ -102,3 +102,16 @@ def test_sharded_sweep_is_identical_to_single_device(tmp_path, swept):
     np.testing.assert_array_equal(np.array(d["a"]), swept.amplitude_m)
     np.testing.assert_array_equal(np.array(d["f"]), swept.frequency_Hz)
     assert dataclasses.is_dataclass(swept)
+
+
+def test_new_lane_count_and_values_do_not_recompile(model, table, compiles):
+    # 5 then 7 lanes (one 8-lane bucket), new speeds, a new t1 in the same sample bucket and
+    # a new step: the lanes' program compiles at most once, and each lane's result does not
+    # depend on the padding lanes around it.
+    with compiles() as c:
+        a = fj.sweep(model, table, U=np.linspace(0.58, 0.62, 5), t1=4.0, critical=False)
+        b = fj.sweep(model, table, U=np.linspace(0.57, 0.63, 7), t1=4.4, dt=9e-3, critical=False)
+    assert c.count("_run_lanes") <= 1, c.names
+    assert len(a.status) == 5 and len(b.status) == 7
+    one = fj.sweep(model, table, U=[0.62], t1=4.0, critical=False)
+    assert one.amplitude_m[0] == pytest.approx(a.amplitude_m[-1], rel=1e-12)
