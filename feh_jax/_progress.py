@@ -1,20 +1,51 @@
-"""A dependency-free progress bar for long loops (stderr; silent when disabled)."""
+"""Progress of long loops on stderr: a tqdm bar on a terminal, plain lines in a log.
+
+On a terminal the bar redraws in place. When stderr is a file or a pipe (a log, CI), a
+redrawn bar shows only as its first state, so instead a plain line is written every
+`log_every` seconds, and `close` always writes a final summary line.
+"""
 
 from __future__ import annotations
 
 import sys
 import time
 
+from tqdm.auto import tqdm
+
+
+def _fmt(info: dict) -> str:
+    return " ".join(f"{a}={v:.4g}" if isinstance(v, float) else f"{a}={v}" for a, v in info.items())
+
 
 class Progress:
     """`with Progress(total, "calibrating") as bar: bar.update(k, loss=...)`."""
 
-    def __init__(self, total: int, desc: str = "", enabled: bool = True, stream=None, width=24):
-        self.total, self.desc, self.enabled, self.width = total, desc, enabled, width
+    def __init__(
+        self,
+        total: int,
+        desc: str = "",
+        enabled: bool = True,
+        stream=None,
+        width=24,
+        log_every=10.0,
+    ):
+        self.total, self.desc, self.enabled = total, desc, enabled
         self.stream = stream or sys.stderr
         self.t0 = time.perf_counter()
         self._tty = hasattr(self.stream, "isatty") and self.stream.isatty()
-        self._last = 0.0
+        self._log_every = log_every
+        self._last = -float("inf")
+        self._k, self._info, self._closed = 0, {}, False
+        self._bar = None
+        if enabled and self._tty:
+            self._bar = tqdm(
+                total=total,
+                desc=desc,
+                file=self.stream,
+                ncols=80 + width,
+                leave=True,
+                mininterval=0.2,
+            )
 
     def __enter__(self):
         return self
@@ -22,27 +53,31 @@ class Progress:
     def update(self, k: int, **info):
         if not self.enabled:
             return
-        now = time.perf_counter()
-        final = k >= self.total
-        if not final and now - self._last < (0.2 if self._tty else 5.0):
+        self._k, self._info = k, info
+        if self._bar is not None:
+            self._bar.set_postfix_str(_fmt(info), refresh=False)
+            self._bar.update(k - self._bar.n)
             return
-        self._last = now
-        frac = min(k / max(self.total, 1), 1.0)
-        bar = "#" * int(frac * self.width) + "." * (self.width - int(frac * self.width))
-        extra = " ".join(
-            f"{a}={v:.4g}" if isinstance(v, float) else f"{a}={v}" for a, v in info.items()
-        )
-        line = f"{self.desc} [{bar}] {k}/{self.total} {now - self.t0:6.1f}s {extra}"
-        self.stream.write(("\r" + line) if self._tty else (line + "\n"))
-        self.stream.flush()
+        now = time.perf_counter()
+        if now - self._last >= self._log_every:
+            self._last = now
+            self.stream.write(f"{self.desc} {k}/{self.total} {now - self.t0:.1f}s {_fmt(info)}\n")
+            self.stream.flush()
 
     def close(self, message: str = ""):
-        if self.enabled:
-            if self._tty:
-                self.stream.write("\n")
-            if message:
-                self.stream.write(f"{self.desc}: {message}\n")
-            self.stream.flush()
+        if not self.enabled or self._closed:
+            return
+        self._closed = True
+        if self._bar is not None:
+            self._bar.close()
+        # The last line a log shows: how far it got, how long it took, the last values.
+        line = f"{self.desc}: {self._k}/{self.total} in {time.perf_counter() - self.t0:.1f}s"
+        if self._info:
+            line += f" ({_fmt(self._info)})"
+        if message:
+            line += f"; {message}"
+        self.stream.write(line + "\n")
+        self.stream.flush()
 
     def __exit__(self, *exc):
         self.close()

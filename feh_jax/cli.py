@@ -32,7 +32,16 @@ def _fail(e):
 @click.group()
 @click.version_option(package_name="feh_jax")
 def main():
-    """feh_jax: cantilever flow energy harvesters with C-shaped vibration inducers."""
+    """feh_jax: cantilever flow energy harvesters with C-shaped vibration inducers.
+
+    Compiled programs are kept in ~/.cache/feh_jax (JAX's persistent cache), so a second
+    call skips compilation; FEH_JAX_NO_CACHE=1 turns that off, FEH_JAX_CACHE_DIR moves it.
+    """
+    # Files only, no window: the CLI picks the backend for itself (the library never does).
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    from ._compile import enable_compilation_cache
+
+    enable_compilation_cache()
 
 
 @main.command()

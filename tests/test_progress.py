@@ -1,0 +1,46 @@
+"""Progress on stderr: plain lines and a final summary in a log, a tqdm bar on a terminal."""
+
+import io
+
+from feh_jax._progress import Progress
+
+
+class _Tty(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_log_gets_plain_lines_and_a_final_summary():
+    log = io.StringIO()
+    with Progress(100, "calibrate", stream=log, log_every=0.0) as bar:
+        for k in range(1, 51):
+            bar.update(k, loss=1.0 / k)
+    lines = log.getvalue().splitlines()
+    assert "\r" not in log.getvalue()
+    assert lines[0].startswith("calibrate 1/100")
+    assert len(lines) == 51  # one per update (log_every=0), and the summary
+    assert lines[-1].startswith("calibrate: 50/100 in ") and "loss=0.02" in lines[-1]
+
+
+def test_log_lines_are_throttled_and_close_once():
+    log = io.StringIO()
+    bar = Progress(10, "sweep", stream=log, log_every=1e9)
+    for k in range(1, 11):
+        bar.update(k)
+    bar.close("done")
+    bar.close("again")
+    lines = log.getvalue().splitlines()
+    assert len(lines) == 2 and lines[-1].endswith("; done")
+
+
+def test_terminal_gets_a_tqdm_bar_and_disabled_is_silent():
+    tty = _Tty()
+    with Progress(4, "diagnose", stream=tty) as bar:
+        for k in range(1, 5):
+            bar.update(k, chi2=3.0)
+    text = tty.getvalue()
+    assert "\r" in text and "4/4" in text and text.rstrip().splitlines()[-1].startswith("diagnose:")
+    quiet = io.StringIO()
+    with Progress(4, "x", stream=quiet, enabled=False) as bar:
+        bar.update(2)
+    assert quiet.getvalue() == ""
