@@ -1,14 +1,17 @@
-"""Figures like the paper's (matplotlib, off-screen). Plotting stays out of the physics core."""
+"""Figures like the paper's (matplotlib). Plotting stays out of the physics core.
+
+The module never chooses a matplotlib backend: figures show inline in Jupyter, and each
+function with a `path` writes the file there (creating its folder) and closes the figure.
+"""
 
 from __future__ import annotations
 
-import matplotlib
+import os
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from ._spectra import amplitude_spectrum, dominant_harmonic, steady_part  # noqa: E402
+from ._spectra import amplitude_spectrum, dominant_harmonic, steady_part
 
 __all__ = [
     "fig4_record",
@@ -19,50 +22,76 @@ __all__ = [
     "diagnosis_figures",
 ]
 
+# Legends outside the axes, to the right, so that they never cover a curve.
+_OUTSIDE = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "fontsize": 8, "frameon": False}
+
 
 def _save(fig, path):
     if path is not None:
+        folder = os.path.dirname(os.fspath(path))
+        if folder:
+            os.makedirs(folder, exist_ok=True)
         fig.savefig(path, dpi=120, bbox_inches="tight")
         plt.close(fig)
     return fig
 
 
-def fig4_record(t, w, path=None, label="reconstructed record (not measured)"):
-    """Fig. 4: tip displacement over the whole record, with an inset of the fitted sine."""
-    fit = dominant_harmonic(t, w, n_harmonics=1)
-    fig, ax = plt.subplots(figsize=(9, 3.6))
-    ax.plot(t, np.asarray(w) * 1e3, "k-", lw=0.5, label=label)
-    ax.set_xlabel("t (s)")
-    ax.set_ylabel("w(L, t) (mm)")
-    ax.set_title(
-        f"Tip displacement; fitted sine a = {fit['amplitude_m'] * 1e3:.2f} mm, "
-        f"f = {fit['frequency_Hz']:.3f} Hz"
-    )
-    ax.legend(loc="lower right", fontsize=8)
-    ins = ax.inset_axes([0.6, 0.62, 0.38, 0.34])
-    sel = (np.asarray(t) >= 5) & (np.asarray(t) <= 9)
-    ts = np.asarray(t)[sel]
-    ins.plot(ts, np.asarray(w)[sel] * 1e3, "k.", ms=2)
-    tt = np.linspace(5, 9, 800)
-    tc = np.asarray(t).mean()
+def _envelope(t, w, bins=600):
+    """Per-bin min and max of `w` (for drawing a long record as a band, not a black block)."""
+    edges = np.linspace(t[0], t[-1], bins + 1)
+    k = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, bins - 1)
+    lo = np.full(bins, np.nan)
+    hi = np.full(bins, np.nan)
+    np.fmin.at(lo, k, w)
+    np.fmax.at(hi, k, w)
+    return 0.5 * (edges[:-1] + edges[1:]), lo, hi
+
+
+def fig4_record(t, w, path=None, label="reconstructed record (not measured)", window_s=3.0):
+    """Fig. 4: the tip displacement w(L, t) (m, shown in mm) against t (s).
+
+    Top: the whole record as its envelope (per-bin min and max), with the zoomed window
+    shaded. Bottom: `window_s` seconds from the middle of the record, the samples against
+    the fitted sine (one harmonic, least squares on the whole record).
+    """
+    t = np.asarray(t, dtype=float)
+    w = np.asarray(w, dtype=float) * 1e3
+    fit = dominant_harmonic(t, w * 1e-3, n_harmonics=1)
+    f0 = fit["frequency_Hz"]
+    tc = t.mean()
     # The fit's phase is referred to the record's mean time.
-    X = np.stack(
-        [
-            np.sin(2 * np.pi * fit["frequency_Hz"] * (ts - tc)),
-            np.cos(2 * np.pi * fit["frequency_Hz"] * (ts - tc)),
-            np.ones_like(ts),
-        ],
-        1,
+    basis = lambda x: np.stack(  # noqa: E731
+        [np.sin(2 * np.pi * f0 * (x - tc)), np.cos(2 * np.pi * f0 * (x - tc)), np.ones_like(x)], 1
     )
-    c, *_ = np.linalg.lstsq(X, np.asarray(w)[sel], rcond=None)
-    fitted = (
-        c[0] * np.sin(2 * np.pi * fit["frequency_Hz"] * (tt - tc))
-        + c[1] * np.cos(2 * np.pi * fit["frequency_Hz"] * (tt - tc))
-        + c[2]
+    c, *_ = np.linalg.lstsq(basis(t), w, rcond=None)
+    a0 = min(max(tc - 0.5 * window_s, t[0]), t[-1] - window_s)
+    a1 = a0 + window_s
+
+    fig, (top, bot) = plt.subplots(
+        2, 1, figsize=(9, 5.2), gridspec_kw={"height_ratios": [1, 1.6]}, constrained_layout=True
     )
-    ins.plot(tt, fitted * 1e3, "r-", lw=0.8)
-    ins.set_xlim(5, 9)
-    ins.tick_params(labelsize=7)
+    # Bins of about two periods: the band shows how steady the amplitude is.
+    tm, lo, hi = _envelope(t, w, bins=max(int((t[-1] - t[0]) * f0 / 2), 10))
+    top.fill_between(tm, lo, hi, color="0.85", lw=0)
+    top.plot(tm, hi, "k-", lw=0.8, label="envelope: max, min\nper 2 periods")
+    top.plot(tm, lo, "k-", lw=0.8)
+    top.axvspan(a0, a1, color="tab:orange", alpha=0.4, lw=0, label="window below")
+    top.set_xlim(t[0], t[-1])
+    top.set_xlabel("t (s)")
+    top.set_ylabel("w(L, t) (mm)")
+    top.set_title(
+        f"Tip displacement; fitted sine a = {fit['amplitude_m'] * 1e3:.2f} mm, f = {f0:.3f} Hz",
+        fontsize=10,
+    )
+    top.legend(**_OUTSIDE)
+    sel = (t >= a0) & (t <= a1)
+    tt = np.linspace(a0, a1, 1200)
+    bot.plot(t[sel], w[sel], "k.", ms=3, label=label)
+    bot.plot(tt, basis(tt) @ c, "r-", lw=1.0, label=f"fitted sine, {f0:.3f} Hz")
+    bot.set_xlim(a0, a1)
+    bot.set_xlabel("t (s)")
+    bot.set_ylabel("w(L, t) (mm)")
+    bot.legend(**_OUTSIDE)
     return _save(fig, path)
 
 
@@ -86,20 +115,22 @@ def fig5_comparison(
     lag = 0.0
     if hm["frequency_Hz"] > 0:
         dt = np.median(np.diff(tm))
-        grid = tr[0] + np.arange(0.0, window_s, dt)
+        # Each steady part from its own start: the two runs need not cover the same times.
+        grid = np.arange(0.0, window_s, dt)
         shifts = np.arange(0.0, 1.0 / hm["frequency_Hz"], dt)
         errs = [
-            np.mean((np.interp(grid, tr, wr) - np.interp(grid + s, tm, wm)) ** 2) for s in shifts
+            np.mean((np.interp(tr[0] + grid, tr, wr) - np.interp(tm[0] + grid + s, tm, wm)) ** 2)
+            for s in shifts
         ]
         lag = shifts[int(np.argmin(errs))]
     sel = (tr >= tr[0]) & (tr <= tr[0] + window_s)
     a.plot(tr[sel] - tr[0], wr[sel] * 1e3, "k-", lw=0.8, label=rec_label)
-    selm = (tm >= tr[0] + lag) & (tm <= tr[0] + lag + window_s)
-    a.plot(tm[selm] - tr[0] - lag, wm[selm] * 1e3, "r-", lw=1.0, label=mod_label)
+    selm = (tm >= tm[0] + lag) & (tm <= tm[0] + lag + window_s)
+    a.plot(tm[selm] - tm[0] - lag, wm[selm] * 1e3, "r-", lw=1.0, label=mod_label)
     a.set_xlabel("t (s, steady part)")
     a.set_ylabel("w(L, t) (mm)")
     a.set_title("(a) tip motion")
-    a.legend(fontsize=8)
+    a.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
     fr, Ar = amplitude_spectrum(tr, wr)
     fm, Am = amplitude_spectrum(tm, wm)
     b.plot(fr, Ar * 1e3, "k-", lw=0.8, label=f"{rec_label}: {hr['frequency_Hz']:.3f} Hz")
@@ -108,7 +139,7 @@ def fig5_comparison(
     b.set_xlabel("f (Hz)")
     b.set_ylabel("amplitude (mm)")
     b.set_title("(b) spectrum of the tip motion")
-    b.legend(fontsize=8)
+    b.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
     fig.tight_layout()
     return _save(fig, path)
 
@@ -127,10 +158,22 @@ def fig7_power(traj, balance, path=None, periods=3):
         else 1.0
     )
     sel = (t >= t0) & (t <= t0 + periods / f)
-    fig, ax = plt.subplots(figsize=(9, 3.8))
+    # The beta term exchanges tens of mW each period and averages to ~0; the terms the paper
+    # compares are a few mW: each gets its own panel and scale.
+    has_beta = "P_fluid_beam_position" in out
+    fig, axs = plt.subplots(
+        2 if has_beta else 1,
+        1,
+        figsize=(9, 5.4 if has_beta else 3.6),
+        sharex=True,
+        squeeze=False,
+        constrained_layout=True,
+    )
+    ax = axs[0, 0]
     ax.plot(
         t[sel], out["P_f_to_VI"][sel] * 1e3, "b-", label=r"$P_{f\to VI} = F_t\,\dot w(L)$ (Eq. 15)"
     )
+    ax.axhline(balance["P_f_to_VI_W"] * 1e3, color="b", ls="--", label=r"mean $P_{f\to VI}$")
     if "P_fluid_beam_velocity" in out:
         ax.plot(t[sel], out["P_fluid_beam_velocity"][sel] * 1e3, "r-", label=r"$\gamma$-term")
         ax.axhline(
@@ -139,20 +182,25 @@ def fig7_power(traj, balance, path=None, periods=3):
             ls="--",
             label=r"mean $\gamma$-term $=\overline{P}_{f\to b}$ (Eq. 19)",
         )
-    if "P_fluid_beam_position" in out:
-        ax.plot(t[sel], out["P_fluid_beam_position"][sel] * 1e3, "g-", label=r"$\beta$-term")
-    ax.axhline(balance["P_f_to_VI_W"] * 1e3, color="b", ls="--", label=r"mean $P_{f\to VI}$")
-    ax.set_xlabel("t (s)")
+    ax.axhline(0.0, color="0.6", lw=0.6)
     ax.set_ylabel("power (mW)")
-    ax.set_title(f"Power terms; balance (Eq. 18) relative error {balance['relative_error']:.2e}")
-    ax.legend(fontsize=7, loc="upper right", ncol=2)
+    ax.set_title(
+        f"Power terms; balance (Eq. 18) relative error {balance['relative_error']:.2e}",
+        fontsize=10,
+    )
+    ax.legend(**_OUTSIDE)
+    if has_beta:
+        bx = axs[1, 0]
+        bx.plot(t[sel], out["P_fluid_beam_position"][sel] * 1e3, "g-", label=r"$\beta$-term")
+        bx.axhline(0.0, color="0.6", lw=0.6)
+        bx.set_ylabel("power (mW)")
+        bx.legend(**_OUTSIDE)
+    axs[-1, 0].set_xlabel("t (s)")
     return _save(fig, path)
 
 
 def calibration_figures(campaign, result, table, out_dir, discard=0.5):
     """Fig. 5 for every record of a calibrated campaign (measured against the fitted model)."""
-    import os
-
     from ._simulate import simulate
 
     model = result.model
@@ -219,8 +267,6 @@ def diagnosis_figures(diag, out_dir):
     """The figures of a [`Diagnosis`][]: `disagreement.png` (data, starting model and final
     model per feature against U), `spectra.png` (amplitude spectra per record, before and
     after) and `gap.png` (chi^2 per step)."""
-    import os
-
     paths = []
     per = diag.disagreement["per_record"]
     U = np.array([p["U"] for p in per])
