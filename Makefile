@@ -16,7 +16,7 @@ bench:
 	$(PYTHON) quickstart.py bench
 
 notebooks:
-	.venv/bin/python scripts/build_notebooks.py
+	$(PYTHON) quickstart.py notebooks
 
 defaults:
 	.venv/bin/python scripts/infer_defaults.py

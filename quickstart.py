@@ -1,7 +1,9 @@
 """Set-up and entry points that need nothing but Python 3.11 and pip.
 
     python3 quickstart.py demo   # create .venv, install feh_jax, run `feh-jax reproduce`
-    python3 quickstart.py test   # create .venv if needed, run the test suite
+    python3 quickstart.py test   # create .venv if needed, run the whole test suite
+    python3 quickstart.py test --fast   # the day-to-day selection: without the slow proofs
+    python3 quickstart.py notebooks     # re-execute notebooks/NN_*.py, store the .ipynb
     python3 quickstart.py lint   # ruff check and format check
     python3 quickstart.py bench  # benchmarks against SciPy and Numba
 
@@ -40,18 +42,25 @@ def ensure_env(extras="dev"):
 
 
 def main(argv):
-    if len(argv) != 1 or argv[0] not in ("demo", "test", "lint", "bench"):
+    cmd, rest = (argv[0], argv[1:]) if argv else ("", [])
+    ok = cmd in ("demo", "lint", "bench") and not rest
+    ok = ok or (cmd == "test" and rest in ([], ["--fast"])) or cmd == "notebooks"
+    if not ok:
         print(__doc__)
         return 2
     py = ensure_env()
     try:
-        if argv[0] == "demo":
+        if cmd == "demo":
             run(
                 os.path.join(BIN, "feh-jax"), "reproduce", "--out", os.path.join("out", "reproduce")
             )
-        elif argv[0] == "test":
-            run(py, "-m", "pytest", "-q", "-n", "2", "--dist", "worksteal", "--durations=10")
-        elif argv[0] == "lint":
+        elif cmd == "test":
+            # Everything (the slow proofs included) unless --fast.
+            sel = ["-m", "not slow"] if rest else []
+            run(py, "-m", "pytest", "-q", "-n", "2", "--dist", "worksteal", "--durations=10", *sel)
+        elif cmd == "notebooks":
+            run(py, os.path.join("scripts", "run_notebooks.py"), *rest)
+        elif cmd == "lint":
             run(os.path.join(BIN, "ruff"), "check", ".")
             run(os.path.join(BIN, "ruff"), "format", "--check", ".")
         else:

@@ -67,8 +67,7 @@ def initial_state(model: Harvester, w0=1e-3, v0=0.0):
     return y0.at[0].set(w0 / z1).at[n].set(v0 / z1)
 
 
-@eqx.filter_jit
-def _solve(model, table, U, y0, w0, v0, ts, n, solver, controller, dt0, max_steps, adjoint):
+def _solve_impl(model, table, U, y0, w0, v0, ts, n, solver, controller, dt0, max_steps, adjoint):
     """One solve, saved at `ts`; only the first `n` samples are real (the rest repeat the last
     time, padding to a size bucket), so the summaries are masked to them."""
     modal = model.modal()
@@ -103,6 +102,9 @@ def _solve(model, table, U, y0, w0, v0, ts, n, solver, controller, dt0, max_step
         max_abs_alpha_r=jnp.max(jnp.where(real, jnp.abs(out["alpha_r"]), 0.0)),
         U=U,
     )
+
+
+_solve = eqx.filter_jit(_solve_impl)
 
 
 def _traced(x):
@@ -192,8 +194,11 @@ def simulate(
         controller = diffrax.ConstantStepSize()
         dt0 = _traced(dt)
     adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
+    # Inside a sweep's program (`_n` given) the solve is traced in place: a nested jit there
+    # would be traced and then batched a second time.
+    solve = _solve if _n is None else _solve_impl
     with errors_as_nan():
-        tr = _solve(
+        tr = solve(
             model,
             table,
             U,

@@ -36,7 +36,36 @@ def zero_table(table):
 _LONG = ("test_notebooks.py", "test_diagnose.py")
 
 
+# The long proof cases, marked `slow` here (not in their files, so that the marking stays in
+# one place): `.ci/run` runs them, `pytest -m "not slow"` leaves them out.
+_SLOW = {
+    "test_diagnose.py": "all but test_bad_input",
+    "test_calibrate.py": {
+        "test_noise_free_recovery_within_1_percent",
+        "test_divergent_start_recovers_never_nan",
+        "test_m_and_beta_correlated_on_one_record_separated_by_several",
+        "test_table_correction_closes_a_lift_error",
+    },
+    "test_cli.py": {"test_diagnose_command"},
+    "test_simulate.py": {"test_late_time_gradient_with_saveat_ts"},
+    "test_sweep.py": {"test_sharded_sweep_is_identical_to_single_device"},
+    "test_equivalent_beam.py": {"test_beam_width_inferred_from_table_A1"},
+}
+
+
+def _is_slow(item):
+    names = _SLOW.get(item.path.name)
+    if names is None:
+        return False
+    if isinstance(names, str):
+        return item.originalname != "test_bad_input"
+    return item.originalname in names
+
+
 def pytest_collection_modifyitems(items):
+    for it in items:
+        if _is_slow(it):
+            it.add_marker(pytest.mark.slow)
     items.sort(key=lambda it: 0 if it.path.name in _LONG else 1)
 
 

@@ -1,0 +1,132 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.8
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 04 - The discrepancy workflow: the paper's story, found from data
+#
+# Sciortino et al. argue that the "commonly employed" model, the beam driven by the VI's
+# quasi-steady forces alone, cannot explain the measured motion, and add a direct fluid-beam
+# action (Eq. 14). Here `feh_jax.diagnose` is given only the record and the VI-only model,
+# and has to find that out.
+#
+# The record is the *reconstructed* Fig. 4 record (a = 8.9 mm, f = 3.6 Hz, 0.2 mm noise; not
+# measured data).
+
+# %%
+import os
+import numpy as np
+import matplotlib.pyplot as plt
+from IPython.display import Image, display
+import feh_jax as fj
+fj.enable_compilation_cache()  # compiled programs kept in ~/.cache/feh_jax for the next session
+from feh_jax import plots
+
+FAST = os.environ.get("FEH_JAX_FAST") == "1"
+# The reconstructed record is a fitted sine plus noise: frequency, amplitude and offset are
+# all it carries (its harmonics were not reconstructed), so only they enter chi^2.
+carried = ("log_frequency", "log_amplitude", "offset")
+settings = (fj.DiagnoseSettings(transient=2.0, window=6.0, features=carried) if FAST
+            else fj.DiagnoseSettings(features=carried))
+table = fj.default_table()
+paper = fj.default_model()
+vi_only = paper.without_effect("fluid_beam_velocity").without_effect("fluid_beam_position")
+t, w = fj.reconstructed_record()
+record = fj.Record(t=t, w=w, U=fj.U_DEFAULT, name="reconstructed Fig. 4")
+
+# %% [markdown]
+# ## 1. The VI-only model against the record
+
+# %%
+tr = fj.simulate(vi_only, table, fj.U_DEFAULT, t1=20.0, fs=100.0, w0=8.9e-3)
+o = fj.oscillation(tr)
+h = record.harmonic()
+print(f"record : f = {h['frequency_Hz']:.3f} Hz, a = {h['amplitude_m']*1e3:.2f} mm")
+print(f"VI-only: f = {o['frequency_Hz']:.3f} Hz, a = {o['amplitude_m']*1e3:.2f} mm")
+fig, ax = plt.subplots(figsize=(8, 2.6))
+ax.plot(t[t < 3], w[t < 3] * 1e3, "k.", ms=2, label="record")
+ax.plot(np.asarray(tr.t)[-300:] - np.asarray(tr.t)[-300], np.asarray(tr.w)[-300:] * 1e3, "r-", label="VI-only model")
+ax.set_xlabel("t (s)"); ax.set_ylabel("w (mm)"); ax.legend(); plt.show()
+
+# %% [markdown]
+# ## 2. Diagnose: locate, score, name, repeat
+# Each round recalibrates every candidate effect of the library together (one vmapped
+# Levenberg-Marquardt) and scores it by the BIC, with the record's own window-to-window
+# scatter as the noise scale.
+
+# %%
+d = fj.diagnose(vi_only, record, table, settings=settings, progress=False)
+print(d.verdict)
+print()
+print("where the calibrated VI-only model disagrees (chi^2 by feature):")
+for k, v in d.disagreement["chi2_by_feature"].items():
+    print(f"  {k:14s} {v:12.4g}")
+for r in d.candidates:
+    print(f"round {r['round']}: " + ", ".join(f"{s['effect']} {s['score']:.3g}" for s in r["scores"]))
+
+# %% [markdown]
+# ## 3. The named effects, with their uncertainty and evidence
+
+# %%
+for s in d.steps:
+    c = ", ".join(f"{k} = {v:.4g} +- {s['uncertainty_final'][k]:.2g}" for k, v in s["coefficients_final"].items())
+    print(f"{s['effect']}: {c}")
+    print(f"   evidence: {s['evidence']['signature']}; largest chi^2 drop in {s['evidence']['largest_reduction']}")
+    print(f"   chi^2 {s['loss_before']:.4g} -> {s['loss_after']:.4g}; indistinguishable from {s['indistinguishable_from']}")
+    if "discriminating_measurement" in s:
+        m = s["discriminating_measurement"]
+        for partner, v in m["partners"].items():
+            print(f"   -> {partner}: {v['note']}")
+        for name, p in m["predictions"].items():
+            print(f"      {name}: f = {p['frequency_Hz']:.3f} Hz, a = {p['amplitude_m']*1e3:.2f} mm at U = {m['U']:.3f} m/s")
+
+# %% [markdown]
+# ## 4. The shrinking gap
+
+# %%
+os.makedirs("out_04", exist_ok=True)
+for p in plots.diagnosis_figures(d, "out_04"):
+    pass
+for name in ("gap.png", "spectra.png"):
+    display(Image(filename=os.path.join("out_04", name)))
+
+# %% [markdown]
+# ## 5. One speed cannot tell `fluid_beam_position` from `added_mass`
+# With a single U, a softer beam and a heavier tip both lower the frequency. The workflow
+# said so above and named the speed at which a record would separate them. Here we add a
+# record at that speed (generated from the paper's model, standing in for the flume) and
+# diagnose again.
+
+# %%
+pair = ("fluid_beam_position", "added_mass")
+step = next(s for s in d.steps if s["effect"] in pair)
+U_new = step["discriminating_measurement"]["U"]
+# The notebook is also the test of this single-speed case (it runs in the test suite).
+assert {"fluid_beam_position", "added_mass"} <= {step["effect"], *step["indistinguishable_from"]}
+assert abs(U_new - fj.U_DEFAULT) > 1e-3 and step["discriminating_measurement"]["separation_sigma"] > 3
+print(f"named {step['effect']}, indistinguishable from {step['indistinguishable_from']}; "
+      f"a record at U = {U_new:.3f} m/s is asked for")
+extra = fj.synthetic_campaign(paper, table, (U_new,), T=20.0 if FAST else 45.0, fs=60.0, noise=2e-4, seed=4)
+both = fj.Campaign(name="two speeds", records=(record,) + extra.records)
+# FAST (the tests) tries only the terms in question; the full run tries every candidate.
+cands = ("fluid_beam_velocity", "fluid_beam_position", "added_mass") if FAST else None
+d2 = fj.diagnose(vi_only, both, table, settings=settings, candidates=cands, progress=False)
+print(d2.verdict)
+for s in d2.steps:
+    print(f"{s['effect']}: indistinguishable from {s['indistinguishable_from']}")
+# With the second speed the pair is told apart: fluid_beam_position is named, and added_mass
+# is no longer an equivalent of it. (A small added mass may still be named after it: the
+# reconstructed record is a fitted sine, not a run of this model.)
+fbp2 = next(s for s in d2.steps if s["effect"] == "fluid_beam_position")
+assert "added_mass" not in fbp2["indistinguishable_from"]
