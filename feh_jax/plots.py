@@ -241,16 +241,26 @@ def sweep_figure(res, path=None):
         strict=True,
     ):
         ax.plot(U[ok], y[ok], "k.-", label="ok")
-        for st, mk in (
-            ("left_table", "o"),
-            ("decayed", "v"),
-            ("static_divergence", "x"),
-            ("solver_failure", "s"),
+        for st, mk, col in (
+            ("left_table", "o", "tab:blue"),
+            ("decayed", "v", "tab:purple"),
+            ("static_divergence", "x", "tab:orange"),
+            ("solver_failure", "s", "tab:green"),
         ):
             sel = np.array([s == st for s in res.status])
-            if sel.any():
+            fin = sel & np.isfinite(y)
+            if fin.any():
+                ax.plot(U[fin], y[fin], mk, color=col, mfc="none", label=st)
+            if (sel & ~fin).any():
+                # Lanes without a value: a rug along the bottom, not points at zero.
                 ax.plot(
-                    U[sel], np.where(np.isfinite(y[sel]), y[sel], 0.0), mk, mfc="none", label=st
+                    U[sel & ~fin],
+                    np.full((sel & ~fin).sum(), 0.03),
+                    mk,
+                    color=col,
+                    mfc="none",
+                    transform=ax.get_xaxis_transform(),
+                    label=f"{st} (no value)",
                 )
         if res.divergence_velocity:
             ax.axvline(res.divergence_velocity, color="r", ls="--", label="divergence (linear)")
@@ -258,7 +268,11 @@ def sweep_figure(res, path=None):
             ax.axvline(res.onset_velocity, color="b", ls="--", label="onset (linear)")
         ax.set_xlabel("U (m/s)")
         ax.set_ylabel(lab)
-    axs[0].legend(fontsize=7)
+    by_label = {}
+    for ax in axs:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            by_label.setdefault(lab, h)
+    axs[-1].legend(by_label.values(), by_label.keys(), **_OUTSIDE)
     fig.tight_layout()
     return _save(fig, path)
 
