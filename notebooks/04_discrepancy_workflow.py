@@ -57,7 +57,7 @@ print(f"VI-only: f = {o['frequency_Hz']:.3f} Hz, a = {o['amplitude_m']*1e3:.2f} 
 fig, ax = plt.subplots(figsize=(8, 2.6))
 ax.plot(t[t < 3], w[t < 3] * 1e3, "k.", ms=2, label="record")
 ax.plot(np.asarray(tr.t)[-300:] - np.asarray(tr.t)[-300], np.asarray(tr.w)[-300:] * 1e3, "r-", label="VI-only model")
-ax.set_xlabel("t (s)"); ax.set_ylabel("w (mm)"); ax.legend(); plt.show()
+ax.set_xlabel("t (s)"); ax.set_ylabel("w (mm)"); ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1), frameon=False); plt.show()
 
 # %% [markdown]
 # ## 2. Diagnose: locate, score, name, repeat
