@@ -21,9 +21,8 @@ from ._beam import modal_constants as modal_constants
 from ._beam import mode_shape as mode_shape
 from ._beam import tip_mass_root as tip_mass_root
 from ._calibrate import CalibrationResult as CalibrationResult
-from ._calibrate import SimSettings as SimSettings
 from ._calibrate import calibrate as calibrate
-from ._calibrate import divergence_beta as divergence_beta
+from ._coefficient import Coefficient as Coefficient
 from ._data import Campaign as Campaign
 from ._data import Record as Record
 from ._data import load_campaign as load_campaign
@@ -37,6 +36,7 @@ from ._defaults import default_model as default_model
 from ._defaults import default_table as default_table
 from ._defaults import reconstructed_record as reconstructed_record
 from ._defaults import shell_coefficients as shell_coefficients
+from ._diagnose import CANDIDATES as CANDIDATES
 from ._diagnose import DiagnoseSettings as DiagnoseSettings
 from ._diagnose import Diagnosis as Diagnosis
 from ._diagnose import diagnose as diagnose
@@ -55,6 +55,7 @@ from ._effects import make_effect as make_effect
 from ._equivalent_beam import EquivalentBeamProblem as EquivalentBeamProblem
 from ._equivalent_beam import equivalent_beam as equivalent_beam
 from ._equivalent_beam import infer_beam_width as infer_beam_width
+from ._fit import SimSettings as SimSettings
 from ._force_table import ForceTable as ForceTable
 from ._forcing import SIGN_WIDTH as SIGN_WIDTH
 from ._forcing import quasi_steady_force as quasi_steady_force
@@ -69,6 +70,7 @@ from ._model import Harvester as Harvester
 from ._model import Modal as Modal
 from ._model import ModalState as ModalState
 from ._model import VibrationInducer as VibrationInducer
+from ._model import divergence_beta as divergence_beta
 from ._model import observe as observe
 from ._model import vector_field as vector_field
 from ._params import load_params as load_params

@@ -16,6 +16,7 @@ once in NumPy (float64) and then scaled by $L$ inside JAX, which keeps $L$ diffe
 from __future__ import annotations
 
 import functools
+from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -178,6 +179,11 @@ def _as_float(x):
     return jnp.asarray(x, dtype=float)
 
 
+from ._coefficient import Coefficient  # noqa: E402
+
+_POSITIVE_LOG = Coefficient(transform="log", sign=1, positive=True)
+
+
 class Beam(eqx.Module):
     """Homogeneous rectangular Euler-Bernoulli cantilever (the equivalent beam of Appendix A).
 
@@ -195,6 +201,8 @@ class Beam(eqx.Module):
     h: jnp.ndarray = eqx.field(converter=_as_float)
     E: jnp.ndarray = eqx.field(converter=_as_float)
     rho: jnp.ndarray = eqx.field(converter=_as_float)
+    # Every beam constant is a positive physical size, fitted in its logarithm.
+    meta: ClassVar[dict] = {k: _POSITIVE_LOG for k in ("L", "b", "h", "E", "rho")}
 
     @property
     def S(self):

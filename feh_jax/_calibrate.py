@@ -4,10 +4,12 @@
 a campaign at once: the records are simulated in one `vmap` over their flow speeds (and
 fluid densities), and the losses of [`feh_jax.spectral_loss`][] are summed.
 
-**Parameter transforms.** The optimiser works on unconstrained, O(1) coordinates:
+**Parameter transforms.** The optimiser works on unconstrained, O(1) coordinates, as each
+parameter's owner class declares it (its [`Coefficient`][]; see `feh_jax._fit`):
 
-- positive parameters (`m`, `m_a`, `c_q`, `St`, `F_v`) through their logarithm;
-- signed ones (`gamma`, `k3`, `F_0`, `zeta_s`) scaled by a typical magnitude;
+- positive parameters with a positive start (`m`, `St`) through their logarithm;
+- signed ones (`gamma`, `k3`, `F_0`, `zeta_s`, `m_a`, `c_q`, `F_v`, any user coefficient)
+  scaled by the start's magnitude or a typical one;
 - `beta` through the *softening coordinate* $u$, with $\\beta = \\beta_{div}(1 - e^u)$.
   $\\beta_{div}$ is the value at which the rest position loses its static stability (from
   the Jacobian of the vector field at rest, at the campaign's largest $U$, recomputed as
@@ -34,7 +36,6 @@ import dataclasses
 import json
 import time
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.flatten_util
@@ -43,98 +44,17 @@ import numpy as np
 import optax
 
 from ._data import Campaign, Record
-from ._effects import EFFECTS
+from ._fit import SimSettings, chart_kind, gauss_newton_cov, resolve_free, simulate_record
 from ._force_table import ForceTable
 from ._loss import LossSettings, make_target, spectral_features, spectral_residuals, stack_targets
-from ._model import Harvester, rest_jacobian
+from ._model import Harvester, divergence_beta
 from ._params import model_from_dict, model_to_dict
 from ._progress import Progress
-from ._simulate import simulate
 from ._spectra import dominant_harmonic
 
-__all__ = ["SimSettings", "CalibrationResult", "calibrate", "divergence_beta", "PARAMETER_KINDS"]
+__all__ = ["CalibrationResult", "calibrate"]
 
 PENALTY = 1e4
-
-# The coefficient keys of params.json and how each is transformed for the optimiser.
-PARAMETER_KINDS = {
-    "gamma": "signed",
-    "beta": "softening",
-    "m": "positive",
-    "m_a": "positive",
-    "zeta_s": "signed",
-    "k3": "signed",
-    "c_q": "positive",
-    "F_0": "signed",
-    "F_v": "positive",
-    "St": "positive",
-    "table": "table",
-}
-_TYPICAL = {"gamma": 0.05, "zeta_s": 0.01, "k3": 1e6, "F_0": 1e-3}
-
-
-class SimSettings(eqx.Module):
-    """How calibration simulates a record: fixed-step Tsit5 of `dt` (s) from the measured
-    amplitude, `transient` (s) discarded, then a `window` (s) sampled at `fs` (Hz).
-
-    At the default dt = 10 ms the limit cycle's frequency and amplitude differ from a tight
-    adaptive solve by 8e-6 and 6e-6 (measured on the default model).
-    """
-
-    dt: float = eqx.field(static=True, default=1e-2)
-    transient: float = eqx.field(static=True, default=3.0)
-    window: float = eqx.field(static=True, default=10.0)
-    fs: float = eqx.field(static=True, default=50.0)
-
-    def max_steps(self) -> int:
-        # Generous headroom over the fixed step count (see the README on adjoints).
-        return 2 * int(np.ceil((self.transient + self.window) / self.dt)) + 16
-
-    def times(self):
-        n = int(round((self.transient + self.window) * self.fs)) + 1
-        ts = np.arange(n) / self.fs
-        return jnp.asarray(ts), jnp.asarray((ts >= self.transient).astype(float))
-
-
-def _effect_of(key):
-    for name, cls in EFFECTS.items():
-        if key in cls.coefficients:
-            return name
-    return None
-
-
-def _get(model, key):
-    if key == "m":
-        return model.vi.m
-    return getattr(model.effect(_effect_of(key)), key)
-
-
-def _set(model, key, value):
-    if key == "m":
-        return eqx.tree_at(lambda h: h.vi.m, model, value)
-    name = _effect_of(key)
-    idx = model.effect_names.index(name)
-    return eqx.tree_at(lambda h: getattr(h.effects[idx], key), model, value)
-
-
-def divergence_beta(model: Harvester, table: ForceTable, U) -> jnp.ndarray:
-    """$\\beta_{div}$: the `fluid_beam_position` coefficient at which the rest position of
-    `model` loses static stability at flow speed `U` (m/s).
-
-    From the Jacobian of the vector field at rest with $\\beta = 0$: the static stiffness
-    $S_0 = -\\partial\\ddot{\\mathbf A}/\\partial\\mathbf A$ (VI lift and axial force included),
-    and $\\beta_{div}$ the smallest positive eigenvalue of $\\mathbf M S_0/(\\zeta\\kappa)$, with
-    $\\kappa = \\rho_f U^2/(\\rho S)$. Differentiable in every parameter.
-    """
-    m0 = _set(model, "beta", 0.0) if "fluid_beam_position" in model.effect_names else model
-    n = model.n_modes
-    Jac, modal = rest_jacobian(m0, table, U)
-    S0 = -Jac[n:, :n]
-    kappa = modal.rho_f * U**2 / modal.rhoS
-    if n == 1:
-        return S0[0, 0] / kappa
-    ev = jnp.linalg.eigvals(modal.M @ S0 / modal.zeta).real
-    return jnp.min(jnp.where(ev > 0, ev, jnp.inf)) / kappa
 
 
 @dataclasses.dataclass
@@ -226,7 +146,11 @@ _sanitize.defvjp(_sanitize_fwd, _sanitize_bwd)
 
 
 class _Problem(eqx.Module):
-    """The calibration objective as a pytree: everything the jitted loss needs."""
+    """The calibration objective as a pytree: everything the jitted loss needs.
+
+    `free` names the coordinates (the keys of `theta`); `paths` and `kinds` are their
+    params.json paths and charts (none for `table`); `starts` and `scales` their start
+    values and scales (see `feh_jax._fit`)."""
 
     model: Harvester
     table: ForceTable
@@ -236,47 +160,41 @@ class _Problem(eqx.Module):
     targets: object
     ts: jnp.ndarray
     mask: jnp.ndarray
+    starts: dict
     scales: dict
     settings: LossSettings = eqx.field(static=True)
     sim: SimSettings = eqx.field(static=True)
     free: tuple = eqx.field(static=True)
+    paths: tuple = eqx.field(static=True)
+    kinds: tuple = eqx.field(static=True)
     table_reg: tuple = eqx.field(static=True)
     forward: bool = eqx.field(static=True, default=False)
 
-    def physical(self, theta):
-        """Map the optimiser's coordinates to the (model, table)."""
+    def scalars(self):
+        return [x for x in zip(self.free, self.paths, self.kinds, strict=True) if x[0] != "table"]
+
+    def physical(self, theta, soften=True):
+        """Map the optimiser's coordinates to the (model, table); with `soften=False` the
+        softening coordinate keeps its start value."""
         model = self.model
-        for k in self.free:
-            kind = PARAMETER_KINDS[k]
-            if kind == "positive":
-                model = _set(model, k, jnp.exp(theta[k]) * self.scales[k])
+        for k, path, kind in self.scalars():
+            if kind == "log":
+                model = model.set(path, self.starts[k] * jnp.exp(theta[k]))
             elif kind == "signed":
-                model = _set(model, k, theta[k] * self.scales[k])
+                model = model.set(path, self.starts[k] + self.scales[k] * theta[k])
         table = self.table
         if "table" in self.free:
             table = _corrected_table(table, model, theta["table"] * self.scales["table"])
-        if "beta" in self.free:
-            bdiv = divergence_beta(model, table, jnp.max(self.U))
-            model = _set(model, "beta", bdiv * (1.0 - jnp.exp(theta["beta"])))
+        for k, path, kind in self.scalars():
+            if kind == "softening" and soften:
+                bdiv = divergence_beta(model, table, jnp.max(self.U))
+                model = model.set(path, bdiv * (1.0 - jnp.exp(theta[k])))
         return model, table
 
     def simulate_all(self, model, table):
-        adjoint = diffrax.ForwardMode() if self.forward else None
-
         def one(U, rho_f, w0):
-            m = eqx.tree_at(lambda h: h.fluid.rho_f, model, rho_f)
-            return simulate(
-                m,
-                table,
-                U,
-                ts=self.ts,
-                w0=w0,
-                adaptive=False,
-                dt=self.sim.dt,
-                throw=False,
-                max_steps=self.sim.max_steps(),
-                adjoint=adjoint,
-            )
+            m = model.set("fluid.rho_f", rho_f)
+            return simulate_record(m, table, U, w0, self.ts, self.sim, self.forward)
 
         return jax.vmap(one)(self.U, self.rho_f, self.w0)
 
@@ -350,12 +268,12 @@ def _loss(prob, theta):
 
 
 @eqx.filter_jit
-def _physical_jac(prob, x, unravel, keys):
+def _physical_jac(prob, x, unravel):
     """d(physical scalar parameters)/d(optimiser coordinates); beta_div couples them."""
 
     def phys(y):
         model, _ = prob.physical(unravel(y))
-        return jnp.stack([_get(model, k) for k in keys])
+        return jnp.stack([model.get(p) for _, p, _ in prob.scalars()])
 
     return jax.jacfwd(phys)(x)
 
@@ -448,9 +366,10 @@ def calibrate(
 
     - `model`: the starting [`Harvester`][]; its values are the starts.
     - `campaign`: a [`Campaign`][] (or one [`Record`][]).
-    - `free`: params.json keys (`gamma`, `beta`, `m`, `m_a`, `zeta_s`, `k3`, `c_q`, `F_0`,
-      `F_v`, `St`) and/or `table` for force-table corrections. Effect coefficients need the
-      effect in the model.
+    - `free`: parameters by params.json path (`vi.m`, `effects.cubic_stiffness.k3`) or by
+      a coefficient's bare name when it is unique in the model (`gamma`, `beta`, `m`, `k3`,
+      a user effect's coefficient), and/or `table` for force-table corrections. Effect
+      coefficients need the effect in the model.
     - `table`: the [`ForceTable`][] (default: the embedded one).
     - `settings`, `sim`: [`LossSettings`][] and [`SimSettings`][].
     - `optimizer`: `"gauss-newton"` (default: Levenberg-Marquardt on the residuals, with
@@ -468,23 +387,24 @@ def calibrate(
 
     t_start = time.perf_counter()
     log = log or (lambda s: None)
+    if not isinstance(model, Harvester):
+        raise TypeError(f"model must be a Harvester, got {type(model).__name__}")
     if isinstance(campaign, Record):
         campaign = Campaign(name=campaign.name, records=(campaign,))
     if not isinstance(campaign, Campaign):
-        raise ValueError(f"campaign must be a Campaign or a Record, got {type(campaign).__name__}")
-    free = tuple(free)
+        raise TypeError(f"campaign must be a Campaign or a Record, got {type(campaign).__name__}")
+    free = (free,) if isinstance(free, str) else tuple(free)
     if not free:
         raise ValueError("free must name at least one parameter")
-    for k in free:
-        if k not in PARAMETER_KINDS:
-            raise ValueError(f"cannot calibrate {k!r}; known: {sorted(PARAMETER_KINDS)}")
-        eff = _effect_of(k)
-        if eff is not None and eff not in model.effect_names:
-            raise ValueError(
-                f"free parameter {k!r} belongs to effect {eff!r}, which the model lacks"
-            )
     if len(set(free)) != len(free):
         raise ValueError(f"free names a parameter twice: {free}")
+    found = dict(
+        zip(
+            [k for k in free if k != "table"],
+            resolve_free(model, [k for k in free if k != "table"]),
+            strict=True,
+        )
+    )
     table = default_table() if table is None else table
     settings = LossSettings() if settings is None else settings
     sim = SimSettings() if sim is None else sim
@@ -497,21 +417,23 @@ def calibrate(
     )
     w0 = jnp.asarray([float(t.amplitude) for t in targets])
 
-    scales, theta = {}, {}
+    starts, scales, theta, paths, kinds = {}, {}, {}, [], []
     messages = []
     for k in free:
-        kind = PARAMETER_KINDS[k]
-        if kind == "positive":
-            v = float(_get(model, k))
-            scales[k] = v if v > 0 else 1.0
-            theta[k] = jnp.asarray(0.0 if v > 0 else np.log(1e-6))
-        elif kind == "signed":
-            v = float(_get(model, k))
-            scales[k] = abs(v) if v != 0 else _TYPICAL.get(k, 1.0)
-            theta[k] = jnp.asarray(v / scales[k])
-        elif kind == "table":
+        if k == "table":
+            paths.append(None)
+            kinds.append("table")
             scales[k] = 0.1
             theta[k] = jnp.zeros((2, table.U.shape[0], table.alpha.shape[0]))
+            continue
+        p = found[k]
+        v = float(model.get(p))
+        paths.append(p)
+        kinds.append(chart_kind(model, p, v))
+        starts[k] = jnp.asarray(v)
+        scales[k] = model.info(p).typical(v)
+        theta[k] = jnp.asarray(0.0)
+    soft = [k for k, kind in zip(free, kinds, strict=True) if kind == "softening"]
     problem = _Problem(
         model=model,
         table=table,
@@ -521,18 +443,20 @@ def calibrate(
         targets=stack_targets(targets),
         ts=ts,
         mask=mask,
+        starts=starts,
         scales=scales,
         settings=settings,
         sim=sim,
         free=free,
+        paths=tuple(paths),
+        kinds=tuple(kinds),
         table_reg=tuple(table_reg),
         forward=optimizer == "gauss-newton",
     )
-    if "beta" in free:
-        others = dataclasses.replace(problem, free=tuple(k for k in free if k != "beta"))
-        m_nobeta, tb = others.physical(theta)
+    for kb in soft:
+        m_nobeta, tb = problem.physical(theta, soften=False)
         bdiv = float(divergence_beta(m_nobeta, tb, jnp.max(U)))
-        b0 = float(_get(model, "beta"))
+        b0 = float(model.get(found[kb]))
         if not np.isfinite(bdiv) or bdiv <= 0:
             raise ValueError(
                 "the rest position is statically unstable even at beta = 0; "
@@ -546,7 +470,7 @@ def calibrate(
             messages.append(msg)
             log(msg)
             b0 = 0.99 * bdiv
-        theta["beta"] = jnp.asarray(np.log(1.0 - b0 / bdiv))
+        theta[kb] = jnp.asarray(np.log(1.0 - b0 / bdiv))
 
     _, unravel = jax.flatten_util.ravel_pytree(theta)
     if optimizer == "gauss-newton":
@@ -560,12 +484,12 @@ def calibrate(
     # A start whose simulation escapes (no bounded oscillation: typical just below static
     # divergence) has no gradient; back beta off, doubling its margin to divergence.
     tries = 0
-    while loss0 >= PENALTY and "beta" in free and tries < 8:
-        theta = dict(theta, beta=theta["beta"] + np.log(2.0))
+    while loss0 >= PENALTY and soft and tries < 8:
+        theta = dict(theta, **{soft[0]: theta[soft[0]] + np.log(2.0)})
         loss0 = float(loss_fn(problem, theta))
         tries += 1
     if tries:
-        b_now = float(_get(problem.physical(theta)[0], "beta"))
+        b_now = float(problem.physical(theta)[0].get(found[soft[0]]))
         msg = (
             f"the start gave no bounded oscillation (the tip escaped); beta backed off "
             f"{tries} time(s) to {b_now:.4g}"
@@ -576,7 +500,7 @@ def calibrate(
         raise ValueError(
             "the starting model gives no bounded oscillation for at least one record "
             "(solver failure or escape); start closer to the data"
-            + ("" if "beta" in free else ", or free beta")
+            + ("" if soft else ", or free beta")
         )
     bar = Progress(max_iter, "calibrate", enabled=progress)
     if optimizer == "gauss-newton":
@@ -610,7 +534,7 @@ def calibrate(
             value = float(loss_fn(problem, new_theta))
             if not np.isfinite(value) or value >= PENALTY:
                 message = "a step failed (solver or non-finite loss); kept the best point"
-                if is_lbfgs:
+                if optimizer != "adam":  # a user's transformation is never swapped for Adam
                     break
                 learning_rate *= 0.5
                 opt, _ = _make_optimizer("adam", learning_rate)
@@ -664,17 +588,16 @@ def calibrate(
         )
 
     scalar = [k for k in free if k != "table"]
-    params = {k: float(_get(model_fit, k)) for k in scalar}
+    params = {k: float(model_fit.get(found[k])) for k in scalar}
     unc, corr = {k: float("nan") for k in scalar}, {"names": scalar, "matrix": None}
     if uncertainty and scalar:
         # Covariance in the optimiser's coordinates, mapped to the physical parameters.
         idx = unravel(jnp.arange(flat_fit.shape[0], dtype=float))
         cols = [int(idx[k]) for k in scalar]
         Jt = np.where(np.isfinite(Jfr), Jfr, 0.0)[:, cols]
-        D = np.asarray(_physical_jac(problem, flat_fit, unravel, tuple(scalar)))[:, cols]
+        D = np.asarray(_physical_jac(problem, flat_fit, unravel))[:, cols]
         try:
-            cov = D @ np.linalg.pinv(Jt.T @ Jt) @ D.T
-            std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+            cov, std = gauss_newton_cov(Jt, D)
             unc = {k: float(s) for k, s in zip(scalar, std, strict=True)}
             with np.errstate(invalid="ignore", divide="ignore"):
                 corr["matrix"] = (cov / np.outer(std, std)).tolist()

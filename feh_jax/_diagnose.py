@@ -42,56 +42,27 @@ import dataclasses
 import json
 import time
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._calibrate import _get, _set, divergence_beta
 from ._data import Campaign, Record
-from ._effects import EFFECTS
+from ._effects import EFFECTS, AbstractEffect
+from ._fit import SimSettings, chart_kind, gauss_newton_cov, resolve_free, simulate_record
 from ._force_table import ForceTable
 from ._loss import LossSettings
-from ._model import Harvester
+from ._model import Harvester, divergence_beta
 from ._params import model_to_dict
 from ._progress import Progress
 from ._signatures import FEATURES, extra_lines, record_signature, signature
-from ._simulate import simulate
 
 __all__ = ["DiagnoseSettings", "Diagnosis", "diagnose", "CANDIDATES"]
 
-# Every calibratable scalar, in a fixed order: the columns of the parameter vector.
-KEYS = ("m", "gamma", "beta", "zeta_s", "m_a", "k3", "c_q", "F_0", "F_v", "St")
-# Typical magnitudes of the signed coordinates (value = start + scale * theta); they set
-# only the conditioning, since Levenberg-Marquardt is scaled by the diagonal of J^T J.
-_SCALE = {
-    "gamma": 0.05,
-    "zeta_s": 0.01,
-    "m_a": 1e-3,
-    "k3": 1e6,
-    "c_q": 10.0,
-    "F_0": 1e-3,
-    "F_v": 1e-3,
-}
-_LOG = ("m", "St")  # positive: value = start * exp(theta)
-# Signs that a physical effect of that name cannot have.
-_ADMISSIBLE = {"zeta_s": 1.0, "m_a": 1.0, "c_q": 1.0}
-# Candidates: the effects of the library with coefficients.
+# Candidates: the effects of the library with coefficients. A user's effect instance may be
+# passed alongside them; each coefficient's chart, sign and signature text come from its class.
 CANDIDATES = tuple(n for n, c in EFFECTS.items() if c.coefficients)
 _FAIL = 1e3  # residual (in scatter units) of a record whose simulation failed
-
-# What each effect changes first: the signature that points to it (for the report).
-SIGNATURES = {
-    "fluid_beam_velocity": "amplitude (energy input or removal proportional to velocity)",
-    "fluid_beam_position": "frequency falling with U as U^2 (a flow-induced negative stiffness)",
-    "structural_damping": "amplitude (a U-independent viscous damping)",
-    "added_mass": "frequency lowered by the same factor at every U",
-    "cubic_stiffness": "frequency depending on amplitude, 3rd harmonic",
-    "quadratic_damping": "amplitude, growing with the velocity squared",
-    "lift_offset": "a mean offset of the tip, 2nd harmonic",
-    "vortex_shedding": "an extra spectral line at St U / D",
-}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,24 +93,12 @@ class DiagnoseSettings:
     features: tuple = FEATURES + ("lines",)
 
 
-def _full_model(model: Harvester) -> Harvester:
-    """The model with every candidate effect present (zero coefficients where absent)."""
-    for name in CANDIDATES:
-        if name not in model.effect_names:
-            model = model.with_effect(EFFECTS[name]())
-    return model
-
-
-def _reduced(full: Harvester, keep) -> Harvester:
-    """`full` without the candidate effects that are not in `keep`."""
-    for name in CANDIDATES:
-        if name not in keep and name in full.effect_names:
-            full = full.without_effect(name)
-    return full
-
-
 class _Problem(eqx.Module):
-    """Everything one compiled evaluation needs: data, starts and the full model."""
+    """Everything one compiled evaluation needs: data, starts and the full model.
+
+    The columns of `theta` are the parameters `paths` (params.json paths), with charts
+    `kinds` (see `feh_jax._fit`), starts `v0` and scales `scale`; `off` marks the candidates'
+    coefficients, which are zero (the effect absent) in a lane where they are not free."""
 
     model: Harvester
     table: ForceTable
@@ -154,50 +113,44 @@ class _Problem(eqx.Module):
     mask: jnp.ndarray
     v0: jnp.ndarray
     scale: jnp.ndarray
+    off: jnp.ndarray
     u0: jnp.ndarray
     U_div: jnp.ndarray
     settings: LossSettings = eqx.field(static=True)
-    dt: float = eqx.field(static=True)
-    max_steps: int = eqx.field(static=True)
+    sim: SimSettings = eqx.field(static=True)
+    paths: tuple = eqx.field(static=True)
+    kinds: tuple = eqx.field(static=True)
 
     def physical(self, theta, active):
         """The model at coordinates `theta` (P,); `active` (P,) marks the free ones."""
         model = self.model
-        for i, k in enumerate(KEYS):
-            if k == "beta":
+        for i, (p, kind) in enumerate(zip(self.paths, self.kinds, strict=True)):
+            if kind == "softening":
                 continue
-            if k in _LOG:
+            if kind == "log":
                 v = self.v0[i] * jnp.exp(theta[i])
             else:
                 v = self.v0[i] + self.scale[i] * theta[i]
-            model = _set(model, k, v)
-        ib = KEYS.index("beta")
-        # The softening chart beta = beta_div (1 - e^u) keeps a free beta below divergence.
-        bdiv = divergence_beta(model, self.table, self.U_div)
-        soft = bdiv * (1.0 - jnp.exp(self.u0 + theta[ib]))
-        return _set(model, "beta", jnp.where(active[ib], soft, self.v0[ib]))
+            model = model.set(p, jnp.where(self.off[i] & ~active[i], 0.0, v))
+        for i, kind in enumerate(self.kinds):
+            if kind == "softening":
+                # The chart beta = beta_div (1 - e^u) keeps a free beta below divergence.
+                bdiv = divergence_beta(model, self.table, self.U_div)
+                soft = bdiv * (1.0 - jnp.exp(self.u0 + theta[i]))
+                rest = jnp.where(self.off[i], 0.0, self.v0[i])
+                model = model.set(self.paths[i], jnp.where(active[i], soft, rest))
+        return model
 
     def values(self, theta, active):
         model = self.physical(theta, active)
-        return jnp.stack([_get(model, k) for k in KEYS])
+        return jnp.stack([model.get(p) for p in self.paths])
 
     def residuals(self, theta, active):
         model = self.physical(theta, active)
 
         def one(U, rho_f, w0, lines, a_ref):
-            m = eqx.tree_at(lambda h: h.fluid.rho_f, model, rho_f)
-            tr = simulate(
-                m,
-                self.table,
-                U,
-                ts=self.ts,
-                w0=w0,
-                adaptive=False,
-                dt=self.dt,
-                throw=False,
-                max_steps=self.max_steps,
-                adjoint=diffrax.ForwardMode(),
-            )
+            m = model.set("fluid.rho_f", rho_f)
+            tr = simulate_record(m, self.table, U, w0, self.ts, self.sim, forward=True)
             s = signature(self.ts, tr.w, lines, a_ref, self.settings, mask=self.mask)
             return s, tr.w, tr.result
 
@@ -286,16 +239,16 @@ def _lm(prob, theta, E, active, max_iter, bar, base_iter=0):
     return theta, chi, r, J, w, it, r_start
 
 
-def _active(free):
+def _active(paths, free):
     """The (P,) mask of the coordinates of `free`."""
-    return np.array([k in free for k in KEYS])
+    return np.array([k in free for k in paths])
 
 
-def _selection(free):
+def _selection(paths, free):
     """The (P, p) matrix selecting the coordinates of `free` (zero-padded to p later)."""
-    E = np.zeros((len(KEYS), len(free)))
+    E = np.zeros((len(paths), len(free)))
     for j, k in enumerate(free):
-        E[KEYS.index(k), j] = 1.0
+        E[paths.index(k), j] = 1.0
     return E
 
 
@@ -407,53 +360,62 @@ def diagnose(
     - `campaign`: a [`Campaign`][] or one [`Record`][]; each record must hold at least two
       windows of `settings.window` seconds of steady motion.
     - `table`: the [`ForceTable`][] (default: the embedded one).
-    - `free`: parameter keys calibrated with every candidate (default: the coefficients of
-      the model's own effects, e.g. `gamma` and `beta` for the paper's model; none for the
-      VI-only base).
-    - `candidates`: effect names to try (default: every effect of the library with
-      coefficients that the model lacks).
+    - `free`: parameters calibrated with every candidate, by params.json path or unique
+      bare name (default: the coefficients of the model's own effects, e.g. `gamma` and
+      `beta` for the paper's model; none for the VI-only base).
+    - `candidates`: the effects to try: library names and/or effect instances, e.g. a
+      user's subclass of [`AbstractEffect`][], whose field values are the starts
+      (default: every effect of the library with coefficients that the model lacks).
     - `settings`: [`DiagnoseSettings`][]; `loss_settings`: the [`LossSettings`][] of the
       frequency feature.
     - `progress`: show a progress bar on stderr; `log`: a callable for messages.
 
     **Returns:** a [`Diagnosis`][].
 
-    **Raises:** `ValueError` for an unknown candidate or free key, or records too short.
+    **Raises:** `ValueError` for an unknown candidate or free key, or records too short;
+    `TypeError` for arguments of the wrong type.
     """
     from ._defaults import default_table
 
     t_start = time.perf_counter()
     log = log or (lambda s: None)
+    if not isinstance(model, Harvester):
+        raise TypeError(f"model must be a Harvester, got {type(model).__name__}")
     settings = DiagnoseSettings() if settings is None else settings
     lset = LossSettings() if loss_settings is None else loss_settings
     table = default_table() if table is None else table
     if isinstance(campaign, Record):
         campaign = Campaign(name=campaign.name, records=(campaign,))
     if not isinstance(campaign, Campaign):
-        raise ValueError(f"campaign must be a Campaign or a Record, got {type(campaign).__name__}")
+        raise TypeError(f"campaign must be a Campaign or a Record, got {type(campaign).__name__}")
     if free is None:
-        free = [k for e in model.effects for k in e.coefficients]
-    free = list(free)
-    for k in free:
-        if k not in KEYS:
-            raise ValueError(f"cannot calibrate {k!r}; known: {list(KEYS)}")
+        free = [f"effects.{e.name}.{k}" for e in model.effects for k in e.coefficients]
+    free = resolve_free(model, list(free))
     own = set(model.effect_names)
-    if candidates is None:
-        candidates = [c for c in CANDIDATES if c not in own]
-    candidates = list(candidates)
-    for c in candidates:
-        if c not in CANDIDATES:
-            raise ValueError(f"unknown candidate {c!r}; candidates: {list(CANDIDATES)}")
-        if c in own:
-            raise ValueError(f"candidate {c!r} is already in the model")
+    cand_effects = _candidate_effects(own, candidates)
+    candidates = [e.name for e in cand_effects]
     unknown = set(settings.features) - set(FEATURES) - {"lines"}
     if unknown:
         raise ValueError(f"unknown features {sorted(unknown)}; known: {list(FEATURES) + ['lines']}")
     model.check()
-    full = _full_model(model)
-    for k in free:
-        if k != "m" and next(n for n, c in EFFECTS.items() if k in c.coefficients) not in own:
-            raise ValueError(f"free parameter {k!r} belongs to an effect the model lacks")
+    full = model
+    for e in cand_effects:
+        full = full.with_effect(e)
+
+    def keys_of(name):
+        """The params.json paths of the coefficients of effect `name`."""
+        return [f"effects.{name}.{k}" for k in full.effect(name).coefficients]
+
+    # The columns of the parameter vector: the VI mass, the free parameters, and every
+    # coefficient of every effect (the model's and the candidates').
+    cand_paths = {p for c in candidates for p in keys_of(c)}
+    paths = list(
+        dict.fromkeys(["vi.m", *free, *(p for e in full.effects for p in keys_of(e.name))])
+    )
+    col = {p: i for i, p in enumerate(paths)}
+    quiet = full  # every candidate absent
+    for p in cand_paths:
+        quiet = quiet.set(p, 0.0)
 
     # ---------------------------------------------------------------- the data
     recs = campaign.records
@@ -498,38 +460,41 @@ def diagnose(
 
     fs = settings.fs or float(max(50.0, fs_rec.max()))
     dt = settings.dt or float(min(1e-2, 1.0 / (12.0 * f0.max())))
-    n = int(round((settings.transient + settings.window) * fs)) + 1
-    ts = np.arange(n) / fs
-    mask = (ts >= settings.transient).astype(float)
+    sim = SimSettings(dt=dt, transient=settings.transient, window=settings.window, fs=fs)
+    ts, mask = (np.asarray(a) for a in sim.times())
     rho = np.array([float(model.fluid.rho_f) if r.rho_f is None else r.rho_f for r in recs])
     U = np.array([r.U for r in recs])
 
     # ---------------------------------------------------------------- starts
-    v0 = np.array([float(_get(full, k)) for k in KEYS])
-    scale = np.array([_SCALE.get(k, 1.0) for k in KEYS])
-    starts = {c: [{}] for c in candidates}  # per candidate, the starts to try {key: value}
+    v0 = np.array([float(full.get(p)) for p in paths])
+    starts = {c: [{}] for c in candidates}  # per candidate, the starts to try {path: value}
     shedding_support = []
     if "vortex_shedding" in candidates:
-        sh = _shedding_starts(full, found, U, f0)
+        sh = _shedding_starts(quiet, found, U, f0)
         if not sh:
             candidates.remove("vortex_shedding")
             starts.pop("vortex_shedding")
             log("vortex_shedding: no extra spectral line in any record; not a candidate")
         else:
-            v0[KEYS.index("St")], v0[KEYS.index("F_v")] = sh[0]["St"], sh[0]["F_v"]
-            starts["vortex_shedding"] = [{"St": x["St"], "F_v": x["F_v"]} for x in sh]
+            pv = {k: f"effects.vortex_shedding.{k}" for k in ("St", "F_v")}
+            v0[col[pv["St"]]], v0[col[pv["F_v"]]] = sh[0]["St"], sh[0]["F_v"]
+            starts["vortex_shedding"] = [{pv[k]: x[k] for k in pv} for x in sh]
             shedding_support = sh
             log(
                 "vortex_shedding: starts from the extra lines, St = "
                 + ", ".join(f"{x['St']:.4g}" for x in sh)
             )
+    kinds = [chart_kind(full, p, v0[i]) for i, p in enumerate(paths)]
+    scale = np.array([full.info(p).typical(v0[i]) for i, p in enumerate(paths)])
     U_div = float(np.max(U))
-    ib = KEYS.index("beta")
-    bdiv0 = float(divergence_beta(_set(full, "beta", 0.0), table, U_div))
-    if v0[ib] >= bdiv0:
-        log(f"start beta {v0[ib]:.4g} is beyond divergence ({bdiv0:.4g}); using 0.99 beta_div")
-        v0[ib] = 0.99 * bdiv0
-    u0 = np.log(1.0 - v0[ib] / bdiv0)
+    ib = next((i for i, k in enumerate(kinds) if k == "softening"), None)
+    u0, bdiv0 = 0.0, np.inf
+    if ib is not None:
+        bdiv0 = float(divergence_beta(quiet, table, U_div))
+        if v0[ib] >= bdiv0:
+            log(f"start beta {v0[ib]:.4g} is beyond divergence ({bdiv0:.4g}); using 0.99 beta_div")
+            v0[ib] = 0.99 * bdiv0
+        u0 = np.log(1.0 - v0[ib] / bdiv0)
     prob = _Problem(
         model=full,
         table=table,
@@ -544,47 +509,56 @@ def diagnose(
         mask=jnp.asarray(mask),
         v0=jnp.asarray(v0),
         scale=jnp.asarray(scale),
+        off=jnp.asarray([p in cand_paths for p in paths]),
         u0=jnp.asarray(u0),
         U_div=jnp.asarray(U_div),
         settings=lset,
-        dt=dt,
-        max_steps=2 * int(np.ceil(ts[-1] / dt)) + 16,
+        sim=sim,
+        paths=tuple(paths),
+        kinds=tuple(kinds),
     )
     # Fixed width of the free block, so that every round reuses one compiled graph.
-    p_max = len(free) + settings.max_effects * 2
+    p_max = len(free) + settings.max_effects * max([len(keys_of(c)) for c in candidates] or [1])
 
     def batch(sets):
-        E = np.zeros((len(sets), len(KEYS), p_max))
-        act = np.zeros((len(sets), len(KEYS)), bool)
+        E = np.zeros((len(sets), len(paths), p_max))
+        act = np.zeros((len(sets), len(paths)), bool)
         for k, fr in enumerate(sets):
-            E[k, :, : len(fr)] = _selection(fr)
-            act[k] = _active(fr)
+            E[k, :, : len(fr)] = _selection(paths, fr)
+            act[k] = _active(paths, fr)
         return jnp.asarray(E), jnp.asarray(act)
-
-    def keys_of(name):
-        return list(EFFECTS[name].coefficients)
 
     def start_theta(theta, over):
         th = theta.copy()
-        for k, v in over.items():
-            i = KEYS.index(k)
-            if k == "beta":
+        for p, v in over.items():
+            i = col[p]
+            if kinds[i] == "softening":
                 th[i] = np.log(max(1.0 - v / bdiv0, 1e-6)) - u0
-            elif k in _LOG:
+            elif kinds[i] == "log":
                 th[i] = np.log(v / v0[i])
             else:
                 th[i] = (v - v0[i]) / scale[i]
         return th
 
+    def coefficients(vals, name):
+        """The fitted coefficients of effect `name`, by bare name, from a values row."""
+        return {p.rsplit(".", 1)[1]: float(vals[col[p]]) for p in keys_of(name)}
+
+    def uncertainty(J, D, chi):
+        return gauss_newton_cov(J, D, chi, n_res - J.shape[1])[1]
+
     # ---------------------------------------------------------------- rounds
-    theta = np.zeros(len(KEYS))
+    theta = np.zeros(len(paths))
     named, steps, rounds = [], [], []
     remaining = list(candidates)
     bar = Progress(settings.max_iter * (settings.max_effects + 1), "diagnose", enabled=progress)
     it_total = 0
     gap_initial = disagreement = spectra_initial = None
     k_batch = 1 + sum(len(starts[c]) for c in remaining)
-    order = {c: i for i, c in enumerate(CANDIDATES)}
+    order = {
+        c: CANDIDATES.index(c) if c in CANDIDATES else len(CANDIDATES) + i
+        for i, c in enumerate(candidates)
+    }
     for rnd in range(settings.max_effects + 1):
         # Lane 0 recalibrates the current model; then one lane per candidate and start.
         lanes = [(None, list(free), {})] + [
@@ -618,7 +592,7 @@ def diagnose(
             idx = [i for i, ln in enumerate(lanes) if ln[0] == c]
             c_i = min(idx, key=lambda i: chi[i])  # the best of its starts
             lane_of[c] = c_i
-            coefs = {k: float(vals[c_i, KEYS.index(k)]) for k in keys_of(c)}
+            coefs = coefficients(vals[c_i], c)
             scores.append(
                 {
                     "effect": c,
@@ -627,7 +601,7 @@ def diagnose(
                     "coefficients": coefs,
                     # A negative damping, mass or drag coefficient is not that effect.
                     "admissible": all(
-                        coefs[k] * _ADMISSIBLE[k] >= 0 for k in coefs if k in _ADMISSIBLE
+                        full.info(p).admissible(float(vals[c_i, col[p]])) for p in keys_of(c)
                     ),
                 }
             )
@@ -648,8 +622,9 @@ def diagnose(
         pick = tied[0]
         c_i = lane_of[pick["effect"]]
         p_used = len(sets[c_i])
-        unc = _uncertainty(J[c_i][:, :p_used], D[c_i][:, :p_used], chi[c_i], n_res)
-        unc = {k: unc[KEYS.index(k)] for k in keys_of(pick["effect"])}
+        unc = coefficients(
+            uncertainty(J[c_i][:, :p_used], D[c_i][:, :p_used], chi[c_i]), pick["effect"]
+        )
         g_before = _gap(chi[0], r[0], prob, _model_signature(r[0], prob), n_feat)
         g_after = _gap(chi[c_i], r[c_i], prob, _model_signature(r[c_i], prob), n_feat)
         evidence = {
@@ -671,7 +646,7 @@ def diagnose(
             "loss_after": float(chi[c_i]),
             "score": pick["score"],
             "evidence": {
-                "signature": SIGNATURES[pick["effect"]],
+                "signature": type(full.effect(pick["effect"])).signature,
                 "largest_reduction": lead,
                 "chi2_by_feature": evidence,
             },
@@ -755,7 +730,7 @@ def diagnose(
                     prob,
                     [st["effect"], alt],
                     [th_f, th[i]],
-                    [jnp.asarray(_active(free)), act[i]],
+                    [jnp.asarray(_active(paths, free)), act[i]],
                     sigma,
                     a_ref,
                     log,
@@ -769,13 +744,13 @@ def diagnose(
         named[named.index(old_name)] = alt
         st["replaced"] = {"effect": old_name, "delta_bic": d_bic}
         st["effect"] = alt
-        st["coefficients"] = {k: float(vals_alt[KEYS.index(k)]) for k in keys_of(alt)}
-        st["evidence"]["signature"] = SIGNATURES[alt]
+        st["coefficients"] = coefficients(vals_alt, alt)
+        st["evidence"]["signature"] = type(full.effect(alt)).signature
         st["indistinguishable_from"] = [c for c in st["indistinguishable_from"] if c != alt]
         st.pop("discriminating_measurement", None)
         if -d_bic < settings.threshold:
             st["indistinguishable_from"].append(old_name)
-            act_new, act_old = (jnp.asarray(_active(x)) for x in (fr, free))
+            act_new, act_old = (jnp.asarray(_active(paths, x)) for x in (fr, free))
             st["discriminating_measurement"] = _discriminate(
                 prob, [alt, old_name], [lane[3], th_f], [act_new, act_old], sigma, a_ref, log
             )
@@ -790,7 +765,7 @@ def diagnose(
         for nm in named:
             th_o = th_f.copy()
             for k in keys_of(nm):
-                th_o[KEYS.index(k)] = 0.0  # the start value: the effect absent
+                th_o[col[k]] = 0.0  # the start value (the effect is off when not free)
             outs.append((nm, [k for k in free if k not in keys_of(nm)], th_o))
         sets = [o[1] for o in outs] + [[]] * (k_batch - len(outs))
         E, act = batch(sets)
@@ -817,20 +792,22 @@ def diagnose(
 
     chi_f, r_f, w_f, th_f, J_f, D_f = cur
     gap_final = _gap(chi_f, r_f, prob, _model_signature(r_f, prob), n_feat)
-    unc_f = _uncertainty(J_f, D_f, chi_f, n_res) if J_f.shape[1] else [0.0] * len(KEYS)
+    unc_f = uncertainty(J_f, D_f, chi_f) if J_f.shape[1] else [0.0] * len(paths)
     E_f, act_f = batch([free] * k_batch)
     vals_f = np.asarray(_values(prob, jnp.asarray(np.tile(th_f, (k_batch, 1))), E_f, act_f)[0])[0]
     fitted = full
-    for i, k in enumerate(KEYS):
-        fitted = _set(fitted, k, float(vals_f[i]))
-    final_model = _reduced(fitted, own | set(named))
+    for i, p in enumerate(paths):
+        fitted = fitted.set(p, float(vals_f[i]))
+    for c in candidates:
+        if c not in named:
+            fitted = fitted.without_effect(c)
+    final_model = fitted
     # The named effects' coefficients refitted together at the end, with their deviations.
     removed = [s for s in steps if s.get("removed")]
     steps = [s for s in steps if not s.get("removed")]
     for st in steps:
-        ks = keys_of(st["effect"])
-        st["coefficients_final"] = {k: float(vals_f[KEYS.index(k)]) for k in ks}
-        st["uncertainty_final"] = {k: float(unc_f[KEYS.index(k)]) for k in ks}
+        st["coefficients_final"] = coefficients(vals_f, st["effect"])
+        st["uncertainty_final"] = coefficients(unc_f, st["effect"])
     verdict = _verdict(named, steps, rounds, gap_initial, gap_final, settings)
     if removed:
         verdict += (
@@ -870,6 +847,34 @@ def diagnose(
             "U": U,
         },
     )
+
+
+def _candidate_effects(own, candidates):
+    """The candidate effect instances: library names (a default instance, zero
+    coefficients) and/or effect instances (a user's subclass; its values are the starts)."""
+    if candidates is None:
+        candidates = [c for c in CANDIDATES if c not in own]
+    out = []
+    for c in candidates:
+        if isinstance(c, str):
+            if c not in CANDIDATES:
+                raise ValueError(
+                    f"unknown candidate {c!r}; candidates: {list(CANDIDATES)} or an "
+                    "AbstractEffect instance"
+                )
+            c = EFFECTS[c]()
+        elif not isinstance(c, AbstractEffect):
+            raise TypeError(
+                f"a candidate must be an effect name or an AbstractEffect, got {type(c).__name__}"
+            )
+        if not c.coefficients:
+            raise ValueError(f"candidate {c.name!r} has no coefficients to fit")
+        if c.name in own:
+            raise ValueError(f"candidate {c.name!r} is already in the model")
+        if c.name in [e.name for e in out]:
+            raise ValueError(f"candidate {c.name!r} is given twice")
+        out.append(c)
+    return out
 
 
 def _shedding_starts(full, found, U, f0, tol_Hz=0.08, k_max=4, n_starts=2):
@@ -923,16 +928,6 @@ def _shedding_starts(full, found, U, f0, tol_Hz=0.08, k_max=4, n_starts=2):
         if len(out) == n_starts:
             break
     return out
-
-
-def _uncertainty(J, D, chi, n_res):
-    """Standard deviations of all keys: the Gauss-Newton covariance $(J^TJ)^{-1}$ in the free
-    coordinates, inflated by the reduced chi^2 when the fit is worse than the scatter, and
-    mapped to the physical values by their Jacobian `D`."""
-    p = J.shape[1]
-    cov = np.linalg.pinv(J.T @ J) * max(1.0, chi / max(n_res - p, 1))
-    cov_v = D @ cov @ D.T
-    return np.sqrt(np.maximum(np.diag(cov_v), 0.0)).tolist()
 
 
 def _locate(prob, sig_model, target, sigma, valid, U, found, f0, a_ref):

@@ -39,6 +39,7 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from ._beam import _as_float
+from ._coefficient import Coefficient, coefficient_info
 
 __all__ = [
     "AbstractEffect",
@@ -55,17 +56,42 @@ __all__ = [
     "make_effect",
 ]
 
+# Every effect class defined so far, the library's and the user's, by name: params.json
+# can name a user's effect once its class exists.
+_REGISTRY: dict[str, type] = {}
+
 
 class AbstractEffect(eqx.Module):
     """One named term of the modal equation.
 
-    Subclasses set `name` and `coefficients` (the params.json keys, in SI) and implement
-    `force(ctx)`, the generalised force (N) on each mode, where `ctx` is a
-    [`feh_jax.ModalState`][] with the state, the tip kinematics and the modal matrices.
+    Subclasses set `name` and `coefficients` (the params.json keys, in SI), declare one float
+    field per coefficient, and implement `force(ctx)`, the generalised force (N) on each
+    mode, where `ctx` is a [`feh_jax.ModalState`][] with the state, the tip kinematics and
+    the modal matrices. Zero coefficients must mean the effect is absent: that is how the
+    diagnosis switches a candidate off.
+
+    Optional: `meta`, a `{coefficient: Coefficient}` dict (transform, typical scale,
+    physical sign, plausible bounds; see [`Coefficient`][]), and `signature`, the sentence
+    that says which part of the records the effect changes first (for the report).
+    A user's subclass, in a script or a notebook, works everywhere a library effect does:
+    simulate, sweep, calibrate, and `diagnose(..., candidates=[MyEffect(a=1e-3)])`.
     """
 
     name: ClassVar[str]
     coefficients: ClassVar[tuple[str, ...]] = ()
+    meta: ClassVar[dict] = {}
+    signature: ClassVar[str] = "a user-defined term"
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        name = cls.__dict__.get("name")
+        if isinstance(name, str):
+            _REGISTRY[name] = cls
+
+    @classmethod
+    def info(cls, key: str) -> Coefficient:
+        """The [`Coefficient`][] declared for `key` (the defaults when none is)."""
+        return coefficient_info(cls, key)
 
     def force(self, ctx):
         return jnp.zeros_like(ctx.A)
@@ -90,6 +116,7 @@ class AxialTipForce(AbstractEffect):
     """Bending by the longitudinal tip force, $-F_l(z_i, z_j'')A_j$ (Eqs. 2-4, 12)."""
 
     name: ClassVar[str] = "axial_tip_force"
+    signature: ClassVar[str] = "frequency (the axial tip force's bending stiffness)"
 
     def force(self, ctx):
         return -ctx.F_l * (ctx.modal.N12 @ ctx.A)
@@ -103,6 +130,8 @@ class FluidBeamVelocity(AbstractEffect):
 
     name: ClassVar[str] = "fluid_beam_velocity"
     coefficients: ClassVar[tuple[str, ...]] = ("gamma",)
+    meta: ClassVar[dict] = {"gamma": Coefficient(scale=0.05, bounds=(-0.5, 0.5))}
+    signature: ClassVar[str] = "amplitude (energy input or removal proportional to velocity)"
     gamma: jnp.ndarray = eqx.field(converter=_as_float, default=0.0)
 
     def force(self, ctx):
@@ -117,6 +146,8 @@ class FluidBeamPosition(AbstractEffect):
 
     name: ClassVar[str] = "fluid_beam_position"
     coefficients: ClassVar[tuple[str, ...]] = ("beta",)
+    meta: ClassVar[dict] = {"beta": Coefficient(transform="softening", bounds=(-10.0, 10.0))}
+    signature: ClassVar[str] = "frequency falling with U as U^2 (a flow-induced negative stiffness)"
     beta: jnp.ndarray = eqx.field(converter=_as_float, default=0.0)
 
     def force(self, ctx):
@@ -129,6 +160,8 @@ class StructuralDamping(AbstractEffect):
 
     name: ClassVar[str] = "structural_damping"
     coefficients: ClassVar[tuple[str, ...]] = ("zeta_s",)
+    meta: ClassVar[dict] = {"zeta_s": Coefficient(scale=0.01, sign=1, bounds=(0.0, 0.2))}
+    signature: ClassVar[str] = "amplitude (a U-independent viscous damping)"
     zeta_s: jnp.ndarray = eqx.field(converter=_as_float, default=0.0)
 
     def force(self, ctx):
@@ -141,6 +174,8 @@ class AddedMass(AbstractEffect):
 
     name: ClassVar[str] = "added_mass"
     coefficients: ClassVar[tuple[str, ...]] = ("m_a",)
+    meta: ClassVar[dict] = {"m_a": Coefficient(scale=1e-3, sign=1, bounds=(0.0, 0.05))}
+    signature: ClassVar[str] = "frequency lowered by the same factor at every U"
     m_a: jnp.ndarray = eqx.field(converter=_as_float, default=0.0)
 
     def tip_mass(self):
@@ -158,6 +193,8 @@ class CubicStiffness(AbstractEffect):
 
     name: ClassVar[str] = "cubic_stiffness"
     coefficients: ClassVar[tuple[str, ...]] = ("k3",)
+    meta: ClassVar[dict] = {"k3": Coefficient(scale=1e6, bounds=(-1e9, 1e9))}
+    signature: ClassVar[str] = "frequency depending on amplitude, 3rd harmonic"
     k3: jnp.ndarray = eqx.field(converter=_as_float, default=0.0)
 
     def force(self, ctx):
@@ -171,6 +208,8 @@ class QuadraticDamping(AbstractEffect):
 
     name: ClassVar[str] = "quadratic_damping"
     coefficients: ClassVar[tuple[str, ...]] = ("c_q",)
+    meta: ClassVar[dict] = {"c_q": Coefficient(scale=10.0, sign=1, bounds=(0.0, 1e4))}
+    signature: ClassVar[str] = "amplitude, growing with the velocity squared"
     c_q: jnp.ndarray = eqx.field(converter=_as_float, default=0.0)
 
     def force(self, ctx):
@@ -185,6 +224,8 @@ class LiftOffset(AbstractEffect):
 
     name: ClassVar[str] = "lift_offset"
     coefficients: ClassVar[tuple[str, ...]] = ("F_0",)
+    meta: ClassVar[dict] = {"F_0": Coefficient(scale=1e-3, bounds=(-0.1, 0.1))}
+    signature: ClassVar[str] = "a mean offset of the tip, 2nd harmonic"
     F_0: jnp.ndarray = eqx.field(converter=_as_float, default=0.0)
 
     def force(self, ctx):
@@ -196,6 +237,11 @@ class VortexShedding(AbstractEffect):
 
     name: ClassVar[str] = "vortex_shedding"
     coefficients: ClassVar[tuple[str, ...]] = ("F_v", "St")
+    meta: ClassVar[dict] = {
+        "F_v": Coefficient(scale=1e-3, bounds=(-1.0, 1.0)),
+        "St": Coefficient(transform="log", sign=1, bounds=(0.05, 1.0), positive=True),
+    }
+    signature: ClassVar[str] = "an extra spectral line at St U / D"
     F_v: jnp.ndarray = eqx.field(converter=_as_float, default=0.0)
     St: jnp.ndarray = eqx.field(converter=_as_float, default=0.2)
 
@@ -221,13 +267,14 @@ EFFECTS: dict[str, type[AbstractEffect]] = {
 
 
 def make_effect(name: str, coefficients: dict | None = None) -> AbstractEffect:
-    """Build an effect by its params.json name, checking the coefficient keys.
+    """Build an effect by its params.json name (a library effect, or a user's subclass of
+    [`AbstractEffect`][] defined in this session), checking the coefficient keys.
 
     **Raises:** `ValueError` for an unknown name or an unknown or non-finite coefficient.
     """
-    if name not in EFFECTS:
-        raise ValueError(f"unknown effect {name!r}; known effects: {sorted(EFFECTS)}")
-    cls = EFFECTS[name]
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown effect {name!r}; known effects: {sorted(_REGISTRY)}")
+    cls = _REGISTRY[name]
     coefficients = dict(coefficients or {})
     unknown = set(coefficients) - set(cls.coefficients)
     if unknown:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+from typing import ClassVar
 
 import equinox as eqx
 import jax
@@ -22,7 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._beam import Beam, _as_float, modal_constants
-from ._effects import AbstractEffect
+from ._coefficient import Coefficient, coefficient_info
+from ._effects import _REGISTRY, AbstractEffect
 from ._forcing import SIGN_WIDTH, quasi_steady_force
 
 __all__ = [
@@ -34,6 +36,7 @@ __all__ = [
     "vector_field",
     "observe",
     "rest_jacobian",
+    "divergence_beta",
 ]
 
 
@@ -47,12 +50,19 @@ class VibrationInducer(eqx.Module):
     m: jnp.ndarray = eqx.field(converter=_as_float)
     D: jnp.ndarray = eqx.field(converter=_as_float, default=0.016)
     span: jnp.ndarray = eqx.field(converter=_as_float, default=0.05)
+    # The mass may be zero (a massless VI) but never negative; the sizes are > 0.
+    meta: ClassVar[dict] = {
+        "m": Coefficient(transform="log", sign=1, bounds=(0.0, 1.0)),
+        "D": Coefficient(transform="log", sign=1, positive=True),
+        "span": Coefficient(transform="log", sign=1, positive=True),
+    }
 
 
 class Fluid(eqx.Module):
     """The fluid. **Fields:** `rho_f` density (kg/m^3)."""
 
     rho_f: jnp.ndarray = eqx.field(converter=_as_float, default=1000.0)
+    meta: ClassVar[dict] = {"rho_f": Coefficient(transform="log", sign=1, positive=True)}
 
 
 class Modal(eqx.Module):
@@ -196,6 +206,44 @@ class Harvester(eqx.Module):
         """A copy with the parameter at `path` replaced by `value` (SI units); traceable,
         so grad and vmap see `value`."""
         return eqx.tree_at(self._locate(path), self, _as_float(value))
+
+    def info(self, path: str) -> Coefficient:
+        """The [`Coefficient`][] declared for the parameter at `path` by the class that owns
+        it (an effect, the VI, the beam, the fluid), or the defaults."""
+        self._locate(path)
+        *head, key = path.split(".")
+        if head[:1] == ["effects"]:
+            return coefficient_info(type(self.effect(head[1])), key)
+        node = self
+        for part in head:
+            node = getattr(node, part)
+        return coefficient_info(node, key)
+
+    def resolve(self, key: str) -> str:
+        """The params.json path of `key`: a path (`vi.m`), or a coefficient's bare name
+        (`gamma`, `k3`) when exactly one parameter of the model has it.
+
+        **Raises:** `ValueError`: unknown (naming the library effect it belongs to, when the
+        model lacks that effect) or ambiguous.
+        """
+        if not isinstance(key, str):
+            raise TypeError(f"a parameter name must be a string, got {key!r}")
+        paths = self.parameter_paths()
+        if key in paths:
+            return key
+        hits = [p for p in paths if p.rsplit(".", 1)[-1] == key]
+        if len(hits) == 1:
+            return hits[0]
+        if len(hits) > 1:
+            raise ValueError(f"{key!r} is ambiguous: {hits}; give the full path")
+        owners = [n for n, c in _REGISTRY.items() if key in c.coefficients]
+        if owners:
+            raise ValueError(
+                f"parameter {key!r} belongs to effect {owners[0]!r}, which the model lacks"
+            )
+        close = difflib.get_close_matches(key, list(paths), n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise ValueError(f"no parameter {key!r} in the model{hint}")
 
     def parameter_paths(self) -> tuple[str, ...]:
         """Every parameter path of this model, in params.json order."""
@@ -364,3 +412,24 @@ def rest_jacobian(model: Harvester, table, U):
     args = (model, modal, table, table.interpolator(), jnp.asarray(U, dtype=float))
     J = jax.jacfwd(lambda y: vector_field(0.0, y, args))(jnp.zeros(2 * model.n_modes))
     return J, modal
+
+
+def divergence_beta(model: Harvester, table, U) -> jnp.ndarray:
+    """$\\beta_{div}$: the `fluid_beam_position` coefficient at which the rest position of
+    `model` loses static stability at flow speed `U` (m/s).
+
+    From the Jacobian of the vector field at rest with $\\beta = 0$: the static stiffness
+    $S_0 = -\\partial\\ddot{\\mathbf A}/\\partial\\mathbf A$ (VI lift and axial force included),
+    and $\\beta_{div}$ the smallest positive eigenvalue of $\\mathbf M S_0/(\\zeta\\kappa)$, with
+    $\\kappa = \\rho_f U^2/(\\rho S)$. Differentiable in every parameter.
+    """
+    if "fluid_beam_position" in model.effect_names:
+        model = model.set("effects.fluid_beam_position.beta", 0.0)
+    n = model.n_modes
+    Jac, modal = rest_jacobian(model, table, U)
+    S0 = -Jac[n:, :n]
+    kappa = modal.rho_f * U**2 / modal.rhoS
+    if n == 1:
+        return S0[0, 0] / kappa
+    ev = jnp.linalg.eigvals(modal.M @ S0 / modal.zeta).real
+    return jnp.min(jnp.where(ev > 0, ev, jnp.inf)) / kappa

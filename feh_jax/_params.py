@@ -21,13 +21,15 @@ import os
 import numpy as np
 
 from ._beam import Beam
+from ._coefficient import coefficient_info
 from ._effects import make_effect
 from ._model import Fluid, Harvester, VibrationInducer
 
 __all__ = ["model_from_dict", "model_to_dict", "load_params", "save_params"]
 
 _REQUIRED = {"beam": ("L", "b", "h", "E", "rho"), "vi": ("m", "D", "span"), "fluid": ("rho_f",)}
-_POSITIVE = {"beam": ("L", "b", "h", "E", "rho"), "vi": ("D", "span"), "fluid": ("rho_f",)}
+# The admissible sign of each value is declared on the block's class (its `meta`).
+_BLOCKS = {"beam": Beam, "vi": VibrationInducer, "fluid": Fluid}
 
 
 def _number(where, value):
@@ -56,10 +58,11 @@ def model_from_dict(d: dict, source: str = "params") -> Harvester:
             if k not in sec:
                 raise ValueError(f"{source}: missing key {section}.{k}")
             v = _number(f"{source}: {section}.{k}", sec[k])
-            if k in _POSITIVE[section] and v <= 0:
+            info = coefficient_info(_BLOCKS[section], k)
+            if info.positive and v <= 0:
                 raise ValueError(f"{source}: {section}.{k} must be > 0, got {v}")
-            if section == "vi" and k == "m" and v < 0:
-                raise ValueError(f"{source}: vi.m must be >= 0, got {v}")
+            if not info.admissible(v):
+                raise ValueError(f"{source}: {section}.{k} must be >= 0, got {v}")
             vals[section][k] = v
     effects_d = d.get("effects", {})
     if not isinstance(effects_d, dict):

@@ -28,11 +28,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ._calibrate import _set
+from ._fit import SimSettings, simulate_record
 from ._force_table import ForceTable
 from ._model import Harvester, rest_jacobian
 from ._power import power_balance
-from ._simulate import Trajectory, simulate
+from ._simulate import Trajectory
 from ._spectra import oscillation
 
 __all__ = ["STATUS", "SweepResult", "sweep", "rest_eigenvalues", "critical_velocities"]
@@ -145,28 +145,16 @@ class SweepResult:
 @eqx.filter_jit
 def _run_lanes(model, table, x, names, t1, fs, dt, w0):
     """All lanes in one vmap; module-level so that repeated sweeps compile once."""
-    ts = jnp.asarray(np.arange(int(round(t1 * fs)) + 1) / fs)
-    n_steps = int(np.ceil(t1 / dt))
+    sim = SimSettings(dt=dt, transient=0.0, window=t1, fs=fs)
+    ts, _ = sim.times()
 
     def lane(values):
         m = model
         U = values[names.index("U")] if "U" in names else None
         for name, v in zip(names, values, strict=True):
-            if name == "rho_f":
-                m = eqx.tree_at(lambda h: h.fluid.rho_f, m, v)
-            elif name != "U":
-                m = _set(m, name, v)
-        traj = simulate(
-            m,
-            table,
-            U,
-            ts=ts,
-            w0=w0,
-            adaptive=False,
-            dt=dt,
-            throw=False,
-            max_steps=2 * n_steps + 16,
-        )
+            if name != "U":
+                m = m.set(m.resolve(name), v)
+        traj = simulate_record(m, table, U, w0, ts, sim)
         growth, static = _margins(m, table, U)
         return traj, growth, static
 
@@ -208,6 +196,7 @@ def sweep(
         raise ValueError("sweep needs U (m/s): an array of speeds or one speed")
     axes = {"U": np.atleast_1d(np.asarray(U, dtype=float))}
     for k, v in params.items():
+        model.resolve(k)  # a ValueError naming the closest valid parameter
         axes[k] = np.atleast_1d(np.asarray(v, dtype=float))
     for k, v in axes.items():
         if v.ndim != 1 or v.size == 0:

@@ -120,10 +120,13 @@ def test_loss_gradient_matches_finite_differences(model, table, clean):
         targets=C.stack_targets([fj.make_target(clean, settings)]),
         ts=ts,
         mask=mask,
+        starts={"gamma": 0.0},
         scales={"gamma": GAMMA},
         settings=settings,
         sim=sim,
         free=("gamma",),
+        paths=("effects.fluid_beam_velocity.gamma",),
+        kinds=("signed",),
         table_reg=(0.0, 0.0),
     )
     f = eqx.filter_jit(lambda p, x: p.loss({"gamma": x}))

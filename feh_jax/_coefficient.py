@@ -1,0 +1,70 @@
+"""What the fitting code must know about one parameter, declared where the parameter lives.
+
+Every block of a [`Harvester`][] (the beam, the VI, the fluid, each effect) may declare, per
+field, a [`Coefficient`][] in its class-level `meta` dict. Calibration, diagnosis and
+params.json validation read only these declarations: adding an effect means writing one
+class. Fields without a declaration get the defaults (signed, scaled by the magnitude of
+the start, either sign, no bounds), so a user's subclass of `AbstractEffect` works as is.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+__all__ = ["Coefficient", "coefficient_info"]
+
+_TRANSFORMS = ("signed", "log", "softening")
+
+
+@dataclasses.dataclass(frozen=True)
+class Coefficient:
+    """How one parameter is fitted and judged.
+
+    **Fields:**
+
+    - `transform`: the optimiser's coordinate. `"signed"`: value = start + scale * x;
+      `"log"`: value = start * exp(x), for a strictly positive parameter with a nonzero
+      start; `"softening"`: the `fluid_beam_position` chart
+      $\\beta = \\beta_{div}(1 - e^u)$ (see [`feh_jax.calibrate`][]).
+    - `scale`: the typical magnitude (SI) of a signed coordinate that starts at zero (a
+      nonzero start sets its own scale); `None`: 1. It sets only the conditioning: Levenberg-Marquardt
+      is scaled by the diagonal of $J^TJ$.
+    - `sign`: the sign a physical value can have: +1 (no negative damping, mass or drag),
+      -1, or 0 (either).
+    - `bounds`: `(low, high)`, the plausible range of a physical value (SI).
+    - `positive`: the value must be > 0 to be a valid model (params.json validation).
+    """
+
+    transform: str = "signed"
+    scale: float | None = None
+    sign: int = 0
+    bounds: tuple = (-math.inf, math.inf)
+    positive: bool = False
+
+    def __post_init__(self):
+        if self.transform not in _TRANSFORMS:
+            raise ValueError(f"transform must be one of {_TRANSFORMS}, got {self.transform!r}")
+        if self.sign not in (-1, 0, 1):
+            raise ValueError(f"sign must be -1, 0 or +1, got {self.sign!r}")
+
+    def typical(self, start: float) -> float:
+        """The scale of the signed coordinate for a fit that starts at `start` (SI)."""
+        if start != 0:
+            return abs(float(start))
+        return 1.0 if self.scale is None else float(self.scale)
+
+    def admissible(self, value: float) -> bool:
+        """The value has the physical sign (the bounds are not checked here)."""
+        return self.sign == 0 or value * self.sign >= 0
+
+    def plausible(self, value: float) -> bool:
+        """The value lies within the declared bounds."""
+        return self.bounds[0] <= value <= self.bounds[1]
+
+
+def coefficient_info(owner, name: str) -> Coefficient:
+    """The [`Coefficient`][] that the class of `owner` declares for its field `name`, or the
+    defaults."""
+    meta = getattr(type(owner) if not isinstance(owner, type) else owner, "meta", None) or {}
+    return meta.get(name, Coefficient())
