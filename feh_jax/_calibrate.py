@@ -44,7 +44,15 @@ import numpy as np
 import optax
 
 from ._data import Campaign, Record
-from ._fit import SimSettings, chart_kind, gauss_newton_cov, resolve_free, simulate_record
+from ._fit import (
+    SimSettings,
+    StopRule,
+    chart_kind,
+    gauss_newton_cov,
+    levenberg_marquardt,
+    resolve_free,
+    simulate_record,
+)
 from ._force_table import ForceTable
 from ._loss import LossSettings, make_target, spectral_features, spectral_residuals, stack_targets
 from ._model import Harvester, divergence_beta
@@ -279,54 +287,30 @@ def _physical_jac(prob, x, unravel):
 
 
 def _levenberg_marquardt(problem, theta, max_iter, tol, patience, bar):
-    """Levenberg-Marquardt on the residual vector, Jacobians by forward-mode AD.
+    """Levenberg-Marquardt on the residual vector (the shared solver of `feh_jax._fit`, one
+    lane), Jacobians by forward-mode AD.
 
-    **Returns:** `(theta, history, iterations, message, (J_fr, w))` with the covariance rows'
+    **Returns:** `(theta, LMResult)`; the result's `aux` holds the covariance rows'
     Jacobian and the records simulated at the returned point."""
     flat, unravel = jax.flatten_util.ravel_pytree(theta)
 
     def evaluate(x):
-        J, r, fr, w = _eval(problem, x, unravel)
-        J = np.where(np.isfinite(J), np.asarray(J), 0.0)  # a failed lane's penalty is flat
-        r = np.asarray(r)
-        return J[: len(r)], r, J[len(r) :], np.asarray(w)
+        J, r, fr, w = _eval(problem, jnp.asarray(x[0]), unravel)
+        J, n = np.asarray(J), r.shape[0]
+        return np.asarray(r)[None], J[None, :n], (J[None, n:], np.asarray(w)[None])
 
-    J, r, Jfr, w = evaluate(flat)
-    loss = float(r @ r)
-    history, lam, stall, k = [loss], 1e-3, 0, 0
-    message = "max_iter reached"
-    for k in range(1, max_iter + 1):
-        g = J.T @ r
-        H = J.T @ J
-        accepted = False
-        for _ in range(12):
-            A = H + lam * np.diag(np.diag(H) + 1e-12)
-            step = np.linalg.solve(A, -g)
-            cand = flat + jnp.asarray(step)
-            Jc, rc, Jfrc, wc = evaluate(cand)
-            lc = float(rc @ rc)
-            if np.isfinite(lc) and lc < loss:
-                accepted = True
-                break
-            lam *= 4.0
-        if not accepted:
-            message = "no step reduces the loss (local minimum)"
-            break
-        improvement = (loss - lc) / max(loss, 1e-300)
-        flat, J, r, Jfr, w, loss = cand, Jc, rc, Jfrc, wc, lc
-        lam = max(lam / 3.0, 1e-9)
-        history.append(loss)
-        bar.update(k, loss=loss)
-        if loss < tol:
-            message = f"loss below tol = {tol:g}"
-            break
-        # Gauss-Newton converges fast; two steps without a 2 % gain mean the floor set
-        # by the simulation window is reached.
-        stall = stall + 1 if improvement < 2e-2 else 0
-        if stall >= min(patience, 2) or np.max(np.abs(step)) < 1e-10:
-            message = "converged (improvement below 2 % for 2 steps)"
-            break
-    return unravel(flat), history, k, message, (Jfr, w)
+    # Gauss-Newton converges fast; two steps without a 2 % gain mean the floor set by the
+    # simulation window is reached.
+    rule = StopRule(rel_gain=2e-2, patience=min(patience, 2), tol=tol)
+    res = levenberg_marquardt(
+        evaluate,
+        np.asarray(flat)[None],
+        np.eye(flat.shape[0])[None],
+        max_iter,
+        rule,
+        lambda k, chi: bar.update(k, loss=float(chi[0])),
+    )
+    return unravel(jnp.asarray(res.theta[0])), res
 
 
 def _make_optimizer(optimizer, learning_rate):
@@ -504,11 +488,11 @@ def calibrate(
         )
     bar = Progress(max_iter, "calibrate", enabled=progress)
     if optimizer == "gauss-newton":
-        theta, history, k, message, (Jfr, w_fit) = _levenberg_marquardt(
-            problem, theta, max_iter, tol, patience, bar
-        )
+        theta, lm = _levenberg_marquardt(problem, theta, max_iter, tol, patience, bar)
+        history, k, message = lm.history[0], lm.iterations, lm.message()
+        Jfr, w_fit = lm.aux[0][0], lm.aux[1][0]
         best = history[-1]
-        converged = not message.startswith("max_iter")
+        converged = lm.converged()
     else:
         opt, is_lbfgs = _make_optimizer(optimizer, learning_rate)
 

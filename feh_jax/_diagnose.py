@@ -49,7 +49,15 @@ import numpy as np
 
 from ._data import Campaign, Record
 from ._effects import EFFECTS, AbstractEffect
-from ._fit import SimSettings, chart_kind, gauss_newton_cov, resolve_free, simulate_record
+from ._fit import (
+    SimSettings,
+    StopRule,
+    chart_kind,
+    gauss_newton_cov,
+    levenberg_marquardt,
+    resolve_free,
+    simulate_record,
+)
 from ._force_table import ForceTable
 from ._loss import LossSettings
 from ._model import Harvester, divergence_beta
@@ -188,6 +196,11 @@ def _values(prob, theta, E, active):
     return jax.vmap(one)(theta, E, active)
 
 
+# A gain below half a unit of chi^2 cannot change a decision taken at a threshold of
+# several units.
+_STOP = StopRule(rel_gain=1e-3, abs_gain=0.5, patience=2)
+
+
 def _lm(prob, theta, E, active, max_iter, bar, base_iter=0):
     """Levenberg-Marquardt on every candidate at once (one compiled call per iteration).
 
@@ -196,47 +209,17 @@ def _lm(prob, theta, E, active, max_iter, bar, base_iter=0):
 
     def ev(th):
         r, J, w = _evaluate(prob, jnp.asarray(th), E, active)
-        r, J = np.array(r), np.array(J)
-        return r, np.where(np.isfinite(J), J, 0.0), np.array(w)
+        return r, J, (w,)
 
-    theta = np.array(theta, dtype=float)
-    En = np.asarray(E)
-    r, J, w = ev(theta)
-    r_start = r.copy()
-    chi = np.sum(r**2, axis=1)
-    K = theta.shape[0]
-    lam = np.full(K, 1e-3)
-    stall = np.zeros(K, int)
-    done = np.zeros(K, bool)
-    it = 0
-    for it in range(1, max_iter + 1):
-        steps = np.zeros((K, En.shape[2]))
-        for k in np.flatnonzero(~done):
-            H = J[k].T @ J[k]
-            g = J[k].T @ r[k]
-            A = H + lam[k] * np.diag(np.diag(H)) + 1e-12 * np.eye(len(g))
-            steps[k] = np.linalg.lstsq(A, -g, rcond=None)[0]
-        cand = theta + np.einsum("kpq,kq->kp", En, steps)
-        rc, Jc, wc = ev(cand)
-        chic = np.sum(rc**2, axis=1)
-        for k in np.flatnonzero(~done):
-            if np.isfinite(chic[k]) and chic[k] < chi[k]:
-                gain = chi[k] - chic[k]
-                theta[k], r[k], J[k], w[k], chi[k] = cand[k], rc[k], Jc[k], wc[k], chic[k]
-                lam[k] = max(lam[k] / 3.0, 1e-9)
-                # A gain below half a unit of chi^2 cannot change a decision taken at a
-                # threshold of several units.
-                stall[k] = stall[k] + 1 if gain < max(1e-3 * chi[k], 0.5) else 0
-            else:
-                lam[k] *= 4.0
-                stall[k] += lam[k] > 1e3
-            # Done: no gain twice, steps shrunk to nothing (lambda 1e4 after ~7 rejections),
-            # or no gradient at all (a failed simulation's flat penalty).
-            done[k] = stall[k] >= 2 or lam[k] > 1e4 or not np.any(En[k]) or not np.any(J[k])
-        bar.update(base_iter + it, chi2=float(np.min(chi)))
-        if done.all():
-            break
-    return theta, chi, r, J, w, it, r_start
+    res = levenberg_marquardt(
+        ev,
+        theta,
+        E,
+        max_iter,
+        _STOP,
+        lambda it, chi: bar.update(base_iter + it, chi2=float(np.min(chi))),
+    )
+    return res.theta, res.chi2, res.r, res.J, res.aux[0], res.iterations, res.r_start
 
 
 def _active(paths, free):

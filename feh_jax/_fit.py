@@ -14,12 +14,27 @@ unconstrained, O(1) coordinate $x$ as its owner class declares (its [`Coefficien
 **One record.** Fixed-step Tsit5 of `SimSettings.dt` from the measured amplitude, sampled
 over `transient + window` at `fs`, `throw=False` so that a failed lane reports its status.
 
+**One solver.** [`levenberg_marquardt`][feh_jax._fit.levenberg_marquardt] runs a batch of
+independent least-squares lanes (every candidate of a diagnosis round, or the one problem
+of a calibration) with one batched evaluation per iteration: per lane, a damped
+Gauss-Newton step $(J^TJ + \\lambda\\,\\mathrm{diag}(J^TJ))\\,\\delta = -J^Tr$ in the lane's
+free coordinates (a per-lane selection matrix $E$, so the parameter vector keeps one
+shape), accepted when $\\chi^2$ falls ($\\lambda \\to \\lambda/3$), else $\\lambda \\to 4\\lambda$.
+Each lane stops for a reason it reports as a code (`STOP`): stalled (the gain stayed
+below the rule's threshold `patience` times), below `tol`, a vanishing step, damping
+beyond `lam_max` (no step reduces $\\chi^2$: a local minimum), no gradient (a failed
+simulation's flat penalty), or the iteration limit. The solver is a host loop around one
+compiled evaluation: optimistix's `LevenbergMarquardt` would put the loop, and so the
+simulation, inside a compiled `while_loop` per lane, which is not measured here.
+
 **Uncertainty.** The Gauss-Newton covariance $(J^TJ)^{-1}$ in the free coordinates of the
 whitened residuals, optionally inflated by the reduced $\\chi^2$ when the fit is worse than
 the scatter, and mapped to physical values by their Jacobian $D$: $D (J^TJ)^{-1} D^T$.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import diffrax
 import equinox as eqx
@@ -29,7 +44,17 @@ import numpy as np
 from ._model import Harvester
 from ._simulate import simulate
 
-__all__ = ["SimSettings", "simulate_record", "resolve_free", "chart_kind", "gauss_newton_cov"]
+__all__ = [
+    "SimSettings",
+    "simulate_record",
+    "resolve_free",
+    "chart_kind",
+    "gauss_newton_cov",
+    "StopRule",
+    "LMResult",
+    "STOP",
+    "levenberg_marquardt",
+]
 
 
 class SimSettings(eqx.Module):
@@ -109,3 +134,130 @@ def gauss_newton_cov(J, D, chi2=None, dof=None):
         cov = cov * max(1.0, float(chi2) / max(int(dof), 1))
     cov = np.asarray(D) @ cov @ np.asarray(D).T
     return cov, np.sqrt(np.maximum(np.diag(cov), 0.0))
+
+
+# Why a lane stopped, by code; every code but "max_iter" means the lane converged.
+STOP = ("stalled", "tol", "step", "local_minimum", "no_gradient", "max_iter", "running")
+STOP_MESSAGES = {
+    "stalled": "converged (the gain stayed below the stopping threshold)",
+    "tol": "converged (chi2 below tol)",
+    "step": "converged (the step vanished)",
+    "local_minimum": "no step reduces the loss (local minimum)",
+    "no_gradient": "no gradient (a failed simulation's flat penalty)",
+    "max_iter": "max_iter reached",
+    "running": "not started",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class StopRule:
+    """When a lane stops: an accepted step whose gain is below both `rel_gain` x chi2 and
+    `abs_gain` counts as a stall, and `patience` stalls in a row stop the lane (a rejected
+    step with the damping above `lam_stall` counts too); chi2 below `tol`; damping above
+    `lam_max`; a step below `min_step` in every coordinate."""
+
+    rel_gain: float = 1e-3
+    abs_gain: float = 0.0
+    patience: int = 2
+    tol: float = 0.0
+    lam_stall: float = 1e3
+    lam_max: float = 1e4
+    min_step: float = 1e-10
+
+
+@dataclasses.dataclass
+class LMResult:
+    """Per lane: `theta` (K, P), `chi2` (K,), residuals `r` (K, n) and Jacobian `J` (K, n, p)
+    at the returned points, `aux` (the evaluation's extra per-lane arrays there), `r_start`
+    (residuals at the start), `history` (chi2 of each accepted point, per lane), `stop`
+    (a code of `STOP` per lane); `iterations` (batched evaluations after the first)."""
+
+    theta: np.ndarray
+    chi2: np.ndarray
+    r: np.ndarray
+    J: np.ndarray
+    aux: tuple
+    r_start: np.ndarray
+    history: list
+    stop: list
+    iterations: int
+
+    def converged(self, k: int = 0) -> bool:
+        return self.stop[k] != "max_iter"
+
+    def message(self, k: int = 0) -> str:
+        return STOP_MESSAGES[self.stop[k]]
+
+
+def levenberg_marquardt(evaluate, theta, E, max_iter: int, rule: StopRule, on_iter=None):
+    """Levenberg-Marquardt on a batch of K independent lanes (see the module docstring).
+
+    **Arguments:** `evaluate(theta)` maps `theta` (K, P) to `(r (K, n), J (K, n, p), aux)`,
+    `J` the Jacobian in each lane's p free coordinates and `aux` a tuple of (K, ...) arrays
+    kept at the accepted points; `E` (K, P, p) maps the free coordinates to `theta`;
+    `rule` a [`StopRule`][]; `on_iter(it, chi2)` is called after each iteration.
+
+    **Returns:** an [`LMResult`][].
+    """
+
+    def ev(th):
+        r, J, aux = evaluate(th)
+        J = np.asarray(J, float)
+        return np.array(r, float), np.where(np.isfinite(J), J, 0.0), [np.array(a) for a in aux]
+
+    theta = np.array(theta, dtype=float)
+    E = np.asarray(E, float)
+    r, J, aux = ev(theta)
+    r_start = r.copy()
+    chi = np.sum(r**2, axis=1)
+    K = theta.shape[0]
+    lam = np.full(K, 1e-3)
+    stall = np.zeros(K, int)
+    stop = ["running"] * K
+    for k in range(K):
+        if not np.any(E[k]) or not np.any(J[k]):
+            stop[k] = "no_gradient"
+        elif chi[k] < rule.tol:
+            stop[k] = "tol"
+    history = [[float(c)] for c in chi]
+    it = 0
+    for it in range(1, max_iter + 1):
+        live = [k for k in range(K) if stop[k] == "running"]
+        if not live:
+            it -= 1
+            break
+        steps = np.zeros((K, E.shape[2]))
+        for k in live:
+            H = J[k].T @ J[k]
+            g = J[k].T @ r[k]
+            A = H + lam[k] * np.diag(np.diag(H)) + 1e-12 * np.eye(len(g))
+            steps[k] = np.linalg.lstsq(A, -g, rcond=None)[0]
+        cand = theta + np.einsum("kpq,kq->kp", E, steps)
+        rc, Jc, auxc = ev(cand)
+        chic = np.sum(rc**2, axis=1)
+        for k in live:
+            if np.isfinite(chic[k]) and chic[k] < chi[k]:
+                gain = chi[k] - chic[k]
+                theta[k], r[k], J[k], chi[k] = cand[k], rc[k], Jc[k], chic[k]
+                for a, ac in zip(aux, auxc, strict=True):
+                    a[k] = ac[k]
+                history[k].append(float(chi[k]))
+                lam[k] = max(lam[k] / 3.0, 1e-9)
+                stall[k] = stall[k] + 1 if gain < max(rule.rel_gain * chi[k], rule.abs_gain) else 0
+                if chi[k] < rule.tol:
+                    stop[k] = "tol"
+                elif stall[k] >= rule.patience:
+                    stop[k] = "stalled"
+                elif np.max(np.abs(steps[k])) < rule.min_step:
+                    stop[k] = "step"
+            else:
+                lam[k] *= 4.0
+                stall[k] += lam[k] > rule.lam_stall
+                if lam[k] > rule.lam_max:
+                    stop[k] = "local_minimum"
+                elif stall[k] >= rule.patience:
+                    stop[k] = "stalled"
+        if on_iter is not None:
+            on_iter(it, chi)
+    stop = ["max_iter" if s == "running" else s for s in stop]
+    return LMResult(theta, chi, r, J, tuple(aux), r_start, history, stop, it)

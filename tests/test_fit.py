@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import feh_jax as fj
-from feh_jax._fit import chart_kind, gauss_newton_cov, resolve_free
+from feh_jax._fit import StopRule, chart_kind, gauss_newton_cov, levenberg_marquardt, resolve_free
 
 
 def test_covariance_of_a_straight_line_fit():
@@ -38,3 +38,38 @@ def test_charts_and_free_parameters(model):
         resolve_free(model, [3])
     with pytest.raises(ValueError, match="transform"):
         fj.Coefficient(transform="cubic")
+
+
+def _rosenbrock(theta):
+    """Rosenbrock as least squares, r = (10 (y - x^2), 1 - x): minimum 0 at (1, 1)."""
+    x, y = theta[:, 0], theta[:, 1]
+    r = np.stack([10 * (y - x**2), 1 - x], axis=1)
+    J = np.stack(
+        [np.stack([-20 * x, 10 * np.ones_like(x)], 1), np.stack([-np.ones_like(x), 0 * x], 1)], 1
+    )
+    return r, J, (theta.copy(),)
+
+
+def test_levenberg_marquardt_on_known_minima():
+    """A batch of lanes: Rosenbrock from two starts (minimum (1, 1)); the same with only y
+    free (x held at 0.5: minimum y = 0.25, chi2 = 0.25); an idle lane with nothing free."""
+    E_both = np.eye(2)
+    E_y = np.array([[0.0, 0.0], [1.0, 0.0]])  # the second free column unused
+    E = np.stack([E_both, E_both, E_y, np.zeros((2, 2))])
+    th0 = np.array([[-1.2, 1.0], [2.0, 2.0], [0.5, 3.0], [0.3, 0.3]])
+
+    def evaluate(th):
+        r, J, aux = _rosenbrock(th)
+        return r, np.einsum("knp,kpq->knq", J, E), aux
+
+    res = levenberg_marquardt(evaluate, th0, E, 200, StopRule(rel_gain=0.0, tol=1e-20))
+    assert np.allclose(res.theta[:2], 1.0, atol=1e-6)
+    assert res.stop[0] in ("tol", "step", "stalled") and res.converged(0)
+    assert res.theta[2] == pytest.approx([0.5, 0.25], abs=1e-9)
+    assert res.chi2[2] == pytest.approx(0.25)
+    assert res.stop[3] == "no_gradient" and np.all(res.theta[3] == th0[3])
+    assert np.all(np.diff(res.history[0]) < 0)  # only improving steps are accepted
+    assert np.allclose(res.aux[0], res.theta)  # aux is kept at the accepted points
+    # The iteration limit is reported as such, never as convergence.
+    short = levenberg_marquardt(evaluate, th0, E, 2, StopRule(rel_gain=0.0, tol=1e-20))
+    assert short.stop[0] == "max_iter" and not short.converged(0)
