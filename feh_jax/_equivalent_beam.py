@@ -1,8 +1,9 @@
 """The equivalent homogeneous beam of the piezo composite (Appendix A, Eqs. A1-A4).
 
 The constrained minimisation of Eq. A1 under Eqs. A2 and A3 is solved by Newton's method on
-the stationarity conditions of the Lagrangian (Eq. A4), in JAX, so the result is
-differentiable with respect to every measured input.
+the stationarity conditions of the Lagrangian (Eq. A4), `optimistix.root_find` with
+`optx.Newton`, so the result is differentiable with respect to every measured input through
+the implicit function theorem (`optx.ImplicitAdjoint`), not through the iterations.
 
 The two constraints are written in logarithmic, dimensionless form,
 $\\log(\\omega_{10}/\\omega_{exp}) = 0$ and $\\log(w_L/w_{exp}) = 0$. They describe the same
@@ -16,6 +17,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import optimistix as optx
 
 from ._beam import Beam, _as_float, cantilever_roots
 
@@ -70,37 +72,46 @@ class EquivalentBeamProblem(eqx.Module):
         return self.objective(x) + jnp.dot(lam, self.constraints(x))
 
 
-def equivalent_beam(problem: EquivalentBeamProblem | None = None, iters: int = 12):
+def _kkt(z, problem):
+    """$\\nabla\\Lambda(z)$, zero at the stationary point of Eq. A4."""
+    return jax.grad(problem.lagrangian)(z)
+
+
+def equivalent_beam(problem: EquivalentBeamProblem | None = None, iters: int = 32):
     """Solve Appendix A: the stationary point of the Lagrangian of Eq. A4.
 
     **Arguments:**
 
     - `problem`: an [`EquivalentBeamProblem`][].
-    - `iters`: Newton iterations (quadratic convergence: 12 reach rounding).
+    - `iters`: the most Newton iterations (quadratic convergence: about 6 reach rounding);
+      more raise an error (`throw=True`): the result is never an unconverged point.
 
     **Returns:** `(beam, info)`: the equivalent [`Beam`][] and a dict with the multipliers
-    `lambda` and the residual norm `kkt_residual` of $\\nabla\\Lambda = 0$.
+    `lambda`, the residual norm `kkt_residual` of $\\nabla\\Lambda = 0$ and the Newton
+    `steps` taken.
     """
     problem = EquivalentBeamProblem() if problem is None else problem
-    grad = jax.grad(problem.lagrangian)
-    hess = jax.jacfwd(grad)
-
-    def step(z, _):
-        return z - jnp.linalg.solve(hess(z), grad(z)), None
-
     z0 = jnp.array([1.0, 1.0, 1.0, 0.0, 0.0])
-    z, _ = jax.lax.scan(step, z0, None, length=iters)
-    info = {"lambda": z[3:], "kkt_residual": jnp.linalg.norm(grad(z))}
+    sol = optx.root_find(
+        _kkt, optx.Newton(rtol=1e-13, atol=1e-14), z0, args=problem, max_steps=iters
+    )
+    z = sol.value
+    info = {
+        "lambda": z[3:],
+        "kkt_residual": jnp.linalg.norm(_kkt(z, problem)),
+        "steps": sol.stats["num_steps"],
+    }
     return problem.beam(z[:3]), info
 
 
-def infer_beam_width(target_E=234e9, target_rho=7171.0, target_h=0.316e-3, problem=None, iters=8):
+def infer_beam_width(target_E=234e9, target_rho=7171.0, target_h=0.316e-3, problem=None, iters=32):
     """Infer the beam width $b$ that the paper does not print, from Table A1 itself.
 
     Eq. A2 does not depend on $b$ ($a^2 = Eh^2/(12\\rho)$) but Eq. A3 does, so each $b$ gives
     one equivalent beam. This returns the $b$ whose Appendix A solution is closest, in relative
     least squares, to the printed Table A1 values, by Newton's method on that misfit with
-    exact JAX derivatives.
+    exact JAX derivatives: `optx.root_find` of the misfit's derivative in $\\log b$, whose
+    own derivative goes through the implicit adjoint of [`equivalent_beam`][].
 
     **Arguments:** the Table A1 equivalent values (Pa, kg/m^3, m) and the other inputs.
 
@@ -114,11 +125,10 @@ def infer_beam_width(target_E=234e9, target_rho=7171.0, target_h=0.316e-3, probl
         got = jnp.stack([beam.E, beam.rho, beam.h])
         return jnp.mean((got / target - 1.0) ** 2)
 
-    g = jax.grad(misfit)
-    h = jax.grad(g)
-
-    def step(lb, _):
-        return lb - g(lb) / h(lb), None
-
-    log_b, _ = jax.lax.scan(step, jnp.log(problem.b), None, length=iters)
-    return jnp.exp(log_b), jnp.sqrt(misfit(log_b))
+    sol = optx.root_find(
+        lambda lb, _: jax.grad(misfit)(lb),
+        optx.Newton(rtol=1e-10, atol=1e-12),
+        jnp.log(problem.b),
+        max_steps=iters,
+    )
+    return jnp.exp(sol.value), jnp.sqrt(misfit(sol.value))

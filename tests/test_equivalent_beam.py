@@ -71,3 +71,12 @@ def test_beam_width_inferred_from_table_A1():
     b, misfit = fj.infer_beam_width()
     assert float(b) == pytest.approx(0.050, rel=5e-3)
     assert float(misfit) < 2e-3
+
+
+def test_beam_width_gradient_against_finite_differences():
+    """db/dh_target through the implicit adjoints of both root finds (nested)."""
+    b_of = lambda h: fj.infer_beam_width(target_h=h)[0]
+    g = jax.grad(b_of)(0.316e-3)
+    d = 1e-9
+    fd = (b_of(0.316e-3 + d) - b_of(0.316e-3 - d)) / (2 * d)
+    assert float(g) == pytest.approx(float(fd), rel=1e-4)
