@@ -329,9 +329,9 @@ def _make_optimizer(optimizer, learning_rate):
 def calibrate(
     model: Harvester,
     campaign: Campaign | Record,
-    free=("gamma", "beta"),
     table: ForceTable | None = None,
     *,
+    free=("gamma", "beta"),
     settings: LossSettings | None = None,
     sim: SimSettings | None = None,
     optimizer="gauss-newton",
@@ -350,11 +350,11 @@ def calibrate(
 
     - `model`: the starting [`Harvester`][]; its values are the starts.
     - `campaign`: a [`Campaign`][] (or one [`Record`][]).
+    - `table`: the [`ForceTable`][] (default: the embedded one).
     - `free`: parameters by params.json path (`vi.m`, `effects.cubic_stiffness.k3`) or by
       a coefficient's bare name when it is unique in the model (`gamma`, `beta`, `m`, `k3`,
       a user effect's coefficient), and/or `table` for force-table corrections. Effect
       coefficients need the effect in the model.
-    - `table`: the [`ForceTable`][] (default: the embedded one).
     - `settings`, `sim`: [`LossSettings`][] and [`SimSettings`][].
     - `optimizer`: `"gauss-newton"` (default: Levenberg-Marquardt on the residuals, with
       forward-mode Jacobians, the second-order option), `"lbfgs"` (optax, zoom line search),
@@ -373,6 +373,8 @@ def calibrate(
     log = log or (lambda s: None)
     if not isinstance(model, Harvester):
         raise TypeError(f"model must be a Harvester, got {type(model).__name__}")
+    if table is not None and not isinstance(table, ForceTable):
+        raise TypeError(f"table must be a ForceTable, got {type(table).__name__}")
     if isinstance(campaign, Record):
         campaign = Campaign(name=campaign.name, records=(campaign,))
     if not isinstance(campaign, Campaign):

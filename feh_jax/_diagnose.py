@@ -364,6 +364,8 @@ def diagnose(
     log = log or (lambda s: None)
     if not isinstance(model, Harvester):
         raise TypeError(f"model must be a Harvester, got {type(model).__name__}")
+    if table is not None and not isinstance(table, ForceTable):
+        raise TypeError(f"table must be a ForceTable, got {type(table).__name__}")
     settings = DiagnoseSettings() if settings is None else settings
     lset = LossSettings() if loss_settings is None else loss_settings
     table = default_table() if table is None else table

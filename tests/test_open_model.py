@@ -100,3 +100,5 @@ def test_candidate_types(model, table):
         fj.diagnose("model", camp, table, progress=False)
     with pytest.raises(TypeError, match="Campaign"):
         fj.calibrate(model, [camp], progress=False)
+    with pytest.raises(TypeError, match="ForceTable"):
+        fj.calibrate(model, camp, ("gamma",), progress=False)  # the old positional `free`
