@@ -28,12 +28,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ._calibrate import _set
 from ._compile import bucket, errors_as_nan
+from ._fit import SimSettings, simulate_record
 from ._force_table import ForceTable
 from ._model import Harvester, rest_jacobian
 from ._power import power_balance
-from ._simulate import Trajectory, simulate
+from ._simulate import Trajectory
 from ._spectra import oscillation
 
 __all__ = ["STATUS", "SweepResult", "sweep", "rest_eigenvalues", "critical_velocities"]
@@ -161,22 +161,9 @@ def _run_lanes(model, table, x, names, ts, n, dt, w0, max_steps):
         m = model
         U = values[names.index("U")] if "U" in names else None
         for name, v in zip(names, values, strict=True):
-            if name == "rho_f":
-                m = eqx.tree_at(lambda h: h.fluid.rho_f, m, v)
-            elif name != "U":
-                m = _set(m, name, v)
-        traj = simulate(
-            m,
-            table,
-            U,
-            ts=ts,
-            w0=w0,
-            adaptive=False,
-            dt=dt,
-            throw=False,
-            max_steps=max_steps,
-            _n=n,
-        )
+            if name != "U":
+                m = m.set(m.resolve(name), v)
+        traj = simulate_record(m, table, U, w0, ts, SimSettings(dt=dt), n=n, max_steps=max_steps)
         growth, static = _margins(m, table, U)
         return traj, growth, static
 
@@ -218,6 +205,7 @@ def sweep(
         raise ValueError("sweep needs U (m/s): an array of speeds or one speed")
     axes = {"U": np.atleast_1d(np.asarray(U, dtype=float))}
     for k, v in params.items():
+        model.resolve(k)  # a ValueError naming the closest valid parameter
         axes[k] = np.atleast_1d(np.asarray(v, dtype=float))
     for k, v in axes.items():
         if v.ndim != 1 or v.size == 0:

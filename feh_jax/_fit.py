@@ -1,0 +1,268 @@
+"""What calibration and diagnosis share: the parameters they may free, the optimiser's
+coordinates, the simulation of one record, and the uncertainty of a fit.
+
+**Coordinates.** Each free parameter is read by its params.json path and mapped to an
+unconstrained, O(1) coordinate $x$ as its owner class declares (its [`Coefficient`][]):
+
+- `"signed"`: value $= v_0 + s\\,x$, with $s$ the magnitude of the start $v_0$ (or the
+  declared typical scale when $v_0 = 0$);
+- `"log"`: value $= v_0 e^x$ (positive parameters with a positive start; a zero start falls
+  back to the signed chart);
+- `"softening"`: $\\beta = \\beta_{div}(1 - e^{u_0 + x})$, below static divergence for every
+  $x$ (see [`feh_jax.divergence_beta`][]).
+
+**One record.** Fixed-step Tsit5 of `SimSettings.dt` from the measured amplitude, sampled
+over `transient + window` at `fs`, `throw=False` so that a failed lane reports its status.
+
+**One solver.** [`levenberg_marquardt`][feh_jax._fit.levenberg_marquardt] runs a batch of
+independent least-squares lanes (every candidate of a diagnosis round, or the one problem
+of a calibration) with one batched evaluation per iteration: per lane, a damped
+Gauss-Newton step $(J^TJ + \\lambda\\,\\mathrm{diag}(J^TJ))\\,\\delta = -J^Tr$ in the lane's
+free coordinates (a per-lane selection matrix $E$, so the parameter vector keeps one
+shape), accepted when $\\chi^2$ falls ($\\lambda \\to \\lambda/3$), else $\\lambda \\to 4\\lambda$.
+Each lane stops for a reason it reports as a code (`STOP`): stalled (the gain stayed
+below the rule's threshold `patience` times), below `tol`, a vanishing step, damping
+beyond `lam_max` (no step reduces $\\chi^2$: a local minimum), no gradient (a failed
+simulation's flat penalty), or the iteration limit. The solver is a host loop around one
+compiled evaluation: optimistix's `LevenbergMarquardt` would put the loop, and so the
+simulation, inside a compiled `while_loop` per lane, which is not measured here.
+
+**Uncertainty.** The Gauss-Newton covariance $(J^TJ)^{-1}$ in the free coordinates of the
+whitened residuals, optionally inflated by the reduced $\\chi^2$ when the fit is worse than
+the scatter, and mapped to physical values by their Jacobian $D$: $D (J^TJ)^{-1} D^T$.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import diffrax
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from ._model import Harvester
+from ._simulate import simulate
+
+__all__ = [
+    "SimSettings",
+    "simulate_record",
+    "resolve_free",
+    "chart_kind",
+    "gauss_newton_cov",
+    "StopRule",
+    "LMResult",
+    "STOP",
+    "levenberg_marquardt",
+]
+
+
+class SimSettings(eqx.Module):
+    """How a record is simulated for a fit: fixed-step Tsit5 of `dt` (s) from the measured
+    amplitude, `transient` (s) discarded, then a `window` (s) sampled at `fs` (Hz).
+
+    At the default dt = 10 ms the limit cycle's frequency and amplitude differ from a tight
+    adaptive solve by 8e-6 and 6e-6 (measured on the default model).
+    """
+
+    dt: float = eqx.field(static=True, default=1e-2)
+    transient: float = eqx.field(static=True, default=3.0)
+    window: float = eqx.field(static=True, default=10.0)
+    fs: float = eqx.field(static=True, default=50.0)
+
+    def max_steps(self) -> int:
+        # Generous headroom over the fixed step count (see the README on adjoints).
+        return 2 * int(np.ceil((self.transient + self.window) / self.dt)) + 16
+
+    def times(self):
+        """`(ts, mask)`: the sample times (s) and the 0/1 mask of the compared window."""
+        n = int(round((self.transient + self.window) * self.fs)) + 1
+        ts = np.arange(n) / self.fs
+        return jnp.asarray(ts), jnp.asarray((ts >= self.transient).astype(float))
+
+
+def simulate_record(
+    model: Harvester, table, U, w0, ts, sim: SimSettings, forward=False, n=None, max_steps=None
+):
+    """One record's simulation (one sample; vmap outside): `U` (m/s), `w0` start tip
+    displacement (m), `ts` (s). `forward` selects forward-mode AD through the solver
+    (`diffrax.ForwardMode`, for `jax.jacfwd`). `n` is the number of real samples when `ts`
+    is padded to a size bucket (`feh_jax._compile`); `max_steps` overrides the settings'.
+    **Returns:** a [`Trajectory`][]."""
+    return simulate(
+        model,
+        table,
+        U,
+        ts=ts,
+        w0=w0,
+        adaptive=False,
+        dt=sim.dt,
+        throw=False,
+        max_steps=sim.max_steps() if max_steps is None else max_steps,
+        adjoint=diffrax.ForwardMode() if forward else None,
+        _n=n,
+    )
+
+
+def resolve_free(model: Harvester, keys) -> list[str]:
+    """The params.json paths of `keys` (paths or bare coefficient names) in `model`.
+
+    **Raises:** `TypeError` for a non-string; `ValueError` ("cannot calibrate ...") for an
+    unknown key, a coefficient of an effect the model lacks, or a key named twice.
+    """
+    paths = []
+    for k in keys:
+        try:
+            paths.append(model.resolve(k))
+        except ValueError as e:
+            raise ValueError(f"cannot calibrate {k!r}: {e}") from None
+    if len(set(paths)) != len(paths):
+        raise ValueError(f"free names a parameter twice: {list(keys)}")
+    return paths
+
+
+def chart_kind(model: Harvester, path: str, start: float) -> str:
+    """The coordinate chart of `path` for a fit that starts at `start`: its declared
+    transform, with `"log"` falling back to `"signed"` for a start that is not > 0."""
+    kind = model.info(path).transform
+    return "signed" if kind == "log" and not start > 0 else kind
+
+
+def gauss_newton_cov(J, D, chi2=None, dof=None):
+    """`(cov, std)`: the covariance $D(J^TJ)^{-1}D^T$ of the physical values and their
+    standard deviations. `J` (n, p): Jacobian of the whitened residuals in the free
+    coordinates; `D` (q, p): Jacobian of the q physical values in them. With `chi2` and
+    `dof`, the covariance is inflated by $\\max(1, \\chi^2/\\mathrm{dof})$."""
+    J = np.where(np.isfinite(J), np.asarray(J, float), 0.0)
+    cov = np.linalg.pinv(J.T @ J)
+    if chi2 is not None:
+        cov = cov * max(1.0, float(chi2) / max(int(dof), 1))
+    cov = np.asarray(D) @ cov @ np.asarray(D).T
+    return cov, np.sqrt(np.maximum(np.diag(cov), 0.0))
+
+
+# Why a lane stopped, by code; every code but "max_iter" means the lane converged.
+STOP = ("stalled", "tol", "step", "local_minimum", "no_gradient", "max_iter", "running")
+STOP_MESSAGES = {
+    "stalled": "converged (the gain stayed below the stopping threshold)",
+    "tol": "converged (chi2 below tol)",
+    "step": "converged (the step vanished)",
+    "local_minimum": "no step reduces the loss (local minimum)",
+    "no_gradient": "no gradient (a failed simulation's flat penalty)",
+    "max_iter": "max_iter reached",
+    "running": "not started",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class StopRule:
+    """When a lane stops: an accepted step whose gain is below both `rel_gain` x chi2 and
+    `abs_gain` counts as a stall, and `patience` stalls in a row stop the lane (a rejected
+    step with the damping above `lam_stall` counts too); chi2 below `tol`; damping above
+    `lam_max`; a step below `min_step` in every coordinate."""
+
+    rel_gain: float = 1e-3
+    abs_gain: float = 0.0
+    patience: int = 2
+    tol: float = 0.0
+    lam_stall: float = 1e3
+    lam_max: float = 1e4
+    min_step: float = 1e-10
+
+
+@dataclasses.dataclass
+class LMResult:
+    """Per lane: `theta` (K, P), `chi2` (K,), residuals `r` (K, n) and Jacobian `J` (K, n, p)
+    at the returned points, `aux` (the evaluation's extra per-lane arrays there), `r_start`
+    (residuals at the start), `history` (chi2 of each accepted point, per lane), `stop`
+    (a code of `STOP` per lane); `iterations` (batched evaluations after the first)."""
+
+    theta: np.ndarray
+    chi2: np.ndarray
+    r: np.ndarray
+    J: np.ndarray
+    aux: tuple
+    r_start: np.ndarray
+    history: list
+    stop: list
+    iterations: int
+
+    def converged(self, k: int = 0) -> bool:
+        return self.stop[k] != "max_iter"
+
+    def message(self, k: int = 0) -> str:
+        return STOP_MESSAGES[self.stop[k]]
+
+
+def levenberg_marquardt(evaluate, theta, E, max_iter: int, rule: StopRule, on_iter=None):
+    """Levenberg-Marquardt on a batch of K independent lanes (see the module docstring).
+
+    **Arguments:** `evaluate(theta)` maps `theta` (K, P) to `(r (K, n), J (K, n, p), aux)`,
+    `J` the Jacobian in each lane's p free coordinates and `aux` a tuple of (K, ...) arrays
+    kept at the accepted points; `E` (K, P, p) maps the free coordinates to `theta`;
+    `rule` a [`StopRule`][]; `on_iter(it, chi2)` is called after each iteration.
+
+    **Returns:** an [`LMResult`][].
+    """
+
+    def ev(th):
+        r, J, aux = evaluate(th)
+        J = np.asarray(J, float)
+        return np.array(r, float), np.where(np.isfinite(J), J, 0.0), [np.array(a) for a in aux]
+
+    theta = np.array(theta, dtype=float)
+    E = np.asarray(E, float)
+    r, J, aux = ev(theta)
+    r_start = r.copy()
+    chi = np.sum(r**2, axis=1)
+    K = theta.shape[0]
+    lam = np.full(K, 1e-3)
+    stall = np.zeros(K, int)
+    stop = ["running"] * K
+    for k in range(K):
+        if not np.any(E[k]) or not np.any(J[k]):
+            stop[k] = "no_gradient"
+        elif chi[k] < rule.tol:
+            stop[k] = "tol"
+    history = [[float(c)] for c in chi]
+    it = 0
+    for it in range(1, max_iter + 1):
+        live = [k for k in range(K) if stop[k] == "running"]
+        if not live:
+            it -= 1
+            break
+        steps = np.zeros((K, E.shape[2]))
+        for k in live:
+            H = J[k].T @ J[k]
+            g = J[k].T @ r[k]
+            A = H + lam[k] * np.diag(np.diag(H)) + 1e-12 * np.eye(len(g))
+            steps[k] = np.linalg.lstsq(A, -g, rcond=None)[0]
+        cand = theta + np.einsum("kpq,kq->kp", E, steps)
+        rc, Jc, auxc = ev(cand)
+        chic = np.sum(rc**2, axis=1)
+        for k in live:
+            if np.isfinite(chic[k]) and chic[k] < chi[k]:
+                gain = chi[k] - chic[k]
+                theta[k], r[k], J[k], chi[k] = cand[k], rc[k], Jc[k], chic[k]
+                for a, ac in zip(aux, auxc, strict=True):
+                    a[k] = ac[k]
+                history[k].append(float(chi[k]))
+                lam[k] = max(lam[k] / 3.0, 1e-9)
+                stall[k] = stall[k] + 1 if gain < max(rule.rel_gain * chi[k], rule.abs_gain) else 0
+                if chi[k] < rule.tol:
+                    stop[k] = "tol"
+                elif stall[k] >= rule.patience:
+                    stop[k] = "stalled"
+                elif np.max(np.abs(steps[k])) < rule.min_step:
+                    stop[k] = "step"
+            else:
+                lam[k] *= 4.0
+                stall[k] += lam[k] > rule.lam_stall
+                if lam[k] > rule.lam_max:
+                    stop[k] = "local_minimum"
+                elif stall[k] >= rule.patience:
+                    stop[k] = "stalled"
+        if on_iter is not None:
+            on_iter(it, chi)
+    stop = ["max_iter" if s == "running" else s for s in stop]
+    return LMResult(theta, chi, r, J, tuple(aux), r_start, history, stop, it)

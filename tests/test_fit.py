@@ -1,0 +1,75 @@
+"""The shared fitting pieces on problems with known answers."""
+
+import numpy as np
+import pytest
+
+import feh_jax as fj
+from feh_jax._fit import StopRule, chart_kind, gauss_newton_cov, levenberg_marquardt, resolve_free
+
+
+def test_covariance_of_a_straight_line_fit():
+    """y = a x + b with white noise sigma: the covariance is sigma^2 (X^T X)^-1, and the
+    standard deviation of a is sigma / sqrt(sum (x - mean x)^2) (textbook closed form)."""
+    x = np.linspace(0.0, 1.0, 21)
+    sigma = 0.1
+    X = np.stack([x, np.ones_like(x)], axis=1)
+    cov, std = gauss_newton_cov(X / sigma, np.eye(2))
+    assert np.allclose(cov, sigma**2 * np.linalg.inv(X.T @ X))
+    assert std[0] == pytest.approx(sigma / np.sqrt(np.sum((x - x.mean()) ** 2)))
+    # Mapped to c = 2a + b by its Jacobian D = [2, 1]: var(c) = D cov D^T.
+    _, s_c = gauss_newton_cov(X / sigma, np.array([[2.0, 1.0]]))
+    assert s_c[0] ** 2 == pytest.approx(np.array([2.0, 1.0]) @ cov @ np.array([2.0, 1.0]))
+    # A fit worse than the scatter (reduced chi^2 = 4) doubles the deviations; a better one
+    # never shrinks them.
+    assert gauss_newton_cov(X / sigma, np.eye(2), 4.0 * 19, 19)[1] == pytest.approx(2 * std)
+    assert gauss_newton_cov(X / sigma, np.eye(2), 0.5 * 19, 19)[1] == pytest.approx(std)
+
+
+def test_charts_and_free_parameters(model):
+    assert chart_kind(model, "vi.m", 3.8e-3) == "log"
+    assert chart_kind(model, "vi.m", 0.0) == "signed"  # no log chart from a zero start
+    assert chart_kind(model, "effects.fluid_beam_position.beta", 3.11) == "softening"
+    assert resolve_free(model, ["gamma", "vi.m"]) == ["effects.fluid_beam_velocity.gamma", "vi.m"]
+    with pytest.raises(ValueError, match="twice"):
+        resolve_free(model, ["gamma", "effects.fluid_beam_velocity.gamma"])
+    with pytest.raises(ValueError, match="cannot calibrate 'nu'"):
+        resolve_free(model, ["nu"])
+    with pytest.raises(TypeError):
+        resolve_free(model, [3])
+    with pytest.raises(ValueError, match="transform"):
+        fj.Coefficient(transform="cubic")
+
+
+def _rosenbrock(theta):
+    """Rosenbrock as least squares, r = (10 (y - x^2), 1 - x): minimum 0 at (1, 1)."""
+    x, y = theta[:, 0], theta[:, 1]
+    r = np.stack([10 * (y - x**2), 1 - x], axis=1)
+    J = np.stack(
+        [np.stack([-20 * x, 10 * np.ones_like(x)], 1), np.stack([-np.ones_like(x), 0 * x], 1)], 1
+    )
+    return r, J, (theta.copy(),)
+
+
+def test_levenberg_marquardt_on_known_minima():
+    """A batch of lanes: Rosenbrock from two starts (minimum (1, 1)); the same with only y
+    free (x held at 0.5: minimum y = 0.25, chi2 = 0.25); an idle lane with nothing free."""
+    E_both = np.eye(2)
+    E_y = np.array([[0.0, 0.0], [1.0, 0.0]])  # the second free column unused
+    E = np.stack([E_both, E_both, E_y, np.zeros((2, 2))])
+    th0 = np.array([[-1.2, 1.0], [2.0, 2.0], [0.5, 3.0], [0.3, 0.3]])
+
+    def evaluate(th):
+        r, J, aux = _rosenbrock(th)
+        return r, np.einsum("knp,kpq->knq", J, E), aux
+
+    res = levenberg_marquardt(evaluate, th0, E, 200, StopRule(rel_gain=0.0, tol=1e-20))
+    assert np.allclose(res.theta[:2], 1.0, atol=1e-6)
+    assert res.stop[0] in ("tol", "step", "stalled") and res.converged(0)
+    assert res.theta[2] == pytest.approx([0.5, 0.25], abs=1e-9)
+    assert res.chi2[2] == pytest.approx(0.25)
+    assert res.stop[3] == "no_gradient" and np.all(res.theta[3] == th0[3])
+    assert np.all(np.diff(res.history[0]) < 0)  # only improving steps are accepted
+    assert np.allclose(res.aux[0], res.theta)  # aux is kept at the accepted points
+    # The iteration limit is reported as such, never as convergence.
+    short = levenberg_marquardt(evaluate, th0, E, 2, StopRule(rel_gain=0.0, tol=1e-20))
+    assert short.stop[0] == "max_iter" and not short.converged(0)
