@@ -14,6 +14,10 @@ import jax
 # structural stiffness), which float32 cannot resolve; hence float64 everywhere.
 jax.config.update("jax_enable_x64", True)
 
+from ._adequacy import Adequacy as Adequacy
+from ._adequacy import adequacy as adequacy
+from ._adequacy import chi2_sf as chi2_sf
+from ._adequacy import line_pattern as line_pattern
 from ._beam import Beam as Beam
 from ._beam import ModalConstants as ModalConstants
 from ._beam import cantilever_roots as cantilever_roots
@@ -93,5 +97,14 @@ from ._sweep import critical_velocities as critical_velocities
 from ._sweep import rest_eigenvalues as rest_eigenvalues
 from ._sweep import sweep as sweep
 from ._synthetic import synthetic_campaign as synthetic_campaign
+from ._validity import ValidityIssue as ValidityIssue
+from ._validity import ValidityWarning as ValidityWarning
+from ._validity import check_campaign as check_campaign
+from ._validity import check_fit as check_fit
+from ._validity import check_record as check_record
+from ._validity import check_run as check_run
+from ._validity import linear_frequency as linear_frequency
+from ._validity import static_divergence as static_divergence
+from ._validity import validity as validity
 
 __version__ = "0.1.0"

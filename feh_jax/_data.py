@@ -35,7 +35,11 @@ class Record:
 
     **Fields:** `t` (s), `w` (m), `U` (m/s), `rho_f` (kg/m^3, or None for the model's),
     `name`, `extra` (dict of other columns), `discard` (fraction of the record treated as
-    transient, 0 for a record that is steady throughout).
+    transient, 0 for a record that is steady throughout), `filled_fraction` (share of the
+    samples that resampling filled across gaps, [`load_record`][]).
+
+    Building one runs the checks of [`validate_record`][] (without resampling): a record
+    in millimetres, with a string U or too few periods is refused however it was made.
     """
 
     t: np.ndarray
@@ -45,6 +49,13 @@ class Record:
     name: str = "record"
     extra: dict = dataclasses.field(default_factory=dict)
     discard: float = 0.0
+    filled_fraction: float = 0.0
+
+    def __post_init__(self):
+        t, w = validate_record(self.t, self.w, where=self.name, U=self.U, discard=self.discard)
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "w", w)
+        object.__setattr__(self, "U", _speed(self.name, self.U))
 
     @property
     def fs(self) -> float:
@@ -77,14 +88,51 @@ class Campaign:
         return len(self.records)
 
 
-def validate_record(t, w, where="record", U=None, sampling_tol=1e-3, resample=False, discard=0.0):
+def _speed(where, U):
+    """U as a float (m/s), or a clear error for a missing, non-numeric or non-positive one."""
+    if U is None:
+        raise ValueError(f"{where}: missing flow speed U (m/s)")
+    got = f"the string {U!r}" if isinstance(U, str) else repr(U)
+    if isinstance(U, str | bytes | bool) or np.ndim(U) != 0:
+        raise ValueError(f"{where}: U must be a number in m/s (e.g. 0.63), got {got}")
+    try:
+        U = float(U)
+    except (TypeError, ValueError):
+        raise ValueError(f"{where}: U must be a number in m/s (e.g. 0.63), got {got}") from None
+    if not (np.isfinite(U) and U > 0):
+        raise ValueError(f"{where}: U must be > 0 m/s, got {U}")
+    return float(U)
+
+
+def validate_record(
+    t,
+    w,
+    where="record",
+    U=None,
+    sampling_tol=1e-3,
+    resample=False,
+    discard=0.0,
+    max_gap=3,
+    L=None,
+):
     """Check a record and return `(t, w)`, resampled onto a uniform grid if asked.
+
+    **Arguments:** `max_gap`, the longest gap (missing samples) that `resample` bridges
+    by linear interpolation; `L` (m), the beam length, sharpens the unit check (no tip moves
+    farther than L; without it, 0.1 m).
 
     **Raises:** `ValueError` naming `where` and the row for: non-finite values, times that go
     backwards or repeat, uneven sampling beyond `sampling_tol` (relative, unless
-    `resample`), values that look like millimetres, a missing or non-positive `U`, and a
-    steady part shorter than 10 periods.
+    `resample`), a gap longer than `max_gap` samples, values that look like millimetres or
+    normalised by L, a missing, non-numeric or non-positive `U`, and a steady part shorter
+    than 10 periods.
     """
+    return _validate(t, w, where, U, sampling_tol, resample, discard, max_gap, L)[:2]
+
+
+def _validate(t, w, where, U, sampling_tol, resample, discard, max_gap, L):
+    """[`validate_record`][], also returning the filled fraction."""
+    U = _speed(where, U)
     t = np.asarray(t, dtype=float)
     w = np.asarray(w, dtype=float)
     if t.ndim != 1 or t.shape != w.shape:
@@ -111,18 +159,38 @@ def validate_record(t, w, where="record", U=None, sampling_tol=1e-3, resample=Fa
                 f"{med:.6g} s, {dev[k]:.1%} off; tolerance {sampling_tol:.1%}); pass "
                 f"resample=True (CLI: --resample) to interpolate onto a uniform grid"
             )
+        # A step of k median steps leaves k - 1 samples missing; interpolating a long gap
+        # invents a straight line where the tip oscillated.
+        missing = np.rint(dt / med) - 1
+        k = int(np.argmax(missing))
+        if missing[k] > max_gap:
+            raise ValueError(
+                f"{where}, row {k + 3}: a gap of {dt[k]:.4g} s ({int(missing[k])} missing "
+                f"samples at t = {t[k]:.6g} s) is longer than the {max_gap} samples resampling "
+                f"may bridge; cut the record there, or allow it with max_gap (CLI: --max-gap)"
+            )
         tu = t[0] + med * np.arange(int(np.floor((t[-1] - t[0]) / med)) + 1)
+        # Filled: uniform samples farther than half a step from every measured one.
+        j = np.clip(np.searchsorted(t, tu, side="right") - 1, 0, len(dt) - 1)
+        near = np.minimum(np.abs(tu - t[j]), np.abs(t[j + 1] - tu))
+        filled = float(np.mean(near > 0.5 * med))
         w = np.interp(tu, t, w)
         t = tu
+    else:
+        filled = 0.0
     amax = np.abs(w).max()
-    if amax > MM_THRESHOLD_M:
-        raise ValueError(
-            f"{where}: |w| reaches {amax:.4g}, which looks like millimetres; w must be in metres"
+    limit = MM_THRESHOLD_M if L is None else float(L)
+    if amax > limit:
+        amp = 0.5 * (w.max() - w.min())
+        against = (
+            f"against a beam of {float(L):.4g} m"
+            if L is not None
+            else f"more than the {MM_THRESHOLD_M} m no tip of a ~0.1-m cantilever moves"
         )
-    if U is None:
-        raise ValueError(f"{where}: missing flow speed U (m/s)")
-    if not (np.isfinite(U) and U > 0):
-        raise ValueError(f"{where}: U must be > 0 m/s, got {U}")
+        raise ValueError(
+            f"{where}: w has an amplitude of {amp:.4g} (|w| up to {amax:.4g}), {against}; w "
+            f"must be the tip displacement in metres (is it in millimetres, or divided by L?)"
+        )
     ts, ws = steady_part(t, w, discard)
     f = dominant_harmonic(ts, ws)["frequency_Hz"]
     periods = f * (ts[-1] - ts[0])
@@ -131,11 +199,22 @@ def validate_record(t, w, where="record", U=None, sampling_tol=1e-3, resample=Fa
             f"{where}: the steady part holds {periods:.1f} periods of the {f:.3g} Hz "
             f"oscillation; at least {MIN_PERIODS} are needed to resolve the frequency"
         )
-    return t, w
+    return t, w, filled
 
 
-def load_record(path, U=None, rho_f=None, name=None, discard=0.0, **kw) -> Record:
-    """Read a `t,w` CSV (s, m), keep extra columns, validate ([`validate_record`][])."""
+def load_record(
+    path,
+    U=None,
+    rho_f=None,
+    name=None,
+    discard=0.0,
+    sampling_tol=1e-3,
+    resample=False,
+    max_gap=3,
+    L=None,
+) -> Record:
+    """Read a `t,w` CSV (s, m), keep extra columns, validate ([`validate_record`][]: the
+    keyword arguments are its own)."""
     path = os.fspath(path)
     if not os.path.exists(path):
         raise ValueError(f"{path}: no such file")
@@ -159,7 +238,9 @@ def load_record(path, U=None, rho_f=None, name=None, discard=0.0, **kw) -> Recor
                     cols[h].append(float(v))
                 except ValueError:
                     raise ValueError(f"{path}, row {k}: column {h}: not a number: {v!r}") from None
-    t, w = validate_record(cols["t"], cols["w"], where=path, U=U, discard=discard, **kw)
+    t, w, filled = _validate(
+        cols["t"], cols["w"], path, U, sampling_tol, resample, discard, max_gap, L
+    )
     extra = {h: np.asarray(v) for h, v in cols.items() if h not in ("t", "w")}
     return Record(
         t=t,
@@ -169,6 +250,7 @@ def load_record(path, U=None, rho_f=None, name=None, discard=0.0, **kw) -> Recor
         name=name or os.path.splitext(os.path.basename(path))[0],
         extra=extra,
         discard=discard,
+        filled_fraction=filled,
     )
 
 
@@ -195,15 +277,20 @@ def load_campaign(path, **kw) -> Campaign:
         if "U" not in r:
             raise ValueError(f"{where} ({r['file']}): missing flow speed 'U' (m/s)")
         rho = r.get("rho_f")
-        if rho is not None and not (isinstance(rho, int | float) and rho > 0):
+        if rho is not None and (isinstance(rho, bool) or not isinstance(rho, int | float)):
+            raise ValueError(f"{where}: rho_f must be a number in kg/m^3, got {rho!r}")
+        if rho is not None and not rho > 0:
             raise ValueError(f"{where}: rho_f must be > 0, got {rho!r}")
+        disc = r.get("discard", 0.0)
+        if isinstance(disc, bool) or not isinstance(disc, int | float) or not 0 <= disc < 1:
+            raise ValueError(f"{where}: discard must be a number in [0, 1), got {disc!r}")
         recs.append(
             load_record(
                 os.path.join(base, r["file"]),
-                U=r["U"],
+                U=_speed(f"{where} ({r['file']})", r["U"]),
                 rho_f=rho,
                 name=r.get("name"),
-                discard=float(r.get("discard", 0.0)),
+                discard=float(disc),
                 **kw,
             )
         )

@@ -9,12 +9,15 @@
  "n_modes": 1}
 ```
 
-More keys are allowed (they are ignored, e.g. `"notes"`). Loading validates everything and
-raises `ValueError` naming the offending key.
+Free-form top-level keys are allowed (they are ignored, e.g. `"notes"`), unless they look
+like a misspelt section (`"efects"`). Inside `beam`, `vi` and `fluid` every key must be
+known. Loading validates everything and raises `ValueError` naming the offending key, with
+a suggestion for a typo (`beam.Lenght`: did you mean `L` (length)?).
 """
 
 from __future__ import annotations
 
+import difflib
 import json
 import os
 
@@ -28,6 +31,35 @@ __all__ = ["model_from_dict", "model_to_dict", "load_params", "save_params"]
 
 _REQUIRED = {"beam": ("L", "b", "h", "E", "rho"), "vi": ("m", "D", "span"), "fluid": ("rho_f",)}
 _POSITIVE = {"beam": ("L", "b", "h", "E", "rho"), "vi": ("D", "span"), "fluid": ("rho_f",)}
+# What each key means, so that a spelt-out or misspelt name ("Lenght") finds its symbol.
+_MEANING = {
+    "L": "length",
+    "b": "width",
+    "h": "thickness",
+    "E": "young modulus",
+    "rho": "density",
+    "m": "mass",
+    "D": "diameter",
+    "span": "span",
+    "rho_f": "fluid density",
+}
+_TOP = tuple(_REQUIRED) + ("effects", "n_modes")
+
+
+def _suggest(key, options):
+    """' ; did you mean ...?' for a misspelt key, matched on the symbols and their meanings."""
+    k = key.lower()
+    by_meaning = {_MEANING.get(o, o): o for o in options}
+    hit = difflib.get_close_matches(k, [o.lower() for o in options], n=1, cutoff=0.6)
+    if hit:
+        o = next(o for o in options if o.lower() == hit[0])
+    else:
+        hit = difflib.get_close_matches(k, list(by_meaning), n=1, cutoff=0.6)
+        o = by_meaning[hit[0]] if hit else None
+    if o is None:
+        return ""
+    meaning = f" ({_MEANING[o]})" if o in _MEANING and _MEANING[o] != o else ""
+    return f"; did you mean {o!r}{meaning}?"
 
 
 def _number(where, value):
@@ -46,11 +78,20 @@ def model_from_dict(d: dict, source: str = "params") -> Harvester:
     """Build and validate a [`Harvester`][] from a params dict (SI units)."""
     if not isinstance(d, dict):
         raise ValueError(f"{source}: expected a JSON object at top level")
+    for k in d:
+        if k not in _TOP and difflib.get_close_matches(k.lower(), _TOP, n=1, cutoff=0.75):
+            raise ValueError(f"{source}: unknown section {k!r}{_suggest(k, _TOP)}")
     vals = {}
     for section, keys in _REQUIRED.items():
         sec = d.get(section)
         if not isinstance(sec, dict):
             raise ValueError(f"{source}: missing section {section!r}")
+        for k in sec:
+            if k not in keys:
+                raise ValueError(
+                    f"{source}: unknown key {section}.{k}{_suggest(k, keys)} "
+                    f"(valid in {section}: {', '.join(keys)})"
+                )
         vals[section] = {}
         for k in keys:
             if k not in sec:

@@ -13,6 +13,7 @@ from ._equivalent_beam import EquivalentBeamProblem, equivalent_beam
 from ._power import power_balance
 from ._simulate import simulate
 from ._spectra import dominant_harmonic, oscillation
+from ._validity import check_fit, check_run
 
 __all__ = ["reproduce", "format_table"]
 
@@ -50,7 +51,8 @@ def reproduce(
     modal = model.galerkin()
 
     log(f"[3/5] simulating {t1:g} s at U = {U_DEFAULT} m/s, paper's gamma and beta")
-    traj = simulate(model, table, U_DEFAULT, t1=t1, fs=fs, w0=1e-3)
+    traj = simulate(model, table, U_DEFAULT, t1=t1, fs=fs, w0=1e-3, check=False)
+    issues = check_run(model, table, traj, where="paper's model")
     if int(traj.result) != 0:
         raise RuntimeError(f"the default simulation failed (diffrax result {int(traj.result)})")
     osc = oscillation(traj)
@@ -76,6 +78,7 @@ def reproduce(
             start, record, free=("gamma", "beta"), table=table, log=log, progress=progress
         )
         r0 = cr.records[0]
+        issues += check_fit(cr.model, table, record)
         calib = {
             "start": {"gamma": g0, "beta": b0},
             "gamma": cr.parameters["gamma"],
@@ -127,6 +130,7 @@ def reproduce(
             "frequency_Hz": rec["frequency_Hz"],
             "amplitude_m": rec["amplitude_m"],
         },
+        "warnings": [str(i) for i in issues],
         "wall_time_s": None,
     }
     if calib is not None:

@@ -6,6 +6,8 @@ float64 (enabled when `feh_jax` is imported).
 
 from __future__ import annotations
 
+import os
+
 import diffrax
 import equinox as eqx
 import jax
@@ -118,6 +120,7 @@ def simulate(
     max_steps: int = 2**20,
     throw: bool = True,
     adjoint=None,
+    check: bool = True,
 ) -> Trajectory:
     """Integrate the harvester from rest-plus-perturbation and sample it.
 
@@ -134,12 +137,16 @@ def simulate(
     - `max_steps`: solver step budget; generous by default (see the README on adjoints).
     - `throw`: raise on solver failure; with False, `Trajectory.result` carries the status.
     - `adjoint`: a diffrax adjoint; `RecursiveCheckpointAdjoint()` by default.
+    - `check`: outside a transformation (jit, grad, vmap), check the run against what the
+      model is valid for ([`feh_jax.validity`][]) and emit each violation as a
+      [`feh_jax.ValidityWarning`][].
 
     **Returns:** a [`Trajectory`][].
     """
     if ts is None:
         if t1 is None:
             raise ValueError("give either t1 (with fs) or ts")
+        _check_memory(int(float(t1) * float(fs)) + 1, model)
         ts = sample_times(float(t1), float(fs))
     ts = jnp.asarray(ts, dtype=float)
     if ts.ndim != 1 or ts.shape[0] < 2:
@@ -157,4 +164,71 @@ def simulate(
         controller = diffrax.ConstantStepSize()
         dt0 = float(dt)
     adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
-    return _solve(model, table, U, y0, ts, solver, controller, dt0, max_steps, throw, adjoint)
+    _check_size(ts, model, max_steps, None if adaptive else dt0)
+    try:
+        traj = _solve(model, table, U, y0, ts, solver, controller, dt0, max_steps, throw, adjoint)
+    except eqx.EquinoxRuntimeError as e:
+        _explain_failure(model, table, U, e)
+        raise
+    if check and not isinstance(traj.w, jax.core.Tracer):
+        from ._validity import check_run, warn
+
+        warn(check_run(model, table, traj), stacklevel=2)
+    return traj
+
+
+# Peak memory per output sample and per saved float, measured on 1e5 and 4e5 samples of the
+# default model (1.2-1.5 kB a sample for 14 saved floats): the state, the observed outputs
+# and their copies through diffrax, vmap and the host transfer.
+_BYTES_PER_FLOAT = 12 * 8
+
+
+def _memory_limit():
+    try:
+        return 0.5 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - non-POSIX
+        return 8e9
+
+
+def _check_memory(n, model):
+    """Refuse `n` output samples that cannot fit in memory, before anything is allocated."""
+    need = n * (2 * model.n_modes + 9 + len(model.effects)) * _BYTES_PER_FLOAT
+    limit = _memory_limit()
+    if need > limit:
+        raise ValueError(
+            f"simulate: {n:.3g} output samples need about {need / 1e9:.3g} GB of memory, more "
+            f"than the {limit / 1e9:.3g} GB allowed (half of this machine's); lower the "
+            f"sampling rate (fs), shorten t1, or run in pieces (each from the last state, "
+            f"y0=traj.y[-1])"
+        )
+
+
+def _check_size(ts, model, max_steps, dt):
+    """Refuse a run that cannot fit in memory or in the step budget, before it starts."""
+    _check_memory(int(ts.shape[0]), model)
+    try:
+        span = float(ts[-1] - ts[0])
+    except jax.errors.ConcretizationTypeError:  # traced times: only the shape is known
+        return
+    if dt is not None and span / dt > max_steps:
+        raise ValueError(
+            f"simulate: {span:.4g} s at a fixed step of {dt:.3g} s is {span / dt:.3g} steps, "
+            f"beyond max_steps = {max_steps}; raise max_steps or run in pieces"
+        )
+
+
+def _explain_failure(model, table, U, err):
+    """Re-raise a solver failure past static divergence as what it is."""
+    try:
+        from ._validity import static_divergence
+
+        d = static_divergence(model, table, float(U)) if float(U) > 0 else {"past": False}
+    except Exception:  # the explanation must never hide the original error
+        return
+    if d["past"]:
+        at = "" if d["velocity"] is None else f" at U = {d['velocity']:.4g} m/s"
+        raise RuntimeError(
+            f"simulate: the tip diverged (static divergence{at}; this run has U = "
+            f"{float(U):.4g} m/s): the rest position is statically unstable, so no step "
+            f"budget helps"
+        ) from err

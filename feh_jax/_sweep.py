@@ -98,7 +98,8 @@ class SweepResult:
     **Fields:** `axes` {name: values of each lane}; `amplitude_m`, `frequency_Hz`,
     `P_f_to_VI_W`, `P_f_to_b_W`, `max_abs_alpha_r_deg`; `status` (strings of `STATUS`);
     `growth_rate` (1/s, largest real part of the rest eigenvalues); `grid_shape`;
-    `onset_velocity`, `divergence_velocity` (m/s or None, U sweeps only); `n_devices`.
+    `onset_velocity`, `divergence_velocity` (m/s or None, U sweeps only); `n_devices`;
+    `warnings`, per lane the list of validity warnings ([`feh_jax.validity`][]) as strings.
     """
 
     axes: dict
@@ -114,6 +115,7 @@ class SweepResult:
     divergence_velocity: float | None = None
     onset_below_range: bool = False
     n_devices: int = 1
+    warnings: list = dataclasses.field(default_factory=list)
 
     @property
     def U(self):
@@ -171,6 +173,41 @@ def _run_lanes(model, table, x, names, t1, fs, dt, w0):
         return traj, growth, static
 
     return jax.vmap(lane)(x)
+
+
+def _lane_warnings(model, table, names, values, traj, static):
+    """Validity warnings of every lane, from the numbers the lanes already carry."""
+    from ._validity import check_values, deflection_limit, static_divergence
+
+    # With U the only axis the model is the same in every lane, so one divergence speed
+    # serves all; along other axes only "past divergence" (static > 0) is known per lane.
+    U_div = None
+    if names == ("U",):
+        U_div = static_divergence(model, table, float(values[:, 0].max()))["velocity"]
+    w_limit = deflection_limit(model)
+    out = []
+    for i, v in enumerate(values):
+        lane = dict(zip(names, v, strict=True))
+        U = lane.get("U")
+        w = np.asarray(traj.out["w"][i])
+        rot = np.abs(np.asarray(traj.out["rotation"][i]))
+        fin = np.isfinite(w)
+        where = "lane " + ", ".join(f"{k} = {x:.4g}" for k, x in lane.items())
+        issues = check_values(
+            U=U,
+            table=table,
+            L=float(lane.get("L", model.beam.L)),
+            w_limit=w_limit,
+            fraction_outside=float(traj.fraction_outside_table[i]),
+            max_rotation_rad=float(np.nanmax(rot)) if np.isfinite(rot).any() else None,
+            max_abs_w=float(np.abs(w[fin]).max()) if fin.any() else None,
+            divergence_velocity=U_div,
+            past_divergence=bool(static[i] > 0),
+            solver_ok=int(traj.result[i]) == 0 and bool(fin.all()),
+            where=where,
+        )
+        out.append([str(x) for x in issues])
+    return out
 
 
 def sweep(
@@ -290,6 +327,7 @@ def sweep(
         grid_shape=shape,
         n_devices=nd,
     )
+    res.warnings = _lane_warnings(model, table, names, values, traj, static)
     if critical and names == ("U",) and lanes > 1:
         c = critical_velocities(model, table, float(axes["U"].min()), float(axes["U"].max()))
         res.onset_velocity = c["onset_velocity"]

@@ -29,6 +29,33 @@ def _fail(e):
     raise click.ClickException(str(e))
 
 
+_STRICT = click.option(
+    "--strict", is_flag=True, help="Treat any validity warning as an error (exit status 1)."
+)
+
+
+def _warnings(issues, strict, wrote=None):
+    """Print validity warnings to stderr; with --strict, fail after the outputs are written."""
+    msgs = list(dict.fromkeys(str(i) for i in issues))
+    for m in msgs:
+        _log(f"warning: {m}")
+    if strict and msgs:
+        where = f" (outputs written to {wrote} for inspection)" if wrote else ""
+        _fail(f"--strict: {len(msgs)} validity warning(s){where}; the first: {msgs[0]}")
+    return msgs
+
+
+def _add_warnings(path, msgs, **more):
+    """Record the warnings (and more keys) in a JSON output written by a result's save()."""
+    with open(path) as fh:
+        d = json.load(fh)
+    d["warnings"] = msgs
+    d.update(more)
+    with open(path, "w") as fh:
+        json.dump(d, fh, indent=2)
+        fh.write("\n")
+
+
 @click.group()
 @click.version_option(package_name="feh_jax")
 def main():
@@ -41,7 +68,8 @@ def main():
 )
 @click.option("--t1", default=45.0, show_default=True, help="Simulated time (s).")
 @click.option("--no-figures", is_flag=True, help="Skip the figures.")
-def reproduce(out, t1, no_figures):
+@_STRICT
+def reproduce(out, t1, no_figures, strict):
     """Run the paper's model on the embedded default data; write reproduce.json and figures."""
     from ._reproduce import format_table
     from ._reproduce import reproduce as run
@@ -49,6 +77,7 @@ def reproduce(out, t1, no_figures):
     res = run(out, t1=t1, figures=not no_figures, log=_log)
     click.echo(format_table(res))
     _log(f"wrote {os.path.join(out, 'reproduce.json')} ({res['wall_time_s']:.1f} s)")
+    _warnings(res["warnings"], strict, out)
 
 
 @main.command()
@@ -92,9 +121,11 @@ def defaults(out):
     "--fixed-step", type=float, default=None, help="Use a fixed step (s) instead of adaptive."
 )
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False), help="Output CSV.")
-def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out):
+@_STRICT
+def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out, strict):
     """Simulate one run; write t,w (s, m) and the other sampled outputs as CSV."""
     from ._simulate import simulate as sim
+    from ._validity import check_run, static_divergence
 
     try:
         if not U > 0:
@@ -111,10 +142,15 @@ def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out):
             adaptive=fixed_step is None,
             dt=fixed_step or 2e-3,
             throw=False,
+            check=False,
         )
     except ValueError as e:
         _fail(e)
     if int(traj.result) != 0:
+        d = static_divergence(model, tb, U)
+        if d["past"]:
+            at = "" if d["velocity"] is None else f" at U = {d['velocity']:.4g} m/s"
+            _fail(f"the tip diverged (static divergence{at}; --U is {U:g} m/s)")
         _fail(f"solver failed (diffrax result code {int(traj.result)})")
     cols = ["w", "dw", "rotation", "alpha_r", "U_r", "F_l", "F_t", "P_f_to_VI"]
     with open(out, "w", newline="") as fh:
@@ -127,8 +163,32 @@ def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out):
         "samples": int(len(traj.t)),
         "fraction_outside_table": float(traj.fraction_outside_table),
         "max_abs_alpha_r_deg": float(np.rad2deg(traj.max_abs_alpha_r)),
+        "warnings": [str(i) for i in check_run(model, tb, traj)],
     }
+    _warnings(summary["warnings"], strict, out)
     click.echo(json.dumps(summary))
+
+
+_RESAMPLE = click.option(
+    "--resample", is_flag=True, help="Resample unevenly sampled records onto a uniform grid."
+)
+_MAX_GAP = click.option(
+    "--max-gap",
+    default=3,
+    show_default=True,
+    help="Longest gap (missing samples) that --resample may bridge by interpolation.",
+)
+
+
+def _campaign(path, model, resample, max_gap):
+    """Load a campaign, checked against the beam's length, and log what resampling filled."""
+    from ._data import load_campaign
+
+    camp = load_campaign(path, resample=resample, max_gap=max_gap, L=float(model.beam.L))
+    for r in camp.records:
+        if r.filled_fraction > 0:
+            _log(f"{r.name}: {r.filled_fraction:.2%} of the samples filled by interpolation")
+    return camp
 
 
 def _parse_U(spec: str):
@@ -165,18 +225,22 @@ def _parse_U(spec: str):
     type=click.Choice(["gauss-newton", "lbfgs", "adam"]),
 )
 @click.option("--max-iter", default=100, show_default=True)
-@click.option("--resample", is_flag=True, help="Resample unevenly sampled records.")
+@_RESAMPLE
+@_MAX_GAP
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False))
 @click.option("--no-figures", is_flag=True)
-def calibrate(campaign, params, table, free, optimizer, max_iter, resample, out, no_figures):
+@_STRICT
+def calibrate(
+    campaign, params, table, free, optimizer, max_iter, resample, max_gap, out, no_figures, strict
+):
     """Calibrate FREE parameters on a campaign; write calibration.json and figures."""
     from ._calibrate import calibrate as run
-    from ._data import load_campaign
     from ._params import save_params
+    from ._validity import check_fit
 
     try:
-        camp = load_campaign(campaign, resample=resample)
         model, tb = _load(params, table)
+        camp = _campaign(campaign, model, resample, max_gap)
         res = run(
             model,
             camp,
@@ -189,7 +253,9 @@ def calibrate(campaign, params, table, free, optimizer, max_iter, resample, out,
     except ValueError as e:
         _fail(e)
     os.makedirs(out, exist_ok=True)
+    msgs = [str(i) for i in check_fit(res.model, tb, camp)]
     res.save(os.path.join(out, "calibration.json"))
+    _add_warnings(os.path.join(out, "calibration.json"), msgs)
     save_params(res.model, os.path.join(out, "params.json"))
     ftab = res.force_table()
     if ftab is not None:
@@ -198,12 +264,14 @@ def calibrate(campaign, params, table, free, optimizer, max_iter, resample, out,
         from . import plots
 
         plots.calibration_figures(camp, res, ftab or tb, out)
+    _warnings(msgs, strict, out)
     click.echo(
         json.dumps(
             {
                 k: res.to_dict()[k]
                 for k in ("parameters", "uncertainty", "loss_initial", "loss_final", "wall_time_s")
             }
+            | {"warnings": msgs}
         )
     )
 
@@ -221,7 +289,8 @@ def calibrate(campaign, params, table, free, optimizer, max_iter, resample, out,
 @click.option("--t1", default=30.0, show_default=True, help="Simulated time per lane (s).")
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False))
 @click.option("--no-figures", is_flag=True)
-def sweep(params, table, U, t1, out, no_figures):
+@_STRICT
+def sweep(params, table, U, t1, out, no_figures, strict):
     """Sweep the flow speed (vmap, sharded over all devices); write sweep.json, sweep.npz."""
     from ._sweep import sweep as run
 
@@ -239,6 +308,7 @@ def sweep(params, table, U, t1, out, no_figures):
 
         plots.sweep_figure(res, os.path.join(out, "sweep.png"))
     counts = {s: res.status.count(s) for s in sorted(set(res.status))}
+    _warnings([m for w in res.warnings for m in w], strict, out)
     click.echo(
         json.dumps(
             {
@@ -246,6 +316,7 @@ def sweep(params, table, U, t1, out, no_figures):
                 "status": counts,
                 "onset_velocity": res.onset_velocity,
                 "divergence_velocity": res.divergence_velocity,
+                "lanes_with_warnings": sum(1 for w in res.warnings if w),
             }
         )
     )
@@ -269,9 +340,11 @@ def sweep(params, table, U, t1, out, no_figures):
 @click.option("--transient", default=3.0, show_default=True, help="Simulated transient (s).")
 @click.option("--threshold", default=10.0, show_default=True, help="BIC drop that counts.")
 @click.option("--max-effects", default=3, show_default=True)
-@click.option("--resample", is_flag=True, help="Resample unevenly sampled records.")
+@_RESAMPLE
+@_MAX_GAP
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False))
 @click.option("--no-figures", is_flag=True)
+@_STRICT
 def diagnose(
     campaign,
     params,
@@ -283,21 +356,23 @@ def diagnose(
     threshold,
     max_effects,
     resample,
+    max_gap,
     out,
     no_figures,
+    strict,
 ):
     """Find the effects the model lacks; write diagnosis.json, params.json and figures."""
-    from ._data import load_campaign
     from ._diagnose import DiagnoseSettings
     from ._diagnose import diagnose as run
     from ._params import save_params
+    from ._validity import check_fit
 
     def split(x):
         return None if x is None else [f.strip() for f in x.split(",") if f.strip()]
 
     try:
-        camp = load_campaign(campaign, resample=resample)
         model, tb = _load(params, table)
+        camp = _campaign(campaign, model, resample, max_gap)
         d = run(
             model,
             camp,
@@ -312,13 +387,18 @@ def diagnose(
     except ValueError as e:
         _fail(e)
     os.makedirs(out, exist_ok=True)
+    msgs = [str(i) for i in check_fit(d.model, tb, camp, window=window + transient)]
     d.save(os.path.join(out, "diagnosis.json"))
+    _add_warnings(os.path.join(out, "diagnosis.json"), msgs)
     save_params(d.model, os.path.join(out, "params.json"))
     if not no_figures:
         from . import plots
 
         plots.diagnosis_figures(d, out)
-    click.echo(json.dumps({"named_effects": d.named_effects, "verdict": d.verdict}))
+    _warnings(msgs, strict, out)
+    click.echo(
+        json.dumps({"named_effects": d.named_effects, "verdict": d.verdict, "warnings": msgs})
+    )
 
 
 @main.command("infer-defaults")

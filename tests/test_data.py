@@ -35,7 +35,7 @@ def test_record_roundtrip_keeps_extra_columns(tmp_path):
         (lambda t, w: (np.where(np.arange(len(t)) == 5, t[4], t), w), "row 7: time repeats"),
         (lambda t, w: (np.where(np.arange(len(t)) == 5, t[3], t), w), "time goes backwards"),
         (lambda t, w: (t + 0.005 * (np.arange(len(t)) % 2), w), "uneven sampling"),
-        (lambda t, w: (t, w * 1000), "looks like millimetres"),
+        (lambda t, w: (t, w * 1000), "amplitude of 8.88.*in millimetres"),
         (lambda t, w: (t[:120], w[:120]), "periods"),
     ],
 )
@@ -85,3 +85,48 @@ def test_campaign_manifest(tmp_path):
         fj.load_campaign(m)
     with pytest.raises(ValueError, match="missing flow speed"):
         fj.validate_record(t, w, U=None)
+
+
+def test_string_speed_in_a_campaign_is_a_clear_error(tmp_path):
+    t, w = _sine()
+    _write(tmp_path / "a.csv", t, w)
+    m = tmp_path / "c.json"
+    m.write_text(json.dumps({"records": [{"file": "a.csv", "U": "0.63"}]}))
+    with pytest.raises(ValueError, match=r"records\[0\] \(a.csv\): U must be a number.*'0.63'"):
+        fj.load_campaign(m)
+    m.write_text(json.dumps({"records": [{"file": "a.csv", "U": 0.63, "discard": "x"}]}))
+    with pytest.raises(ValueError, match="discard must be a number"):
+        fj.load_campaign(m)
+
+
+def test_record_built_in_python_runs_the_loading_checks():
+    t, w = _sine()
+    assert fj.Record(t=t, w=w, U=np.float64(0.63)).U == 0.63
+    with pytest.raises(ValueError, match="in millimetres"):
+        fj.Record(t=t, w=1000 * w, U=0.63)
+    with pytest.raises(ValueError, match="U must be a number"):
+        fj.Record(t=t, w=w, U="0.63")
+    with pytest.raises(ValueError, match="periods"):
+        fj.Record(t=t[:120], w=w[:120], U=0.63)
+    with pytest.raises(ValueError, match="uneven sampling"):
+        fj.Record(t=t + 0.005 * (np.arange(len(t)) % 2), w=w, U=0.63)
+
+
+def test_unit_message_says_what_was_seen():
+    t, w = _sine()
+    with pytest.raises(ValueError, match=r"amplitude of 0.82\d*.*against a beam of 0.108 m"):
+        fj.validate_record(t, w / 0.108 * 10, U=0.63, L=0.108)
+
+
+def test_resample_refuses_long_gaps_and_reports_the_filled_fraction(tmp_path):
+    t, w = _sine(T=20.0)
+    keep = (t < 8.0) | (t >= 9.5)  # a 1.5-s gap: 90 samples missing
+    p = _write(tmp_path / "gap.csv", t[keep], w[keep])
+    with pytest.raises(ValueError, match=r"gap of 1.5.*90 missing samples.*max_gap"):
+        fj.load_record(p, U=0.63, resample=True)
+    r = fj.load_record(p, U=0.63, resample=True, max_gap=100)
+    assert r.filled_fraction == pytest.approx(90 / len(r.t))
+    short = np.ones(len(t), bool)
+    short[[50, 51, 300]] = False  # gaps of 2 and 1 samples are bridged
+    r = fj.load_record(_write(tmp_path / "s.csv", t[short], w[short]), U=0.63, resample=True)
+    assert r.filled_fraction == pytest.approx(3 / len(r.t))

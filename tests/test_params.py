@@ -50,11 +50,21 @@ def _bad(mutate):
         (lambda d: d["effects"].update(fluid_beam_velocity={"gama": 0.1}), "unknown coefficient"),
         (lambda d: d["effects"].update(added_mass={"m_a": -1.0}), "added_mass"),
         (lambda d: d.update(n_modes=0), "n_modes"),
+        (lambda d: d["beam"].update(Lenght=d["beam"].pop("L")), "beam.Lenght; did you mean 'L'"),
+        (lambda d: d["beam"].update(thicknes=1e-3), "beam.thicknes; did you mean 'h'"),
+        (lambda d: d["vi"].update(M=0.1), "unknown key vi.M; did you mean 'm'"),
+        (lambda d: d["fluid"].update(rho=998), "unknown key fluid.rho; did you mean 'rho_f'"),
+        (lambda d: d.update(efects=d.pop("effects")), "section 'efects'; did you mean 'effects'"),
     ],
 )
 def test_bad_params(mutate, match):
     with pytest.raises(ValueError, match=match):
         fj.model_from_dict(_bad(mutate))
+
+
+def test_free_form_top_level_keys_are_kept_allowed():
+    m = fj.model_from_dict({**GOOD, "notes": "flume 2023", "source": {"paper": "Appl. Sci."}})
+    assert m.effect_names == fj.model_from_dict(GOOD).effect_names
 
 
 def test_invalid_json(tmp_path):
