@@ -34,11 +34,13 @@ _STRICT = click.option(
 )
 
 
-def _warnings(issues, strict, wrote=None):
-    """Print validity warnings to stderr; with --strict, fail after the outputs are written."""
+def _warnings(issues, strict, wrote=None, printed=()):
+    """Print validity warnings to stderr (those not `printed` already); with --strict, fail
+    after the outputs are written."""
     msgs = list(dict.fromkeys(str(i) for i in issues))
     for m in msgs:
-        _log(f"warning: {m}")
+        if m not in printed:
+            _log(f"warning: {m}")
     if strict and msgs:
         where = f" (outputs written to {wrote} for inspection)" if wrote else ""
         _fail(f"--strict: {len(msgs)} validity warning(s){where}; the first: {msgs[0]}")
@@ -180,15 +182,22 @@ _MAX_GAP = click.option(
 )
 
 
-def _campaign(path, model, resample, max_gap):
-    """Load a campaign, checked against the beam's length, and log what resampling filled."""
+def _campaign(path, model, table, resample, max_gap):
+    """Load a campaign, checked against the beam's length; log what resampling filled and,
+    before any fit starts, the records' amplitudes that no small-deflection model reaches.
+
+    **Returns:** `(campaign, early)`, `early` the warnings already printed."""
     from ._data import load_campaign
+    from ._validity import check_campaign
 
     camp = load_campaign(path, resample=resample, max_gap=max_gap, L=float(model.beam.L))
     for r in camp.records:
         if r.filled_fraction > 0:
             _log(f"{r.name}: {r.filled_fraction:.2%} of the samples filled by interpolation")
-    return camp
+    early = [str(i) for i in check_campaign(model, table, camp, frequency=False)]
+    for m in early:
+        _log(f"warning: {m}")
+    return camp, early
 
 
 def _parse_U(spec: str):
@@ -240,7 +249,7 @@ def calibrate(
 
     try:
         model, tb = _load(params, table)
-        camp = _campaign(campaign, model, resample, max_gap)
+        camp, early = _campaign(campaign, model, tb, resample, max_gap)
         res = run(
             model,
             camp,
@@ -253,7 +262,7 @@ def calibrate(
     except ValueError as e:
         _fail(e)
     os.makedirs(out, exist_ok=True)
-    msgs = [str(i) for i in check_fit(res.model, tb, camp)]
+    msgs = list(dict.fromkeys(early + [str(i) for i in check_fit(res.model, tb, camp)]))
     res.save(os.path.join(out, "calibration.json"))
     _add_warnings(os.path.join(out, "calibration.json"), msgs)
     save_params(res.model, os.path.join(out, "params.json"))
@@ -264,7 +273,7 @@ def calibrate(
         from . import plots
 
         plots.calibration_figures(camp, res, ftab or tb, out)
-    _warnings(msgs, strict, out)
+    _warnings(msgs, strict, out, printed=early)
     click.echo(
         json.dumps(
             {
@@ -372,7 +381,7 @@ def diagnose(
 
     try:
         model, tb = _load(params, table)
-        camp = _campaign(campaign, model, resample, max_gap)
+        camp, early = _campaign(campaign, model, tb, resample, max_gap)
         d = run(
             model,
             camp,
@@ -387,7 +396,8 @@ def diagnose(
     except ValueError as e:
         _fail(e)
     os.makedirs(out, exist_ok=True)
-    msgs = [str(i) for i in check_fit(d.model, tb, camp, window=window + transient)]
+    fit = check_fit(d.model, tb, camp, window=window + transient)
+    msgs = list(dict.fromkeys(early + [str(i) for i in fit]))
     d.save(os.path.join(out, "diagnosis.json"))
     _add_warnings(os.path.join(out, "diagnosis.json"), msgs)
     save_params(d.model, os.path.join(out, "params.json"))
@@ -395,7 +405,7 @@ def diagnose(
         from . import plots
 
         plots.diagnosis_figures(d, out)
-    _warnings(msgs, strict, out)
+    _warnings(msgs, strict, out, printed=early)
     click.echo(
         json.dumps({"named_effects": d.named_effects, "verdict": d.verdict, "warnings": msgs})
     )

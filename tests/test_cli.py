@@ -36,6 +36,7 @@ def test_reproduce_json_and_acceptance(reproduced):
     va = res["validity"]
     assert {"max_abs_alpha_r_deg", "max_tip_rotation_deg", "fraction_outside_table"} <= set(va)
     assert va["max_abs_alpha_r_deg"] < 20
+    assert res["warnings"] == []  # the paper's run and its calibration are inside the model
     for fig in ("fig4_record.png", "fig5_comparison.png", "fig7_power.png"):
         assert (out / fig).stat().st_size > 10_000
     assert "paper" in text and "feh_jax" in text
@@ -115,6 +116,7 @@ def test_calibrate_and_sweep_commands(tmp_path):
         "amplitude_model_m",
     } <= set(d["records"][0])
     assert (out / "fig5_record00.png").exists()
+    assert d["warnings"] == []  # the paper's record, fitted: inside every validity limit
     r = CliRunner().invoke(main, ["calibrate", manifest, "--free", "nonsense", "--out", str(out)])
     assert r.exit_code != 0 and "cannot calibrate" in r.output
     out = tmp_path / "sw"
@@ -130,6 +132,9 @@ def test_calibrate_and_sweep_commands(tmp_path):
         "divergence_velocity",
     } <= set(d)
     assert (out / "sweep.png").exists() and (out / "sweep.npz").exists()
+    # 0.66 m/s is within 2 % of static divergence (0.6608 m/s); 0.60 m/s is not.
+    assert len(d["warnings"]) == 4 and d["warnings"][0] == []
+    assert any(m.startswith("near_divergence") for m in d["warnings"][-1])
     r = CliRunner().invoke(main, ["sweep", "--U", "a:b", "--out", str(out)])
     assert r.exit_code != 0
 

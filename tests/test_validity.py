@@ -114,9 +114,25 @@ def test_cli_resample_refuses_a_long_gap_unless_asked(tmp_path):
     t = np.arange(0, 20, 1 / 60)
     w = 0.0089 * np.sin(2 * np.pi * 3.6 * t)
     keep = (t < 8.0) | (t >= 9.5)
-    rows = ["t,w"] + [f"{a!r},{b!r}" for a, b in zip(t[keep], w[keep], strict=True)]
+    rows = ["t,w"] + [f"{a:.10g},{b:.10g}" for a, b in zip(t[keep], w[keep], strict=True)]
     (tmp_path / "gap.csv").write_text("\n".join(rows) + "\n")
     (tmp_path / "c.json").write_text(json.dumps({"records": [{"file": "gap.csv", "U": 0.63}]}))
     args = ["calibrate", str(tmp_path / "c.json"), "--resample", "--out", str(tmp_path / "o")]
     r = CliRunner().invoke(main, args)
     assert r.exit_code != 0 and "90 missing samples" in r.output and "--max-gap" in r.output
+
+
+def test_cli_calibrate_says_a_water_tunnel_record_is_outside_the_model(tmp_path):
+    """A record at 0.2 Hz and +-75 mm on the 0.108-m beam: warned before the fit starts,
+    recorded in calibration.json, and an error with --strict."""
+    t = np.arange(0, 120, 1 / 30)
+    camp = fj.Campaign("tunnel", (fj.Record(t=t, w=0.075 * np.sin(0.4 * np.pi * t), U=0.63),))
+    manifest = fj.save_campaign(camp, tmp_path / "camp")
+    out = tmp_path / "cal"
+    args = ["calibrate", manifest, "--max-iter", "1", "--no-figures", "--out", str(out)]
+    r = CliRunner().invoke(main, args + ["--strict"])
+    assert r.exit_code == 1 and "--strict" in r.output
+    assert "warning: record_amplitude" in r.stderr
+    d = json.loads((out / "calibration.json").read_text())
+    codes = [m.split(":")[0] for m in d["warnings"]]
+    assert "record_amplitude" in codes and "record_frequency" in codes
