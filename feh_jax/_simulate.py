@@ -7,6 +7,7 @@ float64 (enabled when `feh_jax` is imported).
 from __future__ import annotations
 
 import functools
+import os
 
 import diffrax
 import equinox as eqx
@@ -135,6 +136,7 @@ def simulate(
     max_steps: int = 2**20,
     throw: bool = True,
     adjoint=None,
+    check: bool = True,
     _n=None,
 ) -> Trajectory:
     """Integrate the harvester from rest-plus-perturbation and sample it.
@@ -152,6 +154,9 @@ def simulate(
     - `max_steps`: solver step budget; generous by default (see the README on adjoints).
     - `throw`: raise on solver failure; with False, `Trajectory.result` carries the status.
     - `adjoint`: a diffrax adjoint; `RecursiveCheckpointAdjoint()` by default.
+    - `check`: outside a transformation (jit, grad, vmap), check the run against what the
+      model is valid for ([`feh_jax.validity`][]) and emit each violation as a
+      [`feh_jax.ValidityWarning`][].
 
     **Compilation:** U, the initial state, every model and table parameter, `rtol`, `atol`
     and `dt` are traced values: new values reuse the compiled program. The number of samples
@@ -164,6 +169,7 @@ def simulate(
     if ts is None:
         if t1 is None:
             raise ValueError("give either t1 (with fs) or ts")
+        _check_memory(int(float(t1) * float(fs)) + 1, model)
         ts = sample_times(float(t1), float(fs))
     if not isinstance(ts, jax.core.Tracer):
         ts = np.asarray(ts, dtype=float)
@@ -196,6 +202,7 @@ def simulate(
     adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
     # Inside a sweep's program (`_n` given) the solve is traced in place: a nested jit there
     # would be traced and then batched a second time.
+    _check_size(ts, model, max_steps, None if adaptive else float(dt))
     solve = _solve if _n is None else _solve_impl
     with errors_as_nan():
         tr = solve(
@@ -216,7 +223,11 @@ def simulate(
     if _n is None and ts.shape[0] != n:
         tr = _first(tr, n)
     if throw:
-        tr = _raise_on_failure(tr)
+        tr = _raise_on_failure(tr, model, table, U)
+    if check and _n is None and _concrete(tr.result):
+        from ._validity import check_run, warn
+
+        warn(check_run(model, table, tr), stacklevel=2)
     return tr
 
 
@@ -227,12 +238,72 @@ def _first(tr: Trajectory, n: int) -> Trajectory:
     return jax.tree.map(lambda a: a[:n] if a.ndim and a.shape[0] == size else a, tr)
 
 
-def _raise_on_failure(tr: Trajectory) -> Trajectory:
+def _raise_on_failure(tr: Trajectory, model, table, U) -> Trajectory:
     """Raise the solver's message on failure: in Python when the result is concrete, else
-    (under the user's jit or vmap) through `eqx.error_if`."""
+    (under the user's jit or vmap) through `eqx.error_if`. A failure past static
+    divergence says so instead of suggesting more steps."""
     if _concrete(tr.result):
         code = int(np.max(np.asarray(tr.result)))
         if code != 0:
-            raise RuntimeError(f"simulate: {diffrax.RESULTS._index_to_message[code]}")
+            err = RuntimeError(f"simulate: {diffrax.RESULTS._index_to_message[code]}")
+            _explain_failure(model, table, U, err)
+            raise err
         return tr
     return eqx.error_if(tr, tr.result != 0, "simulate: the solver failed (see Trajectory.result)")
+
+
+# Peak memory per output sample and per saved float, measured on 1e5 and 4e5 samples of the
+# default model (1.2-1.5 kB a sample for 14 saved floats): the state, the observed outputs
+# and their copies through diffrax, vmap and the host transfer.
+_BYTES_PER_FLOAT = 12 * 8
+
+
+def _memory_limit():
+    try:
+        return 0.5 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # pragma: no cover - non-POSIX
+        return 8e9
+
+
+def _check_memory(n, model):
+    """Refuse `n` output samples that cannot fit in memory, before anything is allocated."""
+    need = n * (2 * model.n_modes + 9 + len(model.effects)) * _BYTES_PER_FLOAT
+    limit = _memory_limit()
+    if need > limit:
+        raise ValueError(
+            f"simulate: {n:.3g} output samples need about {need / 1e9:.3g} GB of memory, more "
+            f"than the {limit / 1e9:.3g} GB allowed (half of this machine's); lower the "
+            f"sampling rate (fs), shorten t1, or run in pieces (each from the last state, "
+            f"y0=traj.y[-1])"
+        )
+
+
+def _check_size(ts, model, max_steps, dt):
+    """Refuse a run that cannot fit in memory or in the step budget, before it starts."""
+    _check_memory(int(ts.shape[0]), model)
+    try:
+        span = float(ts[-1] - ts[0])
+    except jax.errors.ConcretizationTypeError:  # traced times: only the shape is known
+        return
+    if dt is not None and span / dt > max_steps:
+        raise ValueError(
+            f"simulate: {span:.4g} s at a fixed step of {dt:.3g} s is {span / dt:.3g} steps, "
+            f"beyond max_steps = {max_steps}; raise max_steps or run in pieces"
+        )
+
+
+def _explain_failure(model, table, U, err):
+    """Re-raise a solver failure past static divergence as what it is."""
+    try:
+        from ._validity import static_divergence
+
+        d = static_divergence(model, table, float(U)) if float(U) > 0 else {"past": False}
+    except Exception:  # the explanation must never hide the original error
+        return
+    if d["past"]:
+        at = "" if d["velocity"] is None else f" at U = {d['velocity']:.4g} m/s"
+        raise RuntimeError(
+            f"simulate: the tip diverged (static divergence{at}; this run has U = "
+            f"{float(U):.4g} m/s): the rest position is statically unstable, so no step "
+            f"budget helps"
+        ) from err
