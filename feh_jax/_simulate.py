@@ -224,7 +224,10 @@ def simulate(
         tr = _first(tr, n)
     if throw:
         tr = _raise_on_failure(tr, model, table, U)
-    if check and _n is None and _concrete(tr.result):
+    # Validity is checked on concrete values only: under the user's grad, jit or vmap the
+    # model or the trajectory is traced (the integer result code may still be concrete).
+    leaves = jax.tree.leaves((model, table, U, tr.w))
+    if check and _n is None and all(map(_concrete, leaves)):
         from ._validity import check_run, warn
 
         warn(check_run(model, table, tr), stacklevel=2)
