@@ -33,10 +33,17 @@ from ._data import validate_record as validate_record
 from ._defaults import PAPER as PAPER
 from ._defaults import U_DEFAULT as U_DEFAULT
 from ._defaults import coefficient_table as coefficient_table
+from ._defaults import default_electrical as default_electrical
 from ._defaults import default_model as default_model
+from ._defaults import default_piezo_model as default_piezo_model
 from ._defaults import default_table as default_table
 from ._defaults import reconstructed_record as reconstructed_record
 from ._defaults import shell_coefficients as shell_coefficients
+from ._design import DesignResult as DesignResult
+from ._design import DesignSettings as DesignSettings
+from ._design import optimize_design as optimize_design
+from ._design import power_map as power_map
+from ._design import transient_steady_state as transient_steady_state
 from ._diagnose import DiagnoseSettings as DiagnoseSettings
 from ._diagnose import Diagnosis as Diagnosis
 from ._diagnose import diagnose as diagnose
@@ -59,6 +66,7 @@ from ._force_table import ForceTable as ForceTable
 from ._forcing import SIGN_WIDTH as SIGN_WIDTH
 from ._forcing import quasi_steady_force as quasi_steady_force
 from ._forcing import relative_flow as relative_flow
+from ._infer_defaults import infer_patch as infer_patch
 from ._loss import LossSettings as LossSettings
 from ._loss import make_target as make_target
 from ._loss import spectral_features as spectral_features
@@ -75,6 +83,10 @@ from ._params import load_params as load_params
 from ._params import model_from_dict as model_from_dict
 from ._params import model_to_dict as model_to_dict
 from ._params import save_params as save_params
+from ._piezo import Electrical as Electrical
+from ._piezo import patch_coupling as patch_coupling
+from ._piezo import plane_stress_constants as plane_stress_constants
+from ._piezo import unimorph_section as unimorph_section
 from ._power import power_balance as power_balance
 from ._signatures import extra_lines as extra_lines
 from ._signatures import signature as signature

@@ -93,7 +93,7 @@ def tip_mass_root(mu: float) -> float:
     return _bisect(f, 1e-6, float(cantilever_roots(1)[0]) + 1e-12)
 
 
-def mode_shape(xi, lam: float, derivative: int = 0):
+def mode_shape(xi, lam: float, derivative: int = 0, xp=np):
     """Cantilever eigenfunction $z(\\xi)$ and its derivatives with respect to $\\xi = x/L$.
 
     Evaluated in a cancellation-free form: $\\cosh - \\sigma\\sinh$ is written with
@@ -104,25 +104,27 @@ def mode_shape(xi, lam: float, derivative: int = 0):
     - `xi`: position(s) $x/L \\in [0, 1]$ (dimensionless), NumPy array.
     - `lam`: the root $\\lambda_i$.
     - `derivative`: 0 to 4, the order of $d^k z/d\\xi^k$.
+    - `xp`: the array namespace, `numpy` (default) or `jax.numpy` (traceable in `xi`).
 
-    **Returns:** NumPy array shaped like `xi`.
+    **Returns:** an array of `xp` shaped like `xi`.
     """
-    xi = np.asarray(xi, dtype=np.float64)
+    xi = xp.asarray(xi, dtype=np.float64)
     s, c = np.sin(lam), np.cos(lam)
     den = np.sinh(lam) + s
     one_m_sigma = (-np.exp(-lam) + s - c) / den
     sigma = 1.0 - one_m_sigma
     one_p_sigma = 2.0 - one_m_sigma
     t = lam * xi
-    ep = 0.5 * one_m_sigma * np.exp(t)
-    em = 0.5 * one_p_sigma * np.exp(-t)
+    ep = 0.5 * one_m_sigma * xp.exp(t)
+    em = 0.5 * one_p_sigma * xp.exp(-t)
     # d^k/dt^k of (cosh - sigma sinh) alternates ep +/- em; of (-cos + sigma sin) cycles.
     hyper = ep + em if derivative % 2 == 0 else ep - em
+    sin_t, cos_t = xp.sin(t), xp.cos(t)
     trig = [
-        -np.cos(t) + sigma * np.sin(t),
-        np.sin(t) + sigma * np.cos(t),
-        np.cos(t) - sigma * np.sin(t),
-        -np.sin(t) - sigma * np.cos(t),
+        -cos_t + sigma * sin_t,
+        sin_t + sigma * cos_t,
+        cos_t - sigma * sin_t,
+        -sin_t - sigma * cos_t,
     ][derivative % 4]
     return lam**derivative * (hyper + trig)
 

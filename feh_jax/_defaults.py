@@ -25,6 +25,8 @@ __all__ = [
     "data_path",
     "default_model",
     "default_table",
+    "default_electrical",
+    "default_piezo_model",
     "reconstructed_record",
     "provenance",
 ]
@@ -94,6 +96,25 @@ def data_path(name: str):
 def default_model():
     """The default [`Harvester`][]: the paper's model at the paper's $\\gamma$, $\\beta$."""
     return load_params(data_path("params.json"))
+
+
+def default_electrical(R=None):
+    """The inferred PZT patch of the experiment ([`Electrical`][], from `electrical.json`;
+    see [`feh_jax.infer_patch`][]) with the load `R` (ohm; None: open circuit)."""
+    from ._piezo import Electrical
+
+    d = json.loads(data_path("electrical.json").read_text())["electrical"]
+    d["R"] = np.inf if R is None else R
+    return Electrical(**d)
+
+
+def default_piezo_model(R=None):
+    """The default [`Harvester`][] with the inferred patch and load `R` (ohm; None: open
+    circuit). Its mechanical part is [`default_model`][] unchanged: the paper's equivalent
+    beam is taken as the short-circuit structure, the patch adding
+    $\\boldsymbol\\theta\\boldsymbol\\theta^T/C_p$ in open circuit (README, piezoelectric
+    section)."""
+    return default_model().with_electrical(default_electrical(R))
 
 
 def default_table() -> ForceTable:

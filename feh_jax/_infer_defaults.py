@@ -13,6 +13,9 @@ Run it as `python scripts/infer_defaults.py` (or `feh-jax infer-defaults`); it r
    f = 3.6 Hz with a fundamental amplitude a = 8.9 mm (Sec. 2.4).
 5. **Reconstructed record** of Fig. 4: the fitted sine plus 0.2 mm Gaussian noise, 45 s at
    60 frames/s, seed 2023. Labelled reconstructed everywhere: it is not measured data.
+6. **PZT patch** ([`infer_patch`][]): Gamma and C_p of the PI patch from PIC255 constants,
+   its 2.05 g and the 50-mm width, written to `electrical.json` (not into `params.json`,
+   whose mechanical model stays the paper's).
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ from ._params import save_params
 from ._simulate import simulate
 from ._spectra import oscillation
 
-__all__ = ["paper_model", "measure", "infer_defaults"]
+__all__ = ["paper_model", "measure", "infer_defaults", "infer_patch"]
 
 
 def paper_model(
@@ -177,6 +180,7 @@ def infer_defaults(
         },
         "wall_time_s": time.perf_counter() - t_start,
     }
+    prov["electrical"] = infer_patch(model, out_dir, log=log)
     with open(os.path.join(out_dir, "provenance.json"), "w") as fh:
         json.dump(prov, fh, indent=2)
         fh.write("\n")
@@ -185,3 +189,132 @@ def infer_defaults(
         f"a = {final['amplitude_m'] * 1e3:.4f} mm; wrote {out_dir}"
     )
     return prov
+
+
+# Physik Instrumente PIC255 (soft PZT) catalogue constants, as given in issue 11.
+PIC255 = {"d31": -180e-12, "s11E": 16.1e-12, "eps33T_rel": 1750.0, "rho": 7800.0}
+STEEL = {"E": 208e9, "rho": 7860.0, "h": 0.25e-3}  # Appendix A, Table A1
+PATCH_MASS = 2.05e-3  # kg, Sec. 2.4
+PATCH_H_NOMINAL = 0.2e-3  # m
+PATCH_H_BAND = (0.1e-3, 0.3e-3)  # m
+
+
+def _patch(h_p, L=0.108, b_p=0.05, beam_L=None):
+    """The patch of thickness `h_p` (m): length from the 2.05-g mass over the width `b_p`,
+    Gamma and C_p from lamination theory on the steel, and the static tip deflection of the
+    steel-plus-patch cantilever under the Appendix A load (patch at the clamp)."""
+    from ._piezo import patch_coupling, plane_stress_constants, unimorph_section
+
+    k = plane_stress_constants(PIC255["d31"], PIC255["s11E"], PIC255["eps33T_rel"])
+    length = PATCH_MASS / (PIC255["rho"] * b_p * h_p)
+    sec = unimorph_section(STEEL["h"], STEEL["E"], h_p, k["Y_p"], b_p)
+    c = patch_coupling(k["e31"], k["eps33S"], b_p, h_p, sec["h_pc"], length)
+    # w_L = p int_0^L (L - x)^2 / YI(x) dx, exact for the two-segment cantilever
+    EI_s = STEEL["E"] * b_p * STEEL["h"] ** 3 / 12
+    lp = min(length, L)
+    w_tip = 0.565 * ((L**3 - (L - lp) ** 3) / (3 * float(sec["YI"])) + (L - lp) ** 3 / (3 * EI_s))
+    return {
+        "h_p_m": h_p,
+        "length_m": length,
+        "h_pc_m": float(sec["h_pc"]),
+        "Gamma_C": float(c["Gamma"]),
+        "C_p_F": float(c["C_p"]),
+        "static_tip_deflection_m": w_tip,
+        **{k2: float(v) for k2, v in k.items()},
+    }
+
+
+def infer_patch(model=None, out_dir=None, amplitude_m=None, update_provenance=False, log=print):
+    """Infer the PZT patch of the experiment and its open-circuit voltage, in the open.
+
+    - PIC255 constants (issue 11) give $Y_p = 1/s_{11}^E$, $\\bar e_{31} = d_{31}/s_{11}^E$
+      and $\\bar\\varepsilon_{33}^S$ ([`plane_stress_constants`][]).
+    - The patch covers the 50-mm width; its 2.05 g then fix length x thickness. Its thickness
+      is not published: 0.2 mm, PI's thin PIC255 plate and near the stiffest 2.05-g patch under
+      the Appendix A static load (closest to the measured 7.7 mm), with 0.1-0.3 mm as the band
+      (thicker patches are shorter and further from the measured deflection).
+    - It starts at the clamp ($x_1 = 0$), where the strain is largest.
+    - $h_{pc}$ by lamination theory on the 0.25-mm steel ([`unimorph_section`][]).
+    - The open-circuit voltage amplitude of the recorded 8.9-mm motion follows kinematically,
+      $V = \\theta_1 A_1/C_p$ with $A_1 = a/z_1(L)$ on the default's equivalent beam.
+
+    Writes `electrical.json` (the block, open circuit) to `out_dir` and, with
+    `update_provenance`, adds the `electrical` entry of `provenance.json`.
+    **Returns:** that entry.
+    """
+    from ._defaults import PAPER, default_model
+    from ._piezo import Electrical, coupling_vector
+
+    model = default_model() if model is None else model
+    amplitude_m = PAPER["amplitude_m"] if amplitude_m is None else amplitude_m
+    L = float(model.beam.L)
+    b_p = float(model.beam.b)
+    hs = np.geomspace(0.05e-3, 1e-3, 400)
+    w = [_patch(h, L, b_p)["static_tip_deflection_m"] for h in hs]
+    h_stiffest = float(hs[int(np.argmin(w))])
+
+    def voltage(p):
+        el = Electrical(Gamma=p["Gamma_C"], C_p=p["C_p_F"], x1=0.0, x2=min(p["length_m"], L))
+        m = model.with_electrical(el)
+        md = m.modal()
+        theta = float(coupling_vector(el, model.beam.L, 1)[0])
+        A = amplitude_m / float(md.z_tip[0])
+        return {
+            "V_oc_amplitude_V": abs(theta) * A / p["C_p_F"],
+            "theta_C_per_m": theta,
+            "open_circuit_stiffening": theta**2 / p["C_p_F"] / float(md.K[0, 0]),
+        }
+
+    nominal = _patch(PATCH_H_NOMINAL, L, b_p)
+    nominal.update(voltage(nominal))
+    band = []
+    for h in (PATCH_H_BAND[0], PATCH_H_NOMINAL, PATCH_H_BAND[1]):
+        p = _patch(h, L, b_p)
+        p.update(voltage(p))
+        band.append(p)
+    V = [p["V_oc_amplitude_V"] for p in band]
+    entry = {
+        "PIC255": PIC255,
+        "steel": STEEL,
+        "patch_mass_kg": PATCH_MASS,
+        "width_m": b_p,
+        "x1_m": 0.0,
+        "h_p_stiffest_m": h_stiffest,
+        "static_tip_deflection_measured_m": 7.7e-3,
+        "nominal": nominal,
+        "thickness_band": band,
+        "V_oc_amplitude_band_V": [min(V), max(V)],
+        "recorded_amplitude_m": amplitude_m,
+        "notes": "Patch thickness not published: 0.2 mm nominal (PI thin PIC255 plate; the "
+        "stiffest 2.05-g patch under the Appendix A load, whose static deflection the "
+        "steel-plus-patch laminate still overestimates), 0.1-0.3 mm band. The default "
+        "params.json stays mechanical; electrical.json holds the patch in open circuit.",
+    }
+    log(
+        f"PZT patch: h_p = {PATCH_H_NOMINAL * 1e3:.2f} mm, length "
+        f"{nominal['length_m'] * 1e3:.1f} mm, h_pc = {nominal['h_pc_m'] * 1e3:.4f} mm, "
+        f"Gamma = {nominal['Gamma_C']:.4e} C, C_p = {nominal['C_p_F'] * 1e9:.2f} nF; "
+        f"open-circuit voltage for a = {amplitude_m * 1e3:.1f} mm: "
+        f"{nominal['V_oc_amplitude_V']:.1f} V (band {min(V):.1f}-{max(V):.1f} V)"
+    )
+    if out_dir is None:
+        out_dir = os.path.join(os.path.dirname(__file__), "data")
+    block = {
+        "Gamma": nominal["Gamma_C"],
+        "C_p": nominal["C_p_F"],
+        "x1": 0.0,
+        "x2": min(nominal["length_m"], L),
+        "R": None,
+    }
+    with open(os.path.join(out_dir, "electrical.json"), "w") as fh:
+        json.dump({"electrical": block, "notes": entry["notes"]}, fh, indent=2)
+        fh.write("\n")
+    if update_provenance:
+        path = os.path.join(out_dir, "provenance.json")
+        with open(path) as fh:
+            prov = json.load(fh)
+        prov["electrical"] = entry
+        with open(path, "w") as fh:
+            json.dump(prov, fh, indent=2)
+            fh.write("\n")
+    return entry

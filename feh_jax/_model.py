@@ -24,6 +24,7 @@ import numpy as np
 from ._beam import Beam, _as_float, modal_constants
 from ._effects import AbstractEffect
 from ._forcing import SIGN_WIDTH, quasi_steady_force
+from ._piezo import Electrical, coupling_vector
 
 __all__ = [
     "VibrationInducer",
@@ -61,7 +62,8 @@ class Modal(eqx.Module):
     **Fields:** `z_tip` $z_i(L)$; `dz_tip` $z_i'(L)$ (1/m); `M` mass matrix (kg);
     `Minv`; `K` stiffness matrix (N/m); `N12` $(z_i, z_j'')$ (1/m); `omega10` (rad/s);
     `chi` (Eq. 13); `zeta` $=\\rho S(1+\\chi)\\mathcal N_{11}$ (kg); `rhoS` (kg/m);
-    `rho_f` (kg/m^3); `D` (m); `m_tip` (kg).
+    `rho_f` (kg/m^3); `D` (m); `m_tip` (kg); `theta` the piezoelectric coupling
+    $\\theta_i = \\Gamma[z_i'(x_2) - z_i'(x_1)]$ (C/m), or None without an `electrical` block.
     """
 
     z_tip: jnp.ndarray
@@ -77,6 +79,7 @@ class Modal(eqx.Module):
     rho_f: jnp.ndarray
     D: jnp.ndarray
     m_tip: jnp.ndarray
+    theta: jnp.ndarray | None = None
 
 
 class ModalState(eqx.Module):
@@ -106,13 +109,16 @@ class Harvester(eqx.Module):
 
     **Fields:** `beam` ([`Beam`][]); `vi` ([`VibrationInducer`][]); `fluid` ([`Fluid`][]);
     `effects` (tuple of [`AbstractEffect`][], at most one of each name); `n_modes` (static);
-    `sign_width` (static), the width $\\varepsilon$ (rad) of the smooth sgn of Eq. 9.
+    `sign_width` (static), the width $\\varepsilon$ (rad) of the smooth sgn of Eq. 9;
+    `electrical` ([`Electrical`][] or None): the piezoelectric patch and its load, which adds
+    the voltage as the last state (see `feh_jax/_piezo.py`); None is the mechanical model.
     """
 
     beam: Beam
     vi: VibrationInducer
     fluid: Fluid = Fluid()
     effects: tuple[AbstractEffect, ...] = ()
+    electrical: Electrical | None = None
     n_modes: int = eqx.field(static=True, default=1)
     sign_width: float = eqx.field(static=True, default=SIGN_WIDTH)
 
@@ -127,6 +133,15 @@ class Harvester(eqx.Module):
                 raise ValueError(
                     f"effects must be AbstractEffect instances, got {type(e).__name__}"
                 )
+        if self.electrical is not None and not isinstance(self.electrical, Electrical):
+            raise ValueError(
+                f"electrical must be an Electrical or None, got {type(self.electrical).__name__}"
+            )
+
+    @property
+    def n_state(self) -> int:
+        """Length of the ODE state: $2N$, plus one (the voltage) with an `electrical` block."""
+        return 2 * self.n_modes + (self.electrical is not None)
 
     # ------------------------------------------------------------ effects
     @property
@@ -143,6 +158,10 @@ class Harvester(eqx.Module):
         """A copy with `effect` added, or replacing the effect of the same name."""
         rest = tuple(e for e in self.effects if e.name != effect.name)
         return eqx.tree_at(lambda h: h.effects, self, rest + (effect,))
+
+    def with_electrical(self, electrical: Electrical | None) -> Harvester:
+        """A copy with the piezoelectric patch and load `electrical` (None: mechanical)."""
+        return eqx.tree_at(lambda h: h.electrical, self, electrical, is_leaf=lambda x: x is None)
 
     def without_effect(self, name: str) -> Harvester:
         return eqx.tree_at(
@@ -167,6 +186,8 @@ class Harvester(eqx.Module):
                 getters.append(lambda x, idx=idx: x[idx])
                 node = node[idx]
                 continue
+            if node is None:
+                raise ValueError(f"unknown parameter path {where!r}: the model has no such block")
             fields = [
                 f.name for f in dataclasses.fields(node) if not f.metadata.get("static", False)
             ]
@@ -210,6 +231,8 @@ class Harvester(eqx.Module):
                 if f.metadata.get("static", False):
                     continue
                 v = getattr(node, f.name)
+                if v is None:
+                    continue
                 if isinstance(v, eqx.Module | tuple):
                     walk(v, f"{prefix}{f.name}.")
                 else:
@@ -230,6 +253,8 @@ class Harvester(eqx.Module):
         K = rhoS * L * jnp.asarray(c.n11) * omega[None, :] ** 2
         chi = m_tip * z[0] ** 2 / (rhoS * L * c.n11[0, 0])
         zeta = rhoS * (1.0 + chi) * L * c.n11[0, 0]
+        el = self.electrical
+        theta = None if el is None else coupling_vector(el, L, self.n_modes)
         return Modal(
             z_tip=z,
             dz_tip=jnp.asarray(c.dz_tip) / L,
@@ -244,6 +269,7 @@ class Harvester(eqx.Module):
             rho_f=self.fluid.rho_f,
             D=self.vi.D,
             m_tip=m_tip,
+            theta=theta,
         )
 
     def galerkin(self) -> dict:
@@ -276,6 +302,8 @@ class Harvester(eqx.Module):
             raise ValueError(f"fluid.rho_f must be finite and > 0, got {v}")
         for e in self.effects:
             e.check()
+        if self.electrical is not None:
+            self.electrical.check(np.asarray(self.beam.L))
         if np.any(np.asarray(self.modal().m_tip) < 0):
             raise ValueError("total tip mass (vi.m plus added_mass.m_a) must be >= 0")
         return self
@@ -289,7 +317,7 @@ def _unknown(where, part, options):
 
 def _state(model: Harvester, modal: Modal, table, interp, U, t, y) -> ModalState:
     n = model.n_modes
-    A, Adot = y[:n], y[n:]
+    A, Adot = y[:n], y[n : 2 * n]
     w_tip = modal.z_tip @ A
     dw_tip = modal.z_tip @ Adot
     slope_tip = modal.dz_tip @ A
@@ -314,18 +342,27 @@ def vector_field(t, y, args):
     **Arguments:**
 
     - `t`: time (s).
-    - `y`: state, shape `(2N,)`, modal amplitudes (m) then their rates (m/s).
+    - `y`: state, shape `(2N,)`, modal amplitudes (m) then their rates (m/s); with an
+      `electrical` block `(2N+1,)`, the patch voltage V (V) last.
     - `args`: `(model, modal, table, interp, U)`: the [`Harvester`][], its [`Modal`][], the
       [`ForceTable`][], its interpolant and $U_\\infty$ (m/s).
 
-    **Returns:** $\\dot y$, shape `(2N,)`.
+    **Returns:** $\\dot y$, shape of `y`. The electrical part is $-\\boldsymbol\\theta V$ on
+    the modes and $C_p\\dot V = \\boldsymbol\\theta\\cdot\\dot{\\mathbf A} - V/R$
+    (Erturk & Inman 2009, Eqs. 20-21).
     """
     model, modal, table, interp, U = args
     s, _ = _state(model, modal, table, interp, U, t, y)
     Q = modal.z_tip * s.F_t - modal.K @ s.A
     for e in model.effects:
         Q = Q + e.force(s)
-    return jnp.concatenate([s.Adot, modal.Minv @ Q])
+    el = model.electrical
+    if el is None:
+        return jnp.concatenate([s.Adot, modal.Minv @ Q])
+    V = y[2 * model.n_modes]
+    Q = Q - modal.theta * V
+    Vdot = (modal.theta @ s.Adot - el.G * V) / el.C_p
+    return jnp.concatenate([s.Adot, modal.Minv @ Q, Vdot[None]])
 
 
 def observe(model: Harvester, modal: Modal, table, interp, U, t, y) -> dict:
@@ -333,7 +370,10 @@ def observe(model: Harvester, modal: Modal, table, interp, U, t, y) -> dict:
 
     **Returns:** a dict of scalars: `w` (m), `dw` (m/s), `slope`, `rotation` (rad),
     `alpha_r` (rad), `U_r` (m/s), `F_l`, `F_t` (N), `P_f_to_VI` (W, Eq. 15) and
-    `P_<effect>` (W) for each effect, the power $\\mathbf Q_e\\cdot\\dot{\\mathbf A}$.
+    `P_<effect>` (W) for each effect, the power $\\mathbf Q_e\\cdot\\dot{\\mathbf A}$; with an
+    `electrical` block also `V` (V), `P_el` $= V^2/R$ (W, the power into the load, 0 in open
+    circuit) and `P_electromechanical` $= -V\\boldsymbol\\theta\\cdot\\dot{\\mathbf A}$ (W, the
+    power of the coupling on the beam).
     """
     s, f = _state(model, modal, table, interp, U, t, y)
     out = {
@@ -349,18 +389,23 @@ def observe(model: Harvester, modal: Modal, table, interp, U, t, y) -> dict:
     }
     for e in model.effects:
         out["P_" + e.name] = e.force(s) @ s.Adot
+    if model.electrical is not None:
+        V = y[2 * model.n_modes]
+        out["V"] = V
+        out["P_el"] = model.electrical.G * V**2
+        out["P_electromechanical"] = -V * (modal.theta @ s.Adot)
     return out
 
 
 def rest_jacobian(model: Harvester, table, U):
     """Jacobian of the vector field at rest, $\\partial f/\\partial y$ at $y = 0$, speed `U` (m/s).
 
-    Shape `(2N, 2N)`; its lower-left block is $-S$, the static stiffness per unit modal mass
+    Shape `(n, n)` with `n = model.n_state`; its block `[N:2N, :N]` is $-S$, the static stiffness per unit modal mass
     ($-\\partial\\ddot{\\mathbf A}/\\partial\\mathbf A$, VI lift and axial force included).
 
     **Returns:** `(J, modal)`, the Jacobian and the [`Modal`][] it was built from.
     """
     modal = model.modal()
     args = (model, modal, table, table.interpolator(), jnp.asarray(U, dtype=float))
-    J = jax.jacfwd(lambda y: vector_field(0.0, y, args))(jnp.zeros(2 * model.n_modes))
+    J = jax.jacfwd(lambda y: vector_field(0.0, y, args))(jnp.zeros(model.n_state))
     return J, modal

@@ -9,6 +9,10 @@
  "n_modes": 1}
 ```
 
+An optional block adds the piezoelectric patch and its load (`feh_jax/_piezo.py`):
+`"electrical": {"Gamma": C, "C_p": F, "x1": m, "x2": m, "R": ohm or null}`, with `null`
+(or a missing `R`) the open circuit. Without it the model is the mechanical one.
+
 More keys are allowed (they are ignored, e.g. `"notes"`). Loading validates everything and
 raises `ValueError` naming the offending key.
 """
@@ -23,6 +27,7 @@ import numpy as np
 from ._beam import Beam
 from ._effects import make_effect
 from ._model import Fluid, Harvester, VibrationInducer
+from ._piezo import Electrical
 
 __all__ = ["model_from_dict", "model_to_dict", "load_params", "save_params"]
 
@@ -82,6 +87,7 @@ def model_from_dict(d: dict, source: str = "params") -> Harvester:
         vi=VibrationInducer(**vals["vi"]),
         fluid=Fluid(**vals["fluid"]),
         effects=tuple(effects),
+        electrical=_electrical(d.get("electrical"), source, vals["beam"]["L"]),
         n_modes=n_modes,
     )
     if "added_mass" in model.effect_names and float(model.modal().m_tip) < 0:
@@ -89,16 +95,43 @@ def model_from_dict(d: dict, source: str = "params") -> Harvester:
     return model
 
 
+def _electrical(d, source, L):
+    """The optional `electrical` block: validated [`Electrical`][] or None."""
+    if d is None:
+        return None
+    if not isinstance(d, dict):
+        raise ValueError(f"{source}: electrical must be an object {{Gamma, C_p, x1, x2, R}}")
+    unknown = sorted(set(d) - {"Gamma", "C_p", "x1", "x2", "R"})
+    if unknown:
+        raise ValueError(f"{source}: unknown key electrical.{unknown[0]}")
+    vals = {}
+    for k in ("Gamma", "C_p", "x1", "x2"):
+        if k not in d:
+            raise ValueError(f"{source}: missing key electrical.{k}")
+        vals[k] = _number(f"{source}: electrical.{k}", d[k])
+    R = d.get("R")
+    vals["R"] = np.inf if R is None else _number(f"{source}: electrical.R", R)
+    try:
+        return Electrical(**vals).check(L)
+    except ValueError as e:
+        raise ValueError(f"{source}: {e}") from None
+
+
 def model_to_dict(model: Harvester) -> dict:
-    """The params dict of a [`Harvester`][] (floats, SI units)."""
+    """The params dict of a [`Harvester`][] (floats, SI units; an open circuit's R is None)."""
     f = lambda x: float(np.asarray(x))
-    return {
+    d = {
         "beam": {k: f(getattr(model.beam, k)) for k in ("L", "b", "h", "E", "rho")},
         "vi": {k: f(getattr(model.vi, k)) for k in ("m", "D", "span")},
         "fluid": {"rho_f": f(model.fluid.rho_f)},
         "effects": {e.name: {k: f(v) for k, v in e.values().items()} for e in model.effects},
         "n_modes": int(model.n_modes),
     }
+    el = model.electrical
+    if el is not None:
+        d["electrical"] = {k: f(getattr(el, k)) for k in ("Gamma", "C_p", "x1", "x2")}
+        d["electrical"]["R"] = None if np.isinf(f(el.R)) else f(el.R)
+    return d
 
 
 def load_params(path) -> Harvester:

@@ -9,6 +9,11 @@
 Within the model the mechanical energy is conserved over a cycle, so the balance closes up
 to the power of the remaining effects (the axial tip force, chiefly); `closure_residual`
 reports what is left once every term is counted, a check of the integration itself.
+
+With a piezoelectric patch, `P_electromechanical` (the coupling's power on the beam) is one
+of those terms, and the electrical side closes separately: over whole periods
+$-\\overline{P}_{electromechanical} = \\overline{V^2/R}$, the stored $\\tfrac12C_pV^2$ being
+periodic. Hence the fluid input equals the mechanical dissipation plus $\\overline{V^2/R}$.
 """
 
 from __future__ import annotations
@@ -28,7 +33,9 @@ def power_balance(traj, discard: float = 0.5) -> dict:
     **Returns:** a dict with `P_f_to_b_W`, `P_f_to_VI_W`, `relative_error`, `P_<effect>_W`
     for each effect, `closure_residual` (dimensionless, all terms summed over the largest
     one), `periods` and the window `t_start_s`, `t_end_s`. NaN entries when the record does
-    not oscillate.
+    not oscillate. With a patch also `P_el_W` (mean $V^2/R$) and `electrical_balance_error`
+    $|\\overline P_{electromechanical} + \\overline P_{el}|/\\overline P_{el}$ (NaN in open
+    circuit); `P_el` is not counted again in `closure_residual`.
     """
     t = np.asarray(traj.t)
     out = {k: np.asarray(v) for k, v in traj.out.items()}
@@ -36,6 +43,7 @@ def power_balance(traj, discard: float = 0.5) -> dict:
     offset = len(t) - len(w)
     span = whole_periods(t[offset:], w)
     keys = [k for k in out if k.startswith("P_")]
+    mech = [k for k in keys if k != "P_el"]
     if span is None:
         res = {f"{k}_W": float("nan") for k in keys}
         res.update(
@@ -54,8 +62,13 @@ def power_balance(traj, discard: float = 0.5) -> dict:
     P_fb = sum(mean.get(k, 0.0) for k in _FLUID_BEAM)
     P_vi = mean["P_f_to_VI"]
     res = {f"{k}_W": v for k, v in mean.items()}
-    total = sum(mean.values())
-    scale = max(abs(v) for v in mean.values())
+    total = sum(mean[k] for k in mech)
+    scale = max(abs(mean[k]) for k in mech)
+    if "P_el" in mean:
+        P_el = mean["P_el"]
+        res["electrical_balance_error"] = (
+            abs(mean["P_electromechanical"] + P_el) / P_el if P_el > 0 else float("nan")
+        )
     res.update(
         P_f_to_b_W=P_fb,
         relative_error=abs(P_fb + P_vi) / abs(P_fb) if P_fb != 0 else float("nan"),

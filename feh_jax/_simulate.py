@@ -23,7 +23,7 @@ class Trajectory(eqx.Module):
 
     **Fields:** `t` (s); `y` state `(T, 2N)`; `out`, a dict of sampled outputs of
     [`feh_jax.observe`][] (`w` tip displacement m, `rotation` rad, `alpha_r` rad, `U_r` m/s,
-    `F_l`, `F_t` N, powers W); `result`, the diffrax result code (0 = success);
+    `F_l`, `F_t` N, powers W; with an `electrical` block `V` V and `P_el` W); `result`, the diffrax result code (0 = success);
     `fraction_outside_table` (share of samples outside the CFD grid);
     `max_abs_alpha_r` (rad); `U` (m/s).
     """
@@ -54,14 +54,21 @@ def sample_times(t1, fs, t0=0.0):
 
 
 def initial_state(model: Harvester, w0=1e-3, v0=0.0):
-    """$A_1(0) = w_0/z_1(L)$, $\\dot A_1(0) = v_0/z_1(L)$, higher modes at rest.
+    """$A_1(0) = w_0/z_1(L)$, $\\dot A_1(0) = v_0/z_1(L)$, higher modes at rest. A patch
+    starts uncharged: $V(0) = \\boldsymbol\\theta\\cdot\\mathbf A(0)/C_p$ in open circuit (the
+    charge $C_pV - \\boldsymbol\\theta\\cdot\\mathbf A$ is then zero for ever), 0 V with a load.
 
     **Arguments:** `w0` initial tip displacement (m); `v0` initial tip velocity (m/s).
     """
     z1 = model.modal().z_tip[0]
     n = model.n_modes
-    y0 = jnp.zeros(2 * n)
-    return y0.at[0].set(w0 / z1).at[n].set(v0 / z1)
+    y0 = jnp.zeros(model.n_state)
+    y0 = y0.at[0].set(w0 / z1).at[n].set(v0 / z1)
+    el = model.electrical
+    if el is not None:
+        V0 = model.modal().theta[0] * y0[0] / el.C_p
+        y0 = y0.at[2 * n].set(jnp.where(el.open_circuit, V0, 0.0))
+    return y0
 
 
 @eqx.filter_jit
@@ -147,8 +154,8 @@ def simulate(
     if y0 is None:
         y0 = initial_state(model, w0, v0)
     y0 = jnp.asarray(y0, dtype=float)
-    if y0.shape != (2 * model.n_modes,):
-        raise ValueError(f"y0 must have shape ({2 * model.n_modes},), got {y0.shape}")
+    if y0.shape != (model.n_state,):
+        raise ValueError(f"y0 must have shape ({model.n_state},), got {y0.shape}")
     solver = diffrax.Tsit5() if solver is None else solver
     if adaptive:
         controller = diffrax.PIDController(rtol=rtol, atol=atol)

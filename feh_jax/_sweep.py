@@ -51,11 +51,27 @@ def _margins(model, table, U):
     $S = -\\partial\\ddot{\\mathbf A}/\\partial\\mathbf A$ (> 0: static divergence)."""
     n = model.n_modes
     J, modal = rest_jacobian(model, table, U)
+    if model.electrical is not None:
+        J = _open_circuit_reduced(model, modal, J)
     growth = jnp.max(jnp.linalg.eigvals(J).real)
     # M S is symmetric for the conservative part; its eigenvalues' signs are S's.
-    S = -J[n:, :n]
+    S = -J[n : 2 * n, :n]
     static = -jnp.min(jnp.linalg.eigvals(modal.M @ S).real)
     return growth, static
+
+
+def _open_circuit_reduced(model, modal, J):
+    """The rest Jacobian with a patch. With a finite load it is `J` itself (at rest the
+    charge leaks away, so the static stiffness is the short-circuit one). In open circuit
+    the charge $C_pV - \\boldsymbol\\theta\\cdot\\mathbf A$ is conserved (a zero eigenvalue);
+    at zero charge $V = \\boldsymbol\\theta\\cdot\\mathbf A/C_p$, and the reduced $2N$ Jacobian
+    carries the open-circuit stiffening. It is padded with a decoupled -1e9 1/s on the voltage
+    row so that both branches have one shape."""
+    n = model.n_modes
+    el = model.electrical
+    reduced = J.at[n : 2 * n, :n].add(jnp.outer(J[n : 2 * n, 2 * n], modal.theta / el.C_p))
+    reduced = reduced.at[2 * n, :].set(0.0).at[:, 2 * n].set(0.0).at[2 * n, 2 * n].set(-1e9)
+    return jnp.where(el.open_circuit, reduced, J)
 
 
 def critical_velocities(model, table, U_min, U_max, n=401):
@@ -98,7 +114,10 @@ class SweepResult:
     **Fields:** `axes` {name: values of each lane}; `amplitude_m`, `frequency_Hz`,
     `P_f_to_VI_W`, `P_f_to_b_W`, `max_abs_alpha_r_deg`; `status` (strings of `STATUS`);
     `growth_rate` (1/s, largest real part of the rest eigenvalues); `grid_shape`;
-    `onset_velocity`, `divergence_velocity` (m/s or None, U sweeps only); `n_devices`.
+    `onset_velocity`, `divergence_velocity` (m/s or None, U sweeps only); `n_devices`; with
+    a piezoelectric patch `P_el_W` (mean power into the load), `V_amplitude_V` (half the
+    steady peak-to-peak voltage) and `efficiency`
+    $\\eta = \\overline P_{el}/(\\tfrac12\\rho_f U^3 D\\,s)$, else None.
     """
 
     axes: dict
@@ -114,6 +133,9 @@ class SweepResult:
     divergence_velocity: float | None = None
     onset_below_range: bool = False
     n_devices: int = 1
+    P_el_W: np.ndarray | None = None
+    V_amplitude_V: np.ndarray | None = None
+    efficiency: np.ndarray | None = None
 
     @property
     def U(self):
@@ -154,6 +176,8 @@ def _run_lanes(model, table, x, names, t1, fs, dt, w0):
         for name, v in zip(names, values, strict=True):
             if name == "rho_f":
                 m = eqx.tree_at(lambda h: h.fluid.rho_f, m, v)
+            elif "." in name:  # a params.json path, e.g. electrical.R
+                m = m.set(name, v)
             elif name != "U":
                 m = _set(m, name, v)
         traj = simulate(
@@ -193,8 +217,8 @@ def sweep(
 
     - `model`, `table`: the [`Harvester`][] and [`ForceTable`][].
     - `U`: flow speeds (m/s); a scalar keeps U fixed while other axes vary.
-    - `**params`: other axes by params.json key (`beta=[...]`, `m=[...]`, `rho_f=[...]`);
-      several axes make a full grid (lanes in C order over `U` then the others).
+    - `**params`: other axes by params.json key (`beta=[...]`, `m=[...]`, `rho_f=[...]`) or
+      by params.json path (`**{"electrical.R": [...]}`); several axes make a full grid (lanes in C order over `U` then the others).
     - `t1`, `fs`, `dt`, `w0`: each lane's run (s, Hz, fixed Tsit5 step s, initial tip m);
       at dt = 10 ms the limit cycle is within 5e-6 in f and 4e-6 in a of a tight adaptive
       solve (`benchmarks/run.py`).
@@ -237,7 +261,7 @@ def sweep(
     growth = np.asarray(growth)[:lanes]
     static = np.asarray(static)[:lanes]
 
-    amp, freq, pvi, pfb, amax = (np.full(lanes, np.nan) for _ in range(5))
+    amp, freq, pvi, pfb, amax, pel, vamp = (np.full(lanes, np.nan) for _ in range(7))
     status = []
     for i in range(lanes):
         tr = Trajectory(
@@ -277,6 +301,10 @@ def sweep(
         amp[i], freq[i] = o["amplitude_m"], o["frequency_Hz"]
         bal = power_balance(tr, discard)
         pvi[i], pfb[i] = bal["P_f_to_VI_W"], bal["P_f_to_b_W"]
+        if model.electrical is not None:
+            pel[i] = bal["P_el_W"]
+            V = np.asarray(tr.out["V"])[int(len(w) * discard) :]
+            vamp[i] = 0.5 * np.ptp(V)
 
     res = SweepResult(
         axes=dict(zip(names, values.T, strict=True)),
@@ -290,6 +318,14 @@ def sweep(
         grid_shape=shape,
         n_devices=nd,
     )
+    if model.electrical is not None:
+        res.P_el_W, res.V_amplitude_V = pel, vamp
+        lane = {k: np.asarray(v) for k, v in res.axes.items()}
+        U_l = lane["U"]
+        rho_f = lane.get("rho_f", float(model.fluid.rho_f))
+        D = lane.get("vi.D", float(model.vi.D))
+        span = lane.get("vi.span", float(model.vi.span))
+        res.efficiency = pel / (0.5 * rho_f * U_l**3 * D * span)
     if critical and names == ("U",) and lanes > 1:
         c = critical_velocities(model, table, float(axes["U"].min()), float(axes["U"].max()))
         res.onset_velocity = c["onset_velocity"]

@@ -117,6 +117,8 @@ def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out):
     if int(traj.result) != 0:
         _fail(f"solver failed (diffrax result code {int(traj.result)})")
     cols = ["w", "dw", "rotation", "alpha_r", "U_r", "F_l", "F_t", "P_f_to_VI"]
+    if model.electrical is not None:
+        cols += ["V", "P_el"]  # V (V), power into the load (W)
     with open(out, "w", newline="") as fh:
         wr = csv.writer(fh)
         wr.writerow(["t"] + cols)
@@ -338,3 +340,70 @@ def infer_defaults_cmd(out):
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())
+
+
+@main.command()
+@click.option("--params", type=click.Path(exists=True, dir_okay=False), help="params.json.")
+@click.option("--table", type=click.Path(exists=True, dir_okay=False), help="Force table CSV.")
+@click.option("--U", "U", default="0.63", show_default=True, help="Speed(s) (m/s), comma list.")
+@click.option(
+    "--free", default="electrical.R", show_default=True, help="Comma list of params.json paths."
+)
+@click.option("--steps", default=30, show_default=True, help="Adam iterations.")
+@click.option("--t1", default=40.0, show_default=True, help="Transient per evaluation (s).")
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False))
+@click.option("--no-figures", is_flag=True)
+def optimize(params, table, U, free, steps, t1, out, no_figures):
+    """Maximise the mean electrical power by gradient; write optimize.json and figures.
+
+    Without an electrical block in the params, the default PZT patch is attached; an open
+    circuit (R null) starts from R = 1/(omega C_p) at the open-circuit frequency.
+    """
+    from ._defaults import default_electrical
+    from ._design import DesignSettings, optimize_design
+    from ._params import save_params
+    from ._simulate import simulate as sim
+    from ._spectra import oscillation
+
+    try:
+        model, tb = _load(params, table)
+        Us = [float(v) for v in U.split(",") if v.strip()]
+        if not Us or min(Us) <= 0:
+            raise ValueError(f"--U must be positive speeds, got {U!r}")
+        if model.electrical is None:
+            _log("no electrical block: attaching the default PZT patch (electrical.json)")
+            model = model.with_electrical(default_electrical())
+        if not np.isfinite(float(model.electrical.R)):
+            f = oscillation(sim(model, tb, Us[0], t1=t1, fs=100.0, w0=5e-3))["frequency_Hz"]
+            R0 = 1.0 / (2 * np.pi * f * float(model.electrical.C_p))
+            _log(f"open circuit at {f:.3f} Hz: starting from R = 1/(omega C_p) = {R0:.4g} ohm")
+            model = model.set("electrical.R", R0)
+        res = optimize_design(
+            model,
+            tb,
+            Us,
+            [p.strip() for p in free.split(",") if p.strip()],
+            settings=DesignSettings(steps=steps, t1=t1),
+            log=_log,
+        )
+    except ValueError as e:
+        _fail(e)
+    os.makedirs(out, exist_ok=True)
+    res.save(os.path.join(out, "optimize.json"))
+    save_params(res.model, os.path.join(out, "params.json"))
+    if not no_figures:
+        from . import plots
+
+        plots.design_figure(res, os.path.join(out, "optimize.png"))
+    click.echo(
+        json.dumps(
+            {
+                "parameters": res.parameters,
+                "objective_W": res.objective_W,
+                "baseline_W": res.baseline_W,
+                "gain": res.gain,
+                "grid_check_ok": all(g["optimum_is_best"] for g in res.grid_check.values()),
+                "active_constraints": [k for k, c in res.constraints.items() if c["active"]],
+            }
+        )
+    )

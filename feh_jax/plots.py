@@ -17,6 +17,8 @@ __all__ = [
     "calibration_figures",
     "sweep_figure",
     "diagnosis_figures",
+    "power_map_figure",
+    "design_figure",
 ]
 
 
@@ -278,3 +280,60 @@ def diagnosis_figures(diag, out_dir):
     ax.set_title("the gap after each named effect", fontsize=9)
     paths.append(_save(fig, os.path.join(out_dir, "gap.png")))
     return paths
+
+
+def power_map_figure(pm, path=None):
+    """P_el(U, R) as a map over speed and load, with the optimal load R_opt(U) on it."""
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    U, R = pm["U"], pm["R"]
+    P = np.asarray(pm["P_el_W"], float) * 1e3
+    if len(U) > 1:
+        mesh = ax.pcolormesh(U, R, P.T, shading="nearest", cmap="viridis")
+        fig.colorbar(mesh, ax=ax, label="mean P_el (mW)")
+        ax.set_yscale("log")
+        ax.set_xlabel("U (m/s)")
+        ax.set_ylabel("R (ohm)")
+        ok = [i for i, r in enumerate(pm["R_opt_ohm"]) if r is not None]
+        ax.plot(U[ok], [pm["R_opt_ohm"][i] for i in ok], "w.-", label="R_opt(U)")
+        ax.legend(loc="upper right")
+        ax.set_title("Mean power into the load (blank: not ok)")
+    else:
+        ax.semilogx(R, P[0], "k.-")
+        ax.set_xlabel("R (ohm)")
+        ax.set_ylabel("mean P_el (mW)")
+        ax.set_title(f"U = {U[0]:.3f} m/s")
+    for i in range(len(U)):
+        ax2.semilogx(R, P[i], ".-", label=f"U = {U[i]:.3f} m/s")
+    ax2.set_xlabel("R (ohm)")
+    ax2.set_ylabel("mean P_el (mW)")
+    ax2.set_title("Power against load at each speed")
+    if len(U) <= 8:
+        ax2.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def design_figure(result, path=None):
+    """The optimiser's history and the local grid check around the optimum."""
+    free = list(result.parameters)
+    fig, axes = plt.subplots(1, 1 + len(free), figsize=(4.2 * (1 + len(free)), 3.6))
+    axes = np.atleast_1d(axes)
+    P = [np.mean(h["P_el_W"]) * 1e3 for h in result.history]
+    axes[0].plot(P, "k.-")
+    axes[0].axhline(result.baseline_W * 1e3, color="gray", ls="--", label="start")
+    axes[0].set_xlabel("step")
+    axes[0].set_ylabel("mean P_el (mW)")
+    axes[0].set_title(f"gain x{result.gain:.3f}")
+    axes[0].legend()
+    for ax, p in zip(axes[1:], free, strict=True):
+        g = result.grid_check[p]
+        ax.plot(g["values"], np.asarray(g["P_el_W"]) * 1e3, "k.-")
+        ax.axvline(result.parameters[p], color="r", label="optimum")
+        if g["coordinate"] == "log":
+            ax.set_xscale("log")
+        ax.set_xlabel(p)
+        ax.set_ylabel("mean P_el (mW)")
+        ax.set_title("grid check: " + ("best at optimum" if g["optimum_is_best"] else "NOT best"))
+        ax.legend()
+    fig.tight_layout()
+    return _save(fig, path)

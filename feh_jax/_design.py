@@ -1,0 +1,352 @@
+"""Design by gradient: maximise the mean electrical power on the steady limit cycle.
+
+$$\\max_{\\mathbf p}\\ \\frac1{n_U}\\sum_U \\log\\overline{P}_{el}(\\mathbf p, U)
+  \\quad\\text{s.t.}\\quad \\max|\\alpha_r| \\le \\alpha_{max},\\
+  \\max|\\vartheta_L| \\le \\vartheta_{max},\\ s_{static} \\ge s_{min},$$
+
+with $\\overline P_{el}$ the Hann-weighted mean of $V^2/R$ over the last `window` seconds of a fixed-step
+transient ([`transient_steady_state`][]), $\\alpha_{max}$ the table's last angle (the
+quasi-steady data end there), $\\vartheta_L$ the tip rotation (small-deflection limit) and
+$s_{static}$ the smallest eigenvalue of the static stiffness $\\mathbf M S$ over $K_{11}$
+(the margin to static divergence). Positive parameters are optimised in log coordinates,
+the others scaled by their start. Constraints enter as quadratic exterior penalties and
+each one's activity is reported.
+
+**The steady-state evaluator is one function** (`evaluator=`): a transient today; the
+periodic-orbit solver of issue 10 (implicit gradients of the steady state) can replace it
+without touching the optimiser, as long as it returns the same dict of traced scalars.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from ._force_table import ForceTable
+from ._model import Harvester
+from ._simulate import simulate
+from ._sweep import _margins
+
+__all__ = [
+    "DesignSettings",
+    "DesignResult",
+    "transient_steady_state",
+    "optimize_design",
+    "power_map",
+]
+
+# Paths that may be zero or negative: optimised linearly, scaled by their start.
+_LINEAR = ("electrical.x1", "electrical.Gamma")
+
+
+@dataclasses.dataclass(frozen=True)
+class DesignSettings:
+    """Settings of [`optimize_design`][].
+
+    - `t1`, `window`, `dt`, `w0`: the transient (s), the averaging window at its end (s),
+      the fixed Tsit5 step (s) and the initial tip displacement (m);
+    - `steps`, `learning_rate`: Adam iterations and step in the (log) coordinates;
+    - `rotation_max_deg`: the small-deflection limit of the tip rotation (deg);
+    - `static_margin_min`: the least $\\lambda_{min}(\\mathbf MS)/K_{11}$;
+    - `penalty`: weight of the squared constraint violations;
+    - `grid_halfwidth`, `grid_points`: the local grid check, in the (log) coordinates.
+    """
+
+    t1: float = 40.0
+    window: float = 10.0
+    dt: float = 5e-3
+    w0: float = 5e-3
+    steps: int = 40
+    learning_rate: float = 0.05
+    rotation_max_deg: float = 10.0
+    static_margin_min: float = 0.005
+    penalty: float = 100.0
+    grid_halfwidth: float = 0.15
+    grid_points: int = 7
+
+
+def transient_steady_state(model: Harvester, table: ForceTable, U, s: DesignSettings) -> dict:
+    """Steady-state measures of one design at speed `U` (m/s), through a transient.
+
+    **Returns:** traced scalars `P_el` (W, mean $V^2/R$ over the window), `max_alpha_r`
+    (rad), `max_rotation` (rad), `static_margin` (dimensionless) and `ok` (solver status).
+    """
+    ts = jnp.asarray(np.arange(int(round(s.t1 / s.dt)) + 1) * s.dt)
+    tr = simulate(
+        model,
+        table,
+        U,
+        ts=ts,
+        w0=s.w0,
+        adaptive=False,
+        dt=s.dt,
+        throw=False,
+        max_steps=len(ts) + 16,
+    )
+    late = ts >= s.t1 - s.window
+    # Hann weights over the window: the mean of a periodic signal then converges fast with
+    # the window's length, whatever the period (a plain mean is off by up to 1/periods).
+    hann = jnp.where(late, jnp.sin(jnp.pi * (ts - (s.t1 - s.window)) / s.window) ** 2, 0.0)
+    mean = lambda x: jnp.sum(hann * x) / jnp.sum(hann)
+    peak = lambda x: jnp.max(jnp.where(late, jnp.abs(x), 0.0))
+    _, static = _margins(model, table, U)
+    return {
+        "P_el": mean(tr.out["P_el"]),
+        "max_alpha_r": peak(tr.out["alpha_r"]),
+        "max_rotation": peak(tr.out["rotation"]),
+        "static_margin": -static / model.modal().K[0, 0],
+        "ok": tr.result == 0,
+    }
+
+
+@dataclasses.dataclass
+class DesignResult:
+    """What [`optimize_design`][] found (SI units). `to_dict` is `optimize.json`."""
+
+    parameters: dict
+    start: dict
+    objective_W: float
+    baseline_W: float
+    per_U: list
+    constraints: dict
+    grid_check: dict
+    history: list
+    model: Harvester = dataclasses.field(repr=False)
+
+    @property
+    def gain(self):
+        return self.objective_W / self.baseline_W if self.baseline_W > 0 else float("inf")
+
+    def to_dict(self) -> dict:
+        d = {k: v for k, v in dataclasses.asdict(self).items() if k != "model"}
+        d["gain"] = self.gain
+        return d
+
+    def save(self, path):
+        with open(path, "w") as fh:
+            json.dump(self.to_dict(), fh, indent=2, default=float)
+            fh.write("\n")
+
+
+def _coordinates(model, free):
+    logs, scales = [], []
+    for p in free:
+        v = float(model.get(p))
+        if not np.isfinite(v):
+            raise ValueError(f"{p} = {v} cannot be optimised (give a finite start)")
+        log = p not in _LINEAR and v > 0
+        logs.append(log)
+        scales.append(1.0 if log else (abs(v) if v != 0 else 1e-3))
+    return tuple(logs), np.array(scales)
+
+
+def optimize_design(
+    model: Harvester,
+    table: ForceTable,
+    U,
+    free,
+    objective: str = "power",
+    settings: DesignSettings | None = None,
+    evaluator=transient_steady_state,
+    log=None,
+) -> DesignResult:
+    """Maximise the mean electrical power by gradient over the params.json paths `free`.
+
+    **Arguments:** `model` (with an `electrical` block and a finite load R); `table`; `U` one
+    speed or several (m/s; the objective is the mean log power over them); `free`, e.g.
+    `["electrical.R", "vi.m"]`; `objective` (only `"power"`); `settings`
+    ([`DesignSettings`][]); `evaluator` the steady-state function (module docstring).
+
+    **Returns:** a [`DesignResult`][] with the optimum, the start (`baseline_W`), each
+    constraint's value, bound and activity, and a local grid check per free parameter.
+    """
+    if objective != "power":
+        raise ValueError(f"objective must be 'power', got {objective!r}")
+    if model.electrical is None:
+        raise ValueError("optimize_design needs a model with an electrical block")
+    free = list(free)
+    if not free:
+        raise ValueError("free must name at least one parameter path")
+    s = DesignSettings() if settings is None else settings
+    Us = jnp.atleast_1d(jnp.asarray(U, dtype=float))
+    logs, scales = _coordinates(model, free)
+    alpha_max = float(table.alpha[-1])
+    rot_max = np.deg2rad(s.rotation_max_deg)
+
+    def build(u):
+        m = model
+        for i, p in enumerate(free):
+            m = m.set(p, jnp.exp(u[i]) if logs[i] else u[i] * scales[i])
+        return m
+
+    def measures(u):
+        m = build(u)
+        r = jax.vmap(lambda U_: evaluator(m, table, U_, s))(Us)
+        g = {
+            "max_abs_alpha_r": jnp.max(r["max_alpha_r"]) / alpha_max - 1.0,
+            "tip_rotation": jnp.max(r["max_rotation"]) / rot_max - 1.0,
+            "static_divergence_margin": 1.0 - jnp.min(r["static_margin"]) / s.static_margin_min,
+        }
+        return r, g
+
+    def loss(u):
+        r, g = measures(u)
+        obj = jnp.mean(jnp.log(jnp.maximum(r["P_el"], 1e-30)))
+        pen = sum(jnp.maximum(v, 0.0) ** 2 for v in g.values())
+        return -obj + s.penalty * pen, (r, g)
+
+    vg = eqx.filter_jit(jax.value_and_grad(loss, has_aux=True))
+    u0 = jnp.array(
+        [
+            np.log(float(model.get(p))) if logs[i] else float(model.get(p)) / scales[i]
+            for i, p in enumerate(free)
+        ]
+    )
+    opt = optax.adam(optax.cosine_decay_schedule(s.learning_rate, s.steps, alpha=0.05))
+    state = opt.init(u0)
+    u, history = u0, []
+    best = (np.inf, u0)
+    for k in range(s.steps):
+        (val, (r, g)), grad = vg(u)
+        val = float(val)
+        history.append(
+            {
+                "step": k,
+                "loss": val,
+                "P_el_W": [float(x) for x in r["P_el"]],
+                **{p: float(build(u).get(p)) for p in free},
+            }
+        )
+        if log:
+            log(f"  step {k}: P_el = {np.asarray(r['P_el']) * 1e3} mW, loss {val:.5f}")
+        if np.isfinite(val) and val < best[0] and bool(np.all(r["ok"])):
+            best = (val, u)
+        if not np.all(np.isfinite(np.asarray(grad))):
+            break
+        upd, state = opt.update(grad, state)
+        u = u + upd
+    u_best = best[1]
+    f = eqx.filter_jit(loss)
+
+    def summary(u_):
+        val, (r, g) = f(u_)
+        return (
+            float(val),
+            {k: np.asarray(v) for k, v in r.items()},
+            {k: float(v) for k, v in g.items()},
+        )
+
+    val_best, r_best, g_best = summary(u_best)
+    _, r0, _ = summary(u0)
+    # Local grid check: each free coordinate alone, the others at the optimum.
+    offsets = np.linspace(-s.grid_halfwidth, s.grid_halfwidth, s.grid_points)
+    grid = {}
+    for i, p in enumerate(free):
+        vals, P = [], []
+        for d in offsets:
+            ui = u_best.at[i].add(d if logs[i] else d * 1.0)
+            v, r_i, _ = summary(ui)
+            vals.append(float(build(ui).get(p)))
+            P.append(float(np.mean(r_i["P_el"])))
+            grid.setdefault(f"{p}_loss", []).append(v)
+        losses = grid.pop(f"{p}_loss")
+        grid[p] = {
+            "values": vals,
+            "P_el_W": P,
+            "loss": losses,
+            "optimum_is_best": bool(np.argmin(losses) == len(offsets) // 2),
+            "coordinate": "log" if logs[i] else "linear",
+        }
+    bounds = {
+        "max_abs_alpha_r": (
+            np.rad2deg(np.max(r_best["max_alpha_r"])),
+            np.rad2deg(alpha_max),
+            "deg",
+        ),
+        "tip_rotation": (np.rad2deg(np.max(r_best["max_rotation"])), s.rotation_max_deg, "deg"),
+        "static_divergence_margin": (
+            float(np.min(r_best["static_margin"])),
+            s.static_margin_min,
+            "lambda_min(M S)/K11 >=",
+        ),
+    }
+    constraints = {
+        k: {
+            "value": float(bounds[k][0]),
+            "bound": float(bounds[k][1]),
+            "unit": bounds[k][2],
+            "g": g_best[k],
+            "active": bool(g_best[k] > -0.01),
+            "violated": bool(g_best[k] > 0.01),
+        }
+        for k in g_best
+    }
+    m_best = build(u_best)
+    return DesignResult(
+        parameters={p: float(m_best.get(p)) for p in free},
+        start={p: float(model.get(p)) for p in free},
+        objective_W=float(np.mean(r_best["P_el"])),
+        baseline_W=float(np.mean(r0["P_el"])),
+        per_U=[
+            {"U": float(Ui), "P_el_W": float(P), "P_el_start_W": float(P0)}
+            for Ui, P, P0 in zip(np.asarray(Us), r_best["P_el"], r0["P_el"], strict=True)
+        ],
+        constraints=constraints,
+        grid_check=grid,
+        history=history,
+        model=m_best,
+    )
+
+
+def power_map(model: Harvester, table: ForceTable, U, R, **sweep_kw) -> dict:
+    """Mean electrical power over a grid of speeds `U` (m/s) and loads `R` (ohm), one
+    vmapped [`feh_jax.sweep`][] over `U` x `electrical.R`.
+
+    **Returns:** `U`, `R`, `P_el_W`, `V_amplitude_V`, `efficiency` and `status` (shape
+    `(nU, nR)`), and per speed `R_opt_ohm` (the grid maximum refined by a parabola in log R;
+    None where the maximum lies on the grid's edge or no lane is ok), `P_opt_W` and
+    `efficiency_opt`.
+    """
+    from ._sweep import sweep
+
+    if model.electrical is None:
+        raise ValueError("power_map needs a model with an electrical block")
+    U = np.atleast_1d(np.asarray(U, float))
+    R = np.atleast_1d(np.asarray(R, float))
+    sw = sweep(model, table, U=U, critical=False, **{"electrical.R": R}, **sweep_kw)
+    shape = (len(U), len(R))
+    status = np.array(sw.status).reshape(shape)
+    P = np.where(status == "ok", sw.P_el_W.reshape(shape), np.nan)
+    eta = np.where(status == "ok", sw.efficiency.reshape(shape), np.nan)
+    R_opt, P_opt, eta_opt = [], [], []
+    x = np.log(R)
+    for i in range(len(U)):
+        row = P[i]
+        if not np.any(np.isfinite(row)):
+            R_opt.append(None), P_opt.append(None), eta_opt.append(None)
+            continue
+        j = int(np.nanargmax(row))
+        P_opt.append(float(row[j]))
+        eta_opt.append(float(eta[i, j]))
+        if 0 < j < len(R) - 1 and np.all(np.isfinite(row[j - 1 : j + 2])):
+            c = np.polyfit(x[j - 1 : j + 2], np.log(row[j - 1 : j + 2]), 2)
+            R_opt.append(float(np.exp(-c[1] / (2 * c[0]))) if c[0] < 0 else float(R[j]))
+        else:
+            R_opt.append(None)
+    return {
+        "U": U,
+        "R": R,
+        "P_el_W": P,
+        "V_amplitude_V": sw.V_amplitude_V.reshape(shape),
+        "efficiency": eta,
+        "status": status,
+        "R_opt_ohm": R_opt,
+        "P_opt_W": P_opt,
+        "efficiency_opt": eta_opt,
+    }
