@@ -26,7 +26,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from ._force_table import ForceTable
 from ._model import Harvester
@@ -51,11 +50,13 @@ class DesignSettings:
 
     - `t1`, `window`, `dt`, `w0`: the transient (s), the averaging window at its end (s),
       the fixed Tsit5 step (s) and the initial tip displacement (m);
-    - `steps`, `learning_rate`: Adam iterations and step in the (log) coordinates;
+    - `steps`, `learning_rate`, `tol`: iterations, the initial trust radius of each
+      coordinate and the radius at which it stops, in the (log) coordinates;
     - `rotation_max_deg`: the small-deflection limit of the tip rotation (deg);
     - `static_margin_min`: the least $\\lambda_{min}(\\mathbf MS)/K_{11}$;
     - `penalty`: weight of the squared constraint violations;
-    - `grid_halfwidth`, `grid_points`: the local grid check, in the (log) coordinates.
+    - `grid_halfwidth`, `grid_points`, `grid_rtol`: the local grid check, in the (log)
+      coordinates, and by how much (in log power) a grid point may beat the optimum.
     """
 
     t1: float = 40.0
@@ -63,12 +64,14 @@ class DesignSettings:
     dt: float = 5e-3
     w0: float = 5e-3
     steps: int = 40
-    learning_rate: float = 0.05
+    learning_rate: float = 0.1
+    tol: float = 0.005
     rotation_max_deg: float = 10.0
     static_margin_min: float = 0.005
     penalty: float = 100.0
     grid_halfwidth: float = 0.15
     grid_points: int = 7
+    grid_rtol: float = 1e-3
 
 
 def transient_steady_state(model: Harvester, table: ForceTable, U, s: DesignSettings) -> dict:
@@ -208,29 +211,48 @@ def optimize_design(
             for i, p in enumerate(free)
         ]
     )
-    opt = optax.adam(optax.cosine_decay_schedule(s.learning_rate, s.steps, alpha=0.05))
-    state = opt.init(u0)
-    u, history = u0, []
-    best = (np.inf, u0)
+    # Monotone coordinate steps guided by the gradient's sign, one trust radius per
+    # coordinate: a step that does not lower the loss (or blows up, e.g. escapes the table)
+    # is tried the other way, then refused with the radius halved; an accepted one grows
+    # it. The transient objective has cliffs (loss of the limit cycle) and coordinates of
+    # very different sensitivity, where one joint step (and Adam's momentum) failed.
+    n = len(free)
+    u, delta = u0, np.full(n, s.learning_rate)
+    (val, (r, _)), grad = vg(u)
+    val = float(val)
+    if not (np.isfinite(val) and np.all(np.isfinite(np.asarray(grad)))):
+        raise ValueError("the starting design's transient is not finite; start elsewhere")
+    history = []
     for k in range(s.steps):
-        (val, (r, g)), grad = vg(u)
-        val = float(val)
         history.append(
             {
                 "step": k,
                 "loss": val,
+                "trust_radius": delta.tolist(),
                 "P_el_W": [float(x) for x in r["P_el"]],
                 **{p: float(build(u).get(p)) for p in free},
             }
         )
         if log:
-            log(f"  step {k}: P_el = {np.asarray(r['P_el']) * 1e3} mW, loss {val:.5f}")
-        if np.isfinite(val) and val < best[0] and bool(np.all(r["ok"])):
-            best = (val, u)
-        if not np.all(np.isfinite(np.asarray(grad))):
+            log(f"  step {k}: P_el = {np.asarray(r['P_el']) * 1e3} mW, loss {val:.6f}")
+        if np.all(delta < s.tol):
             break
-        upd, state = opt.update(grad, state)
-        u = u + upd
+        i = int(np.argmax(np.where(delta >= s.tol, delta, -1.0)))
+        sign = -np.sign(float(grad[i])) or 1.0
+        accepted = False
+        for direction in (sign, -sign):
+            u_try = u.at[i].add(direction * delta[i])
+            (v_try, (r_try, _)), grad_try = vg(u_try)
+            v_try = float(v_try)
+            good = np.isfinite(v_try) and np.all(np.isfinite(np.asarray(grad_try)))
+            if good and v_try < val and bool(np.all(r_try["ok"])):
+                u, val, r, grad = u_try, v_try, r_try, grad_try
+                delta[i] *= 1.5
+                accepted = True
+                break
+        if not accepted:
+            delta[i] *= 0.5
+    best = (val, u)
     u_best = best[1]
     f = eqx.filter_jit(loss)
 
@@ -255,12 +277,17 @@ def optimize_design(
             vals.append(float(build(ui).get(p)))
             P.append(float(np.mean(r_i["P_el"])))
             grid.setdefault(f"{p}_loss", []).append(v)
-        losses = grid.pop(f"{p}_loss")
+        losses = np.nan_to_num(np.array(grid.pop(f"{p}_loss")), nan=np.inf).tolist()
         grid[p] = {
             "values": vals,
             "P_el_W": P,
             "loss": losses,
             "optimum_is_best": bool(np.argmin(losses) == len(offsets) // 2),
+            # The transient map is piecewise smooth at fine scales (C1 table; README,
+            # Gradients), so the flat top of log P is resolved to about 1e-4: confirmed
+            # when no grid point beats the optimum by more than `grid_rtol` in log power.
+            "confirmed": bool(losses[len(offsets) // 2] <= min(losses) + s.grid_rtol),
+            "best_grid_gain": float(np.exp(losses[len(offsets) // 2] - min(losses))),
             "coordinate": "log" if logs[i] else "linear",
         }
     bounds = {

@@ -338,10 +338,6 @@ def infer_defaults_cmd(out):
     infer_defaults(out, log=_log)
 
 
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
-
-
 @main.command()
 @click.option("--params", type=click.Path(exists=True, dir_okay=False), help="params.json.")
 @click.option("--table", type=click.Path(exists=True, dir_okay=False), help="Force table CSV.")
@@ -402,8 +398,12 @@ def optimize(params, table, U, free, steps, t1, out, no_figures):
                 "objective_W": res.objective_W,
                 "baseline_W": res.baseline_W,
                 "gain": res.gain,
-                "grid_check_ok": all(g["optimum_is_best"] for g in res.grid_check.values()),
+                "grid_check_ok": all(g["confirmed"] for g in res.grid_check.values()),
                 "active_constraints": [k for k, c in res.constraints.items() if c["active"]],
             }
         )
     )
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -329,11 +329,11 @@ def design_figure(result, path=None):
         g = result.grid_check[p]
         ax.plot(g["values"], np.asarray(g["P_el_W"]) * 1e3, "k.-")
         ax.axvline(result.parameters[p], color="r", label="optimum")
-        if g["coordinate"] == "log":
-            ax.set_xscale("log")
-        ax.set_xlabel(p)
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 3))
+        ax.set_xlabel(p + (" (grid uniform in log)" if g["coordinate"] == "log" else ""))
         ax.set_ylabel("mean P_el (mW)")
-        ax.set_title("grid check: " + ("best at optimum" if g["optimum_is_best"] else "NOT best"))
+        verdict = "confirmed" if g["confirmed"] else "NOT confirmed"
+        ax.set_title(f"grid check: {verdict} (best/opt = {1 / g['best_grid_gain']:.4f})")
         ax.legend()
     fig.tight_layout()
     return _save(fig, path)
