@@ -276,3 +276,22 @@ def test_params_electrical_block(tmp_path):
     del e["C_p"]
     with pytest.raises(ValueError, match="missing key electrical.C_p"):
         fj.model_from_dict(dict(d, electrical=e))
+
+
+def test_infer_patch_bookkeeping(tmp_path):
+    """The inferred patch weighs 2.05 g over the 50-mm width, its block loads, and its
+    open-circuit voltage is theta_1 A_1 / C_p for the recorded amplitude."""
+    e = fj.infer_patch(out_dir=tmp_path, log=lambda *_: None)
+    n = e["nominal"]
+    assert 7800.0 * 0.05 * n["h_p_m"] * n["length_m"] == pytest.approx(2.05e-3, rel=1e-12)
+    d = json.loads((tmp_path / "electrical.json").read_text())["electrical"]
+    m = fj.default_model().with_electrical(Electrical(**dict(d, R=np.inf)))
+    md = m.modal()
+    V = abs(float(md.theta[0])) * 8.9e-3 / float(md.z_tip[0]) / d["C_p"]
+    assert V == pytest.approx(n["V_oc_amplitude_V"], rel=1e-12)
+    lo, hi = e["V_oc_amplitude_band_V"]
+    assert lo < n["V_oc_amplitude_V"] < hi
+    # The shipped electrical.json is what infer_patch writes.
+    shipped = json.loads(fj._defaults.data_path("electrical.json").read_text())["electrical"]
+    assert shipped.pop("R") is None and d.pop("R") is None
+    assert shipped == pytest.approx(d, rel=1e-12)
