@@ -280,7 +280,7 @@ def linear_frequency(model, table, U):
     osc = ev[np.abs(ev.imag) > 1e-9]
     if osc.size:
         return float(np.abs(osc.imag).min() / (2 * np.pi))
-    s = np.linalg.eigvals(-J[n:, :n]).real
+    s = np.linalg.eigvals(-J[n : 2 * n, :n]).real
     return float(np.sqrt(s.min()) / (2 * np.pi)) if s.min() > 0 else None
 
 
