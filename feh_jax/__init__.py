@@ -71,6 +71,11 @@ from ._model import ModalState as ModalState
 from ._model import VibrationInducer as VibrationInducer
 from ._model import observe as observe
 from ._model import vector_field as vector_field
+from ._orbit import Orbit as Orbit
+from ._orbit import adaptive_multipliers as adaptive_multipliers
+from ._orbit import floquet_multipliers as floquet_multipliers
+from ._orbit import harvester_orbit as harvester_orbit
+from ._orbit import periodic_orbit as periodic_orbit
 from ._params import load_params as load_params
 from ._params import model_from_dict as model_from_dict
 from ._params import model_to_dict as model_to_dict

@@ -1,0 +1,360 @@
+"""Periodic orbits by shooting: Newton on the state at a phase section and the period.
+
+For an autonomous $\\dot y = f(y)$ the time is rescaled to $s = t/T \\in [0, 1]$,
+$y' = T f(y)$, and integrated with a fixed number of steps of a diffrax solver (`lax.scan`
+over `solver.step`, so the map $\\varphi(y_0, T)$ is smooth in $(y_0, T)$, its shapes are
+static, and both forward and reverse autodiff go through it). The unknowns $(y_0, T)$ solve
+
+$$\\varphi(y_0, T) - y_0 = 0,\\qquad c\\cdot y_0 = 0,$$
+
+the second being the phase section (for the harvester $c\\cdot y$ is the tip velocity, so
+phase 0 is an extremum of the tip displacement). Newton's method is
+`optimistix.root_find(..., throw=False)`; the result code is kept. The Floquet multipliers
+are the eigenvalues of the monodromy matrix $\\partial\\varphi/\\partial y_0$ (`jax.jacfwd`);
+one of them is 1 (the flow direction). Gradients of the orbit with respect to `args` follow
+from the implicit function theorem (`optimistix.ImplicitAdjoint`): no differentiation through
+the Newton iterations.
+"""
+
+from __future__ import annotations
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+__all__ = [
+    "Orbit",
+    "flow_map",
+    "periodic_orbit",
+    "harvester_orbit",
+    "floquet_multipliers",
+    "stability_count",
+    "half_peak_to_peak",
+]
+
+
+class Orbit(eqx.Module):
+    """A periodic orbit of $\\dot y = f(t, y, args)$ found by [`periodic_orbit`][].
+
+    **Fields:** `y0` state at phase 0 (on the section $c\\cdot y = 0$); `T` period (s);
+    `ys` the orbit at the `n_steps + 1` phases $s_k = k/n$ (`ys[0] = y0`, `ys[-1]` ≈ `y0`);
+    `multipliers` the Floquet multipliers (complex, sorted by decreasing modulus);
+    `result` the optimistix result code (0 = converged); `residual` $|\\varphi(y_0,T)-y_0|_\\infty$.
+    """
+
+    y0: jnp.ndarray
+    T: jnp.ndarray
+    ys: jnp.ndarray
+    multipliers: jnp.ndarray
+    result: jnp.ndarray
+    residual: jnp.ndarray
+    out: dict | None = None
+
+    @property
+    def converged(self):
+        return self.result == 0
+
+    @property
+    def frequency(self):
+        """1/T (Hz)."""
+        return 1.0 / self.T
+
+    @property
+    def phases(self):
+        """$s_k = t_k/T$ of the samples `ys`."""
+        return jnp.linspace(0.0, 1.0, self.ys.shape[-2])
+
+    @property
+    def stable(self):
+        """True when every multiplier but the trivial one lies inside the unit circle."""
+        return stability_count(self.multipliers) == 0
+
+    # The harvester's outputs (filled by `harvester_orbit`: `out` holds the sampled
+    # `observe` outputs at the phases `s_k`).
+    @property
+    def amplitude_m(self):
+        """Tip amplitude, half peak to peak (m), from the spectrally interpolated orbit."""
+        return half_peak_to_peak(self.out["w"])
+
+    @property
+    def frequency_Hz(self):
+        return 1.0 / self.T
+
+    def harmonics_m(self, n: int = 5):
+        """Amplitudes (m) of the first `n` harmonics of the tip displacement."""
+        w = self.out["w"][:-1]
+        return 2.0 * jnp.abs(jnp.fft.rfft(w)[1 : n + 1]) / w.shape[0]
+
+    def mean(self, key: str):
+        """Mean over one period of a sampled output, e.g. `mean("P_f_to_VI")` (W)."""
+        return jnp.mean(self.out[key][:-1])
+
+    @property
+    def max_abs_alpha_r(self):
+        """max |alpha_r| over the orbit (rad)."""
+        return jnp.max(jnp.abs(self.out["alpha_r"]))
+
+
+def half_peak_to_peak(w, refine: int = 16):
+    """Half peak to peak of one sampled period `w` (`w[-1]` = `w[0]`), from the trigonometric
+    interpolant on a `refine`-times finer grid: spectrally accurate for a smooth orbit, where
+    the raw samples are only second-order accurate at the extrema."""
+    x = w[:-1]
+    n = x.shape[0]
+    X = jnp.fft.rfft(x)
+    fine = jnp.fft.irfft(X, n * refine) * refine
+    return 0.5 * (jnp.max(fine) - jnp.min(fine))
+
+
+def stability_count(multipliers):
+    """Number of Floquet multipliers outside the unit circle, the trivial one (closest to
+    +1) excluded: 0 means an orbitally stable cycle."""
+    mu = jnp.asarray(multipliers)
+    trivial = jnp.argmin(jnp.abs(mu - 1.0))
+    outside = (jnp.abs(mu) > 1.0) & (jnp.arange(mu.shape[-1]) != trivial)
+    return jnp.sum(outside)
+
+
+def flow_map(f, y0, T, args, n_steps: int, solver=None):
+    """$\\varphi(y_0, T)$: `n_steps` fixed steps of `solver` over one period in rescaled time.
+
+    **Arguments:** `f(t, y, args)` the vector field (t in s); `y0` the initial state; `T`
+    the period (s); `n_steps` (static) steps per period; `solver` a diffrax solver
+    (`Tsit5()` by default).
+
+    **Returns:** `(y1, ys)`: the state after one period and all `n_steps + 1` states.
+    """
+    solver = _differentiable(solver)
+    term = diffrax.ODETerm(lambda s, y, a: T * f(T * s, y, a))
+    ds = 1.0 / n_steps
+    state = solver.init(term, 0.0, ds, y0, args)
+
+    def step(carry, k):
+        y, st = carry
+        s0 = k * ds
+        y1, _, _, st, _ = solver.step(term, s0, s0 + ds, y, args, st, made_jump=False)
+        return (y1, st), y1
+
+    (y1, _), ys = jax.lax.scan(step, (y0, state), jnp.arange(n_steps, dtype=float))
+    return y1, jnp.concatenate([y0[None], ys])
+
+
+def _differentiable(solver):
+    """The solver with its stages in a "bounded" loop: diffrax's default checkpointed stage
+    loop has a custom VJP, which forward mode (Newton's Jacobian, the monodromy) cannot go
+    through; the bounded loop supports both modes."""
+    solver = diffrax.Tsit5() if solver is None else solver
+    if hasattr(solver, "scan_kind") and solver.scan_kind is None:
+        solver = eqx.tree_at(lambda s: s.scan_kind, solver, "bounded", is_leaf=lambda x: x is None)
+    return solver
+
+
+def _shooting_residual(f, c, n_steps, solver):
+    def fn(z, args):
+        y0, T = z[:-1], z[-1]
+        y1, _ = flow_map(f, y0, T, args, n_steps, solver)
+        return jnp.concatenate([y1 - y0, (c @ y0)[None]])
+
+    return fn
+
+
+def floquet_multipliers(f, y0, T, args, n_steps: int, solver=None):
+    """Eigenvalues of the monodromy matrix $\\partial\\varphi/\\partial y_0$ (forward mode),
+    sorted by decreasing modulus."""
+    M = jax.jacfwd(lambda y: flow_map(f, y, T, args, n_steps, solver)[0])(y0)
+    mu = jnp.linalg.eigvals(M)
+    return mu[jnp.argsort(-jnp.abs(mu))]
+
+
+def adaptive_multipliers(f, y0, T, args, rtol=1e-12, atol=1e-14):
+    """Floquet multipliers from the monodromy of an adaptive Tsit5 solve over one period
+    (forward mode, `diffrax.ForwardMode`), independent of the shooting map's fixed step.
+
+    The fixed-step map's Jacobian carries the step's error, which a vector field that is
+    only C1 (the harvester's cubic force table) makes O(h^2) and irregular in h; the step
+    controller here resolves the knots instead. Use it for a multiplier close to 1."""
+
+    def phi(y):
+        sol = diffrax.diffeqsolve(
+            diffrax.ODETerm(f),
+            diffrax.Tsit5(),
+            0.0,
+            T,
+            None,
+            y,
+            args=args,
+            stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+            adjoint=diffrax.ForwardMode(),
+            max_steps=2**16,
+        )
+        return sol.ys[-1]
+
+    mu = jnp.linalg.eigvals(jax.jacfwd(phi)(y0))
+    return mu[jnp.argsort(-jnp.abs(mu))]
+
+
+@eqx.filter_jit
+def _solve_orbit(f, c, y0, T, args, n_steps, solver, rtol, atol, max_steps):
+    fn = _shooting_residual(f, c, n_steps, solver)
+    z0 = jnp.concatenate([y0, jnp.asarray(T, dtype=float)[None]])
+    sol = optx.root_find(
+        fn,
+        optx.Newton(rtol=rtol, atol=atol),
+        z0,
+        args,
+        max_steps=max_steps,
+        throw=False,
+        adjoint=optx.ImplicitAdjoint(),
+    )
+    z = sol.value
+    yc, Tc = z[:-1], z[-1]
+    y1, ys = flow_map(f, yc, Tc, args, n_steps, solver)
+    mu = floquet_multipliers(
+        f, jax.lax.stop_gradient(yc), jax.lax.stop_gradient(Tc), args, n_steps, solver
+    )
+    residual = jnp.max(jnp.abs(y1 - yc))
+    return Orbit(
+        y0=yc,
+        T=Tc,
+        ys=ys,
+        multipliers=mu,
+        result=sol.result._value,
+        residual=jax.lax.stop_gradient(residual),
+    )
+
+
+def periodic_orbit(
+    f,
+    y0,
+    T,
+    args=None,
+    *,
+    section=None,
+    n_steps: int = 128,
+    solver=None,
+    rtol=1e-10,
+    atol=1e-12,
+    max_steps: int = 30,
+) -> Orbit:
+    """A periodic orbit of the autonomous `f(t, y, args)` near the guess `(y0, T)`.
+
+    **Arguments:**
+
+    - `f`: the vector field, a pure function (hashable: it is a static argument of jit).
+    - `y0`: guess of the state at phase 0, shape `(d,)`; `T`: guess of the period (s).
+    - `args`: the parameters (any pytree); gradients of the result with respect to them
+      use the implicit function theorem.
+    - `section`: the vector $c$ of the phase condition $c\\cdot y_0 = 0$; by default the
+      last component is zero (for $y = (q, \\dot q)$ a turning point of the last velocity).
+    - `n_steps`: fixed steps per period (static); `solver`: a diffrax solver (`Tsit5()`).
+    - `rtol`, `atol`, `max_steps`: Newton's tolerances on the unknowns and its iteration cap.
+
+    **Returns:** an [`Orbit`][]; `result != 0` flags a failed Newton solve (no exception).
+    """
+    y0 = jnp.asarray(y0, dtype=float)
+    if y0.ndim != 1:
+        raise ValueError(f"y0 must be a 1-D state, got shape {y0.shape}")
+    if section is None:
+        section = np.eye(y0.shape[0])[-1]
+    c = jnp.asarray(section, dtype=float)
+    if c.shape != y0.shape:
+        raise ValueError(f"section must have the shape of y0 {y0.shape}, got {c.shape}")
+    if int(n_steps) != n_steps or n_steps < 4:
+        raise ValueError(f"n_steps must be an integer >= 4, got {n_steps!r}")
+    solver = _differentiable(solver)
+    return _solve_orbit(f, c, y0, T, args, int(n_steps), solver, rtol, atol, int(max_steps))
+
+
+def _harvester_args(model, table, U):
+    modal = model.modal()
+    return (model, modal, table, table.interpolator(), jnp.asarray(U, dtype=float))
+
+
+def harvester_section(model):
+    """The phase section of the harvester: $c\\cdot y = \\dot w(L)$, the tip velocity."""
+    n = model.n_modes
+    z = jnp.asarray(model.modal().z_tip)
+    return jnp.concatenate([jnp.zeros(n), z])
+
+
+def orbit_guess(model, table, U, *, t1=20.0, dt=5e-3, w0=1e-3):
+    """A starting guess `(y0, T)` from a fixed-step transient of `t1` s (m/s, s, m): the state
+    at the last sampled maximum of the tip displacement, and the mean spacing of the last
+    maxima. Host-side; returns NumPy arrays, or `None` when no oscillation is seen."""
+    from ._simulate import simulate
+
+    traj = simulate(model, table, U, t1=t1, fs=1.0 / dt, w0=w0, adaptive=False, dt=dt, throw=False)
+    w, y = np.asarray(traj.w), np.asarray(traj.y)
+    if not np.all(np.isfinite(w)):
+        return None
+    half = len(w) // 2
+    peaks = np.nonzero((w[1:-1] > w[:-2]) & (w[1:-1] >= w[2:]))[0] + 1
+    peaks = peaks[peaks >= half]
+    if len(peaks) < 3 or np.ptp(w[half:]) < 1e-9:
+        return None
+    T = float(np.mean(np.diff(peaks[-4:]))) * dt
+    return y[peaks[-1]], T
+
+
+@eqx.filter_jit
+def _harvester_orbit(model, table, U, y0, T, n_steps, solver, rtol, atol, max_steps):
+    from ._model import observe, vector_field
+
+    args = _harvester_args(model, table, U)
+    c = harvester_section(model)
+    orb = _solve_orbit(vector_field, c, y0, T, args, n_steps, solver, rtol, atol, max_steps)
+    ts = orb.phases * orb.T
+    out = jax.vmap(lambda t, y: observe(*args, t, y))(ts, orb.ys)
+    return eqx.tree_at(lambda o: o.out, orb, out, is_leaf=lambda x: x is None)
+
+
+def harvester_orbit(
+    model,
+    table,
+    U,
+    *,
+    y0=None,
+    T=None,
+    n_steps: int = 128,
+    solver=None,
+    rtol=1e-10,
+    atol=1e-12,
+    max_steps: int = 30,
+) -> Orbit:
+    """The harvester's limit cycle at flow speed `U` (m/s), by [`periodic_orbit`][] on
+    [`feh_jax.vector_field`][] with the section "tip velocity zero".
+
+    **Arguments:** `model`, `table` the [`Harvester`][] and [`ForceTable`][]; `U` (m/s);
+    `y0`, `T` the guess (state, period s; by default from a 20-s transient, see
+    [`orbit_guess`][]); `n_steps`, `solver`, `rtol`, `atol`, `max_steps` as in
+    [`periodic_orbit`][].
+
+    **Returns:** an [`Orbit`][] with `out` filled: `amplitude_m`, `frequency_Hz`,
+    `harmonics_m()`, `mean("P_f_to_VI")`, `multipliers`, `stable`, `converged`. Gradients
+    with respect to `model`, `table` and `U` use the implicit function theorem.
+    """
+    if y0 is None or T is None:
+        g = orbit_guess(model, table, float(U))
+        if g is None:
+            raise ValueError(f"no oscillation to start from at U = {float(U)} m/s; give y0 and T")
+        y0 = g[0] if y0 is None else y0
+        T = g[1] if T is None else T
+    y0 = jnp.asarray(y0, dtype=float)
+    if y0.shape != (2 * model.n_modes,):
+        raise ValueError(f"y0 must have shape ({2 * model.n_modes},), got {y0.shape}")
+    solver = _differentiable(solver)
+    return _harvester_orbit(
+        model,
+        table,
+        U,
+        y0,
+        jnp.asarray(T, dtype=float),
+        int(n_steps),
+        solver,
+        rtol,
+        atol,
+        int(max_steps),
+    )
