@@ -24,6 +24,8 @@ from ._calibrate import CalibrationResult as CalibrationResult
 from ._calibrate import SimSettings as SimSettings
 from ._calibrate import calibrate as calibrate
 from ._calibrate import divergence_beta as divergence_beta
+from ._continuation import Branch as Branch
+from ._continuation import continuation as continuation
 from ._data import Campaign as Campaign
 from ._data import Record as Record
 from ._data import load_campaign as load_campaign

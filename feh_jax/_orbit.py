@@ -142,13 +142,14 @@ def flow_map(f, y0, T, args, n_steps: int, solver=None):
     return y1, jnp.concatenate([y0[None], ys])
 
 
-def _differentiable(solver):
+def _differentiable(solver, kind="bounded"):
     """The solver with its stages in a "bounded" loop: diffrax's default checkpointed stage
     loop has a custom VJP, which forward mode (Newton's Jacobian, the monodromy) cannot go
-    through; the bounded loop supports both modes."""
+    through; the bounded loop supports both modes. `kind="lax"` supports forward mode only
+    and compiles several times faster (continuation needs no reverse mode)."""
     solver = diffrax.Tsit5() if solver is None else solver
     if hasattr(solver, "scan_kind") and solver.scan_kind is None:
-        solver = eqx.tree_at(lambda s: s.scan_kind, solver, "bounded", is_leaf=lambda x: x is None)
+        solver = eqx.tree_at(lambda s: s.scan_kind, solver, kind, is_leaf=lambda x: x is None)
     return solver
 
 

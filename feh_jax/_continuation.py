@@ -1,0 +1,366 @@
+"""Pseudo-arclength continuation of periodic orbits, and their bifurcations.
+
+The orbit of [`feh_jax.periodic_orbit`][] becomes a curve $z(s) = (y_0, T, p)(s)$ of
+solutions of $F(z) = (\\varphi(y_0, T; p) - y_0,\\ c\\cdot y_0) = 0$ ($d+1$ equations in
+$d+2$ unknowns). Each step predicts along the unit tangent $t$ (the null vector of
+$\\partial F/\\partial z$, oriented by the previous one) and corrects by Newton on
+
+$$F(z) = 0,\\qquad t\\cdot(z - z_i) = \\Delta s$$
+
+(Keller's pseudo-arclength), in coordinates scaled to order one. The step grows by 1.3 after
+a good step and halves after a failed one.
+
+**Bifurcations of cycles** (Kuznetsov, *Elements of Applied Bifurcation Theory*, Ch. 7)
+between consecutive points:
+
+- `fold`: the tangent's $p$ component changes sign (a multiplier passes +1); refined by
+  secant iterations on that component along the arclength;
+- `period_doubling`: a real multiplier passes -1;
+- `torus`: a complex pair crosses the unit circle (Neimark-Sacker).
+
+A branch can start from an orbit (for instance one seeded by a transient) or from a Hopf
+point of the rest branch, where the first orbit is solved at a small fixed amplitude along
+the critical eigenvector (the normal-form predictor: $y \\approx \\varepsilon\\,\\mathrm{Re}(v
+e^{i\\theta})$, $T \\approx 2\\pi/\\omega$).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from ._orbit import _differentiable, flow_map, half_peak_to_peak
+
+__all__ = ["Branch", "continuation", "BIFURCATION_TYPES"]
+
+BIFURCATION_TYPES = ("hopf", "fold", "period_doubling", "torus", "divergence")
+
+
+@dataclasses.dataclass
+class Branch:
+    """A branch of periodic orbits, NumPy arrays along the arclength (`n` points).
+
+    **Fields:** `s` arclength (scaled units); `p` the parameter; `T` period (s); `y0`
+    `(n, d)` states at phase 0; `amplitude` half peak to peak of the observable; `multipliers`
+    `(n, d)` (complex); `stable` (bool); `bifurcations` a list of dicts `{type, p,
+    amplitude, index}` (`index`: the point after which it lies); `param` the parameter's
+    name; `status` why the continuation stopped.
+    """
+
+    s: np.ndarray
+    p: np.ndarray
+    T: np.ndarray
+    y0: np.ndarray
+    amplitude: np.ndarray
+    multipliers: np.ndarray
+    stable: np.ndarray
+    bifurcations: list
+    param: str = "p"
+    status: str = ""
+
+    @property
+    def frequency(self):
+        return 1.0 / self.T
+
+    def of_type(self, kind: str) -> list:
+        return [b for b in self.bifurcations if b["type"] == kind]
+
+    def to_dict(self, amplitude_key="amplitude", param_key=None) -> dict:
+        pk = param_key or self.param
+        return {
+            pk: [float(x) for x in self.p],
+            amplitude_key: [float(x) for x in self.amplitude],
+            "frequency_Hz": [float(x) for x in self.frequency],
+            "stable": [bool(x) for x in self.stable],
+            "bifurcations": [
+                {"type": b["type"], pk: float(b["p"]), amplitude_key: float(b["amplitude"])}
+                for b in self.bifurcations
+            ],
+            "status": self.status,
+        }
+
+    def save_json(self, path, **kw):
+        with open(path, "w") as fh:
+            json.dump(self.to_dict(**kw), fh, indent=2)
+            fh.write("\n")
+
+
+class _Problem(eqx.Module):
+    """The continuation problem: `f(t, y, make_args(p, base))`, section `c`, observable `o`
+    (amplitude of `o . y`), the scales of `(y, T, p)`."""
+
+    f: object = eqx.field(static=True)
+    make_args: object = eqx.field(static=True)
+    n_steps: int = eqx.field(static=True)
+    solver: object
+    base: object
+    c: jnp.ndarray
+    o: jnp.ndarray
+    scale: jnp.ndarray
+
+    def residual(self, x):
+        """F at the scaled point x = z / scale."""
+        z = x * self.scale
+        y0, T, p = z[:-2], z[-2], z[-1]
+        y1, _ = flow_map(self.f, y0, T, self.make_args(p, self.base), self.n_steps, self.solver)
+        return jnp.concatenate([(y1 - y0) / self.scale[:-2], (self.c @ y0)[None]])
+
+    def orbit(self, x):
+        z = x * self.scale
+        y0, T, p = z[:-2], z[-2], z[-1]
+        args = self.make_args(p, self.base)
+        _, ys = flow_map(self.f, y0, T, args, self.n_steps, self.solver)
+        M = jax.jacfwd(lambda y: flow_map(self.f, y, T, args, self.n_steps, self.solver)[0])(y0)
+        mu = jnp.linalg.eigvals(M)
+        return half_peak_to_peak(ys @ self.o), mu[jnp.argsort(-jnp.abs(mu))]
+
+
+@eqx.filter_jit
+def _step(prob, x_pred, a, b, t_orient, rtol, atol, max_steps):
+    """One compiled unit: Newton on F(x) = 0, a . x = b from `x_pred` (the pseudo-arclength
+    condition, or a fixed amplitude off a Hopf point), then at the solution the unit tangent
+    oriented by `t_orient`, the amplitude and the multipliers."""
+
+    def fn(x, _):
+        return jnp.concatenate([prob.residual(x), (a @ x - b)[None]])
+
+    sol = optx.root_find(
+        fn, optx.Newton(rtol=rtol, atol=atol), x_pred, None, max_steps=max_steps, throw=False
+    )
+    x = sol.value
+    ok = (sol.result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(x))
+    J = jax.jacfwd(prob.residual)(x)
+    rhs = jnp.zeros(x.shape[0]).at[-1].set(1.0)
+    t = jnp.linalg.solve(jnp.concatenate([J, t_orient[None]]), rhs)
+    amp, mu = prob.orbit(x)
+    return x, ok, sol.stats["num_steps"], t / jnp.linalg.norm(t), amp, mu
+
+
+def _arclength(prob, x, t, h, tol):
+    """The point at arclength `h` along tangent `t` from `x`: `(x, ok, iters, t, amp, mu)`."""
+    return _step(prob, x + h * t, t, t @ x + h, t, *tol)
+
+
+def _nontrivial(mu):
+    mu = np.asarray(mu)
+    k = int(np.argmin(np.abs(mu - 1.0)))
+    return np.delete(mu, k)
+
+
+def _classify(mu_a, mu_b):
+    """The multiplier crossing the unit circle between two points: its type."""
+    a, b = _nontrivial(mu_a), _nontrivial(mu_b)
+    # Pair the multipliers by nearest neighbour, then take the one whose |mu| - 1 flips.
+    out = []
+    for m in b:
+        k = int(np.argmin(np.abs(a - m)))
+        if (abs(a[k]) - 1) * (abs(m) - 1) < 0:
+            out.append((a[k], m))
+    if not out:
+        return None, 0.5
+    ma, mb = out[0]
+    la, lb = np.log(abs(ma)), np.log(abs(mb))
+    frac = la / (la - lb)
+    mid = ma + frac * (mb - ma)
+    if abs(mid.imag) > 1e-3 * abs(mid):
+        return "torus", frac
+    return ("period_doubling" if mid.real < 0 else "fold"), frac
+
+
+def continuation(
+    f,
+    y0,
+    T,
+    p0,
+    *,
+    p_range,
+    base=None,
+    make_args=None,
+    section=None,
+    observable=None,
+    n_steps: int = 64,
+    solver=None,
+    ds=0.02,
+    ds_min=1e-5,
+    ds_max=0.5,
+    y_scale=None,
+    max_points: int = 200,
+    hopf=None,
+    rtol=1e-10,
+    atol=1e-12,
+    max_newton: int = 12,
+    param: str = "p",
+    min_amplitude=0.0,
+) -> Branch:
+    """Follow a branch of periodic orbits of `f(t, y, make_args(p, base))` in `p`.
+
+    **Arguments:**
+
+    - `f`: the vector field (static, hashable); `make_args(p, base)` builds its `args`
+      (default `(p, base)`), `base` any pytree of fixed parameters.
+    - `y0`, `T`, `p0`: a point of the branch (state at phase 0, period s, parameter), or,
+      with `hopf`, the Hopf point: `hopf = (v, omega, eps)`, the critical eigenvector of the
+      rest Jacobian (complex), its frequency (rad/s) and the first amplitude along it
+      (then `y0` is the rest state and `T` is ignored).
+    - `p_range`: `(p_start, p_stop)`: the continuation stops when p leaves it; the first
+      step goes towards `p_stop` (off a Hopf point: towards growing amplitude).
+    - `section`: phase condition vector $c$ (default: last component); `observable`: the
+      vector $o$ whose $o\\cdot y$ gives `Branch.amplitude` (default: first component).
+    - `n_steps`, `solver`: the shooting map (see [`periodic_orbit`][]).
+    - `ds`, `ds_min`, `ds_max`: arclength steps, in coordinates scaled by `y_scale` (default:
+      the first state's largest component), the first period and the parameter's size.
+    - `max_points`, `rtol`, `atol`, `max_newton`: limits and Newton's tolerances.
+    - `min_amplitude`: stop when the orbit shrinks below it (back onto the rest branch).
+
+    **Returns:** a [`Branch`][].
+    """
+    make_args = _default_args if make_args is None else make_args
+    y0 = jnp.asarray(y0, dtype=float)
+    d = y0.shape[0]
+    c = jnp.asarray(np.eye(d)[-1] if section is None else section, dtype=float)
+    o = jnp.asarray(np.eye(d)[0] if observable is None else observable, dtype=float)
+    p_lo, p_hi = sorted(float(v) for v in p_range)
+    forward = float(p_range[1]) >= float(p_range[0])
+    if hopf is not None:
+        v, omega, eps = hopf
+        v = np.asarray(v, complex)
+        # The phase of v for which c . Re(v e^{i th}) = 0 with o . y > 0.
+        th = np.angle(c @ v) + np.pi / 2 if abs(c @ v) > 0 else 0.0
+        y_dir = np.real(v * np.exp(-1j * th))
+        y_dir = y_dir / np.linalg.norm(y_dir) * np.sign(o @ y_dir or 1.0)
+        y_start = np.asarray(y0) + eps * y_dir
+        T = 2 * np.pi / float(omega)
+    else:
+        y_start = np.asarray(y0)
+    ys = float(y_scale) if y_scale is not None else max(float(np.max(np.abs(y_start))), 1e-12)
+    scale = jnp.asarray(
+        np.r_[np.full(d, ys), float(T), max(abs(float(p0)), 0.1 * (p_hi - p_lo), 1e-12)]
+    )
+    prob = _Problem(
+        f=f,
+        make_args=make_args,
+        n_steps=int(n_steps),
+        solver=_differentiable(solver, "lax"),
+        base=base,
+        c=c,
+        o=o,
+        scale=scale,
+    )
+    x = jnp.asarray(np.r_[y_start, float(T), float(p0)]) / scale
+    tol = (rtol, atol, max_newton)
+    if hopf is not None:
+        # The first orbit at a fixed amplitude eps along y_dir; the tangent points to growth.
+        a = jnp.concatenate([jnp.asarray(y_dir), jnp.zeros(2)])
+        first = _step(prob, x, a, eps / ys, a, *tol)
+    else:
+        a = jnp.zeros(d + 2).at[-1].set(1.0 if forward else -1.0)
+        first = _step(prob, x, a, a @ x, a, *tol)
+    x, ok, _, t, amp, mu = first
+    if not bool(ok):
+        return _empty(param, "no orbit at the start")
+    pts, tans, data = [np.asarray(x)], [np.asarray(t)], [(float(amp), np.asarray(mu))]
+    status = "max_points"
+    h = float(ds)
+    while len(pts) < max_points:
+        x_new, ok, iters, t_new, amp, mu = _arclength(prob, x, t, h, tol)
+        if not bool(ok) or int(iters) > max_newton // 2 + 1:
+            h *= 0.5
+            if h < ds_min:
+                status = "step_too_small"
+                break
+            continue
+        x, t = x_new, t_new
+        pts.append(np.asarray(x))
+        tans.append(np.asarray(t))
+        data.append((float(amp), np.asarray(mu)))
+        # Few Newton iterations: the predictor was good, lengthen the step.
+        h = min(h * (2.0 if int(iters) <= 3 else 1.2), ds_max)
+        p = float(x[-1] * scale[-1])
+        if not (p_lo <= p <= p_hi):
+            status = "left_range"
+            break
+        if data[-1][0] < min_amplitude:
+            status = "reached_rest"
+            break
+    return _assemble(prob, pts, tans, data, param, status, tol)
+
+
+def _default_args(p, base):
+    return (p, base)
+
+
+def _empty(param, status):
+    z = np.zeros(0)
+    return Branch(z, z, z, np.zeros((0, 0)), z, np.zeros((0, 0)), z.astype(bool), [], param, status)
+
+
+def _refine_fold(prob, x, t, ds, tol):
+    """Secant on the tangent's p component along the arclength from point `x`; returns the
+    fold's `(p, amplitude)`."""
+    a, fa = 0.0, float(t[-1])
+    b = ds
+    r = _arclength(prob, x, t, b, tol)
+    fb = float(r[3][-1])
+    best = r
+    for _ in range(8):
+        if fb == fa:
+            break
+        m = b - fb * (b - a) / (fb - fa)
+        r = _arclength(prob, x, t, m, tol)
+        if not bool(r[1]):
+            break
+        fm = float(r[3][-1])
+        a, fa, b, fb, best = b, fb, m, fm, r
+        if abs(fm) < 1e-10:
+            break
+    return float(best[0][-1] * prob.scale[-1]), float(best[4])
+
+
+def _assemble(prob, pts, tans, data, param, status, tol):
+    X = np.array(pts)
+    scale = np.asarray(prob.scale)
+    Z = X * scale
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(X, axis=0), axis=1))]
+    amp = np.array([float(a) for a, _ in data])
+    mu = np.array([np.asarray(m) for _, m in data])
+    nout = np.array([np.sum(np.abs(_nontrivial(m)) > 1.0) for m in mu])
+    stable = nout == 0
+    bifs = []
+    tp = np.array([t[-1] for t in tans])
+    for i in range(len(X) - 1):
+        if tp[i] * tp[i + 1] < 0:
+            ds = float(np.dot(tans[i], X[i + 1] - X[i]))
+            p_f, a_f = _refine_fold(prob, jnp.asarray(X[i]), jnp.asarray(tans[i]), ds, tol)
+            bifs.append({"type": "fold", "p": p_f, "amplitude": a_f, "index": i})
+        elif nout[i] != nout[i + 1]:
+            kind, frac = _classify(mu[i], mu[i + 1])
+            if kind is None or kind == "fold":
+                # A +1 crossing without a turn of the branch: a branch point; report it as fold
+                # only when the tangent turns (above), so skip it here.
+                continue
+            bifs.append(
+                {
+                    "type": kind,
+                    "p": float(Z[i, -1] + frac * (Z[i + 1, -1] - Z[i, -1])),
+                    "amplitude": float(amp[i] + frac * (amp[i + 1] - amp[i])),
+                    "index": i,
+                }
+            )
+    return Branch(
+        s=s,
+        p=Z[:, -1],
+        T=Z[:, -2],
+        y0=Z[:, :-2],
+        amplitude=amp,
+        multipliers=mu,
+        stable=stable,
+        bifurcations=bifs,
+        param=param,
+        status=status,
+    )

@@ -1,0 +1,136 @@
+"""Pseudo-arclength continuation (`feh_jax._continuation`): the subcritical normal form's
+fold, and Parkinson-Smith galloping hysteresis against Krylov-Bogoliubov averaging."""
+
+import diffrax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import feh_jax as fj
+
+# Parkinson & Smith (1964), square prism: C_Fy = A1 t - A3 t^3 + A5 t^5 - A7 t^7, t = tan(alpha).
+PS = (2.69, 168.0, 6270.0, 59900.0)
+
+
+def subcritical(t, y, a):
+    mu, (om, b) = a
+    x, v = y
+    r2 = x * x + v * v
+    g = mu + r2 - r2 * r2
+    h = om + b * r2
+    return jnp.array([g * x - h * v, h * x + g * v])
+
+
+def parkinson_smith(t, y, a):
+    """Y'' + 2 zeta Y' + Y = n U^2 C_Fy(Y'/U) in the time omega t and length D."""
+    U, (n, zeta) = a
+    Y, V = y
+    s = V / U
+    A1, A3, A5, A7 = PS
+    C = A1 * s - A3 * s**3 + A5 * s**5 - A7 * s**7
+    return jnp.array([V, -Y - 2 * zeta * V + n * U**2 * C])
+
+
+def test_subcritical_fold_and_stability():
+    br = fj.continuation(
+        subcritical,
+        jnp.zeros(2),
+        None,
+        0.0,
+        p_range=(-0.5, 0.2),
+        base=(1.0, 0.3),
+        hopf=(np.array([1, -1j]) / np.sqrt(2), 1.0, 0.05),
+        n_steps=48,
+        ds=0.1,
+        y_scale=1.0,
+    )
+    folds = br.of_type("fold")
+    assert len(folds) == 1
+    assert folds[0]["p"] == pytest.approx(-0.25, abs=1e-7)
+    assert folds[0]["amplitude"] == pytest.approx(np.sqrt(0.5), rel=1e-5)
+    # Inner cycle (below the fold amplitude) unstable, outer stable.
+    inner = br.amplitude < np.sqrt(0.5) - 0.02
+    outer = br.amplitude > np.sqrt(0.5) + 0.02
+    assert inner.any() and outer.any()
+    assert not br.stable[inner].any() and br.stable[outer].all()
+    # Every point lies on r^4 - r^2 - mu = 0.
+    r2 = br.amplitude**2
+    np.testing.assert_allclose(br.p + r2 - r2**2, 0.0, atol=1e-6)
+
+
+def kb_folds(A):
+    """Folds of the averaged amplitude equation in u = U/U_onset (Krylov-Bogoliubov):
+    A1/(2u) = g(x), g = A1/2 - 3A3/8 x + 5A5/16 x^2 - 35A7/128 x^3, x = (a/U)^2."""
+    A1, A3, A5, A7 = A
+    g = np.polynomial.Polynomial([A1 / 2, -3 * A3 / 8, 5 * A5 / 16, -35 * A7 / 128])
+    xs = np.sort(g.deriv().roots().real)
+    u = A1 / (2 * g(xs))
+    return u, u * np.sqrt(xs)
+
+
+def _ps_branch(n_mass):
+    zeta = n_mass * PS[0] / 2  # onset at U = 1 (the Hopf point)
+    return fj.continuation(
+        parkinson_smith,
+        jnp.zeros(2),
+        None,
+        1.0,
+        p_range=(0.9, 2.4),
+        base=(n_mass, zeta),
+        hopf=(np.array([1, 1j]) / np.sqrt(2), 1.0, 0.02),
+        n_steps=64,
+        ds=0.05,
+        y_scale=0.3,
+        max_points=120,
+    )
+
+
+def test_parkinson_smith_folds_match_averaging():
+    """Both folds of the hysteresis loop within 1 % of the averaged equation (n = 4.3e-4)."""
+    br = _ps_branch(4.3e-4)
+    folds = br.of_type("fold")
+    assert len(folds) == 2, br.bifurcations
+    u_kb, a_kb = kb_folds(PS)
+    # Continuation meets the upper-speed fold (small x) first.
+    got = np.array([[f["p"], f["amplitude"]] for f in folds])
+    order = np.argsort(got[:, 0])
+    kb = np.c_[u_kb, a_kb][np.argsort(u_kb)]
+    np.testing.assert_allclose(got[order], kb, rtol=1e-2)
+    # Stable lower and upper branches, unstable between the folds.
+    i1, i2 = folds[0]["index"], folds[1]["index"]
+    assert br.stable[2 : i1 - 1].all()
+    assert not br.stable[i1 + 2 : i2 - 1].any()
+    assert br.stable[i2 + 2 :].all()
+    assert br.p[-1] > 2.3
+
+
+@pytest.mark.slow
+def test_parkinson_smith_stable_branches_match_transients():
+    """At u = 1.5 a transient from below the lower cycle and one from above the upper cycle
+    settle on the two stable cycles of the branch."""
+    n_mass = 4.3e-4
+    zeta = n_mass * PS[0] / 2
+    br = _ps_branch(n_mass)
+    u = 1.5
+    amps = []
+    for k in range(len(br.p) - 1):
+        if (br.p[k] - u) * (br.p[k + 1] - u) <= 0 and br.stable[k] and br.stable[k + 1]:
+            w = (u - br.p[k]) / (br.p[k + 1] - br.p[k])
+            amps.append(br.amplitude[k] + w * (br.amplitude[k + 1] - br.amplitude[k]))
+    assert len(amps) == 2
+    lo, hi = sorted(amps)
+    for a0, target in ((0.5 * lo, lo), (1.2 * hi, hi)):
+        sol = diffrax.diffeqsolve(
+            diffrax.ODETerm(parkinson_smith),
+            diffrax.Tsit5(),
+            0.0,
+            40000.0,
+            None,
+            jnp.array([a0, 0.0]),
+            args=(u, (n_mass, zeta)),
+            saveat=diffrax.SaveAt(ts=jnp.linspace(39900.0, 40000.0, 4001)),
+            stepsize_controller=diffrax.PIDController(rtol=1e-9, atol=1e-12),
+            max_steps=2**20,
+        )
+        Y = np.asarray(sol.ys[:, 0])
+        assert 0.5 * np.ptp(Y) == pytest.approx(target, rel=2e-3)
