@@ -26,6 +26,7 @@ from ._calibrate import calibrate as calibrate
 from ._calibrate import divergence_beta as divergence_beta
 from ._continuation import Branch as Branch
 from ._continuation import continuation as continuation
+from ._continuation import harvester_continuation as harvester_continuation
 from ._data import Campaign as Campaign
 from ._data import Record as Record
 from ._data import load_campaign as load_campaign
@@ -61,6 +62,9 @@ from ._force_table import ForceTable as ForceTable
 from ._forcing import SIGN_WIDTH as SIGN_WIDTH
 from ._forcing import quasi_steady_force as quasi_steady_force
 from ._forcing import relative_flow as relative_flow
+from ._galloping import PARKINSON_SMITH as PARKINSON_SMITH
+from ._galloping import parkinson_smith_cfy as parkinson_smith_cfy
+from ._galloping import parkinson_smith_table as parkinson_smith_table
 from ._loss import LossSettings as LossSettings
 from ._loss import make_target as make_target
 from ._loss import spectral_features as spectral_features
@@ -76,6 +80,7 @@ from ._model import vector_field as vector_field
 from ._orbit import Orbit as Orbit
 from ._orbit import adaptive_multipliers as adaptive_multipliers
 from ._orbit import floquet_multipliers as floquet_multipliers
+from ._orbit import half_peak_to_peak as half_peak_to_peak
 from ._orbit import harvester_orbit as harvester_orbit
 from ._orbit import periodic_orbit as periodic_orbit
 from ._params import load_params as load_params
@@ -97,6 +102,7 @@ from ._spectra import whole_periods as whole_periods
 from ._sweep import STATUS as STATUS
 from ._sweep import SweepResult as SweepResult
 from ._sweep import critical_velocities as critical_velocities
+from ._sweep import rest_bifurcations as rest_bifurcations
 from ._sweep import rest_eigenvalues as rest_eigenvalues
 from ._sweep import sweep as sweep
 from ._synthetic import synthetic_campaign as synthetic_campaign

@@ -37,7 +37,7 @@ import optimistix as optx
 
 from ._orbit import _differentiable, flow_map, half_peak_to_peak
 
-__all__ = ["Branch", "continuation", "BIFURCATION_TYPES"]
+__all__ = ["Branch", "continuation", "harvester_continuation", "BIFURCATION_TYPES"]
 
 BIFURCATION_TYPES = ("hopf", "fold", "period_doubling", "torus", "divergence")
 
@@ -238,10 +238,10 @@ def continuation(
         T = 2 * np.pi / float(omega)
     else:
         y_start = np.asarray(y0)
-    ys = float(y_scale) if y_scale is not None else max(float(np.max(np.abs(y_start))), 1e-12)
-    scale = jnp.asarray(
-        np.r_[np.full(d, ys), float(T), max(abs(float(p0)), 0.1 * (p_hi - p_lo), 1e-12)]
-    )
+    if y_scale is None:
+        y_scale = max(float(np.max(np.abs(y_start))), 1e-12)
+    ys = np.broadcast_to(np.asarray(y_scale, dtype=float), (d,))
+    scale = jnp.asarray(np.r_[ys, float(T), max(abs(float(p0)), 0.1 * (p_hi - p_lo), 1e-12)])
     prob = _Problem(
         f=f,
         make_args=make_args,
@@ -256,8 +256,9 @@ def continuation(
     tol = (rtol, atol, max_newton)
     if hopf is not None:
         # The first orbit at a fixed amplitude eps along y_dir; the tangent points to growth.
-        a = jnp.concatenate([jnp.asarray(y_dir), jnp.zeros(2)])
-        first = _step(prob, x, a, eps / ys, a, *tol)
+        a = jnp.asarray(np.r_[y_dir * ys / ys.max(), 0.0, 0.0])
+        grow = jnp.asarray(np.r_[y_dir / ys, 0.0, 0.0])
+        first = _step(prob, x, a, eps / ys.max(), grow, *tol)
     else:
         a = jnp.zeros(d + 2).at[-1].set(1.0 if forward else -1.0)
         first = _step(prob, x, a, a @ x, a, *tol)
@@ -364,3 +365,110 @@ def _assemble(prob, pts, tans, data, param, status, tol):
         param=param,
         status=status,
     )
+
+
+@dataclasses.dataclass(frozen=True)
+class _HarvesterArgs:
+    """`make_args` for the harvester: the vector field's args at parameter value `p`."""
+
+    param: str
+
+    def __call__(self, p, base):
+        model, table, U = base
+        if self.param == "U":
+            U = p
+        else:
+            model = model.set(self.param, p)
+        return (model, model.modal(), table, table.interpolator(), jnp.asarray(U, dtype=float))
+
+
+def harvester_continuation(
+    model,
+    table,
+    p_range,
+    *,
+    param="U",
+    U=None,
+    n_steps: int = 96,
+    amplitude_scale=5e-3,
+    eps=1e-4,
+    ds=0.05,
+    ds_max=0.5,
+    max_points: int = 150,
+    rest_points: int = 401,
+) -> Branch:
+    """The harvester's branch of limit cycles in `param` over `p_range` (`(start, stop)`).
+
+    Starts at the first destabilising Hopf point of the rest branch in the range (critical
+    eigenvector, tip amplitude `eps` m), or else from an orbit seeded by a transient at the
+    range's start. The rest branch's Hopf and divergence points are added to
+    `Branch.bifurcations` (amplitude 0).
+
+    **Arguments:** `model`, `table`; `p_range` (m/s for `param="U"`, else the path's SI
+    unit); `param` "U" or a params.json path (with `U` the fixed speed, m/s); `n_steps` steps
+    per period; `amplitude_scale` the tip amplitude (m) that scales the state in the
+    arclength; `ds`, `ds_max`, `max_points` as in [`continuation`][].
+
+    **Returns:** a [`Branch`][] whose `amplitude` is the tip's half peak to peak (m).
+    """
+    from ._model import vector_field
+    from ._orbit import harvester_orbit, orbit_guess
+    from ._sweep import rest_bifurcations
+
+    if param != "U" and U is None:
+        raise ValueError(f"continuation in {param!r} needs the fixed flow speed U (m/s)")
+    if param != "U":
+        model.get(param)  # names a wrong path early
+    lo, hi = sorted(float(v) for v in p_range)
+    rest = rest_bifurcations(model, table, lo, hi, param=param, U=U, n=rest_points)
+    n = model.n_modes
+    z = np.asarray(model.modal().z_tip)
+    c = np.r_[np.zeros(n), z]
+    o = np.r_[z, np.zeros(n)]
+    forward = float(p_range[1]) >= float(p_range[0])
+    hopfs = [b for b in rest if b["type"] == "hopf" and b["direction"] == "destabilising"]
+    if not forward:
+        hopfs = hopfs[::-1]
+    base = (model, table, 0.0 if U is None else float(U))
+    kw = dict(
+        p_range=p_range,
+        base=base,
+        make_args=_HarvesterArgs(param),
+        section=c,
+        observable=o,
+        n_steps=n_steps,
+        ds=ds,
+        ds_max=ds_max,
+        max_points=max_points,
+        param=param,
+    )
+    if hopfs:
+        h = hopfs[0]
+        om = h["omega_rad_s"]
+        a_modal = amplitude_scale / abs(z[0])
+        kw["y_scale"] = np.r_[np.full(n, a_modal), np.full(n, om * a_modal)]
+        br = continuation(
+            vector_field,
+            np.zeros(2 * n),
+            None,
+            h["p"],
+            hopf=(h["eigenvector"], om, eps / abs(z[0])),
+            min_amplitude=0.1 * eps,
+            **kw,
+        )
+    else:
+        p0 = float(p_range[0])
+        m0, U0 = (model, p0) if param == "U" else (model.set(param, p0), U)
+        g = orbit_guess(m0, table, U0)
+        if g is None:
+            return _empty(param, "no Hopf point in range and no oscillation at its start")
+        orb = harvester_orbit(m0, table, U0, y0=g[0], T=g[1], n_steps=n_steps)
+        a_modal = max(float(orb.amplitude_m), 1e-6) / abs(z[0])
+        kw["y_scale"] = np.r_[np.full(n, a_modal), np.full(n, a_modal * 2 * np.pi / float(orb.T))]
+        br = continuation(vector_field, orb.y0, orb.T, p0, **kw)
+    br.bifurcations = sorted(
+        br.bifurcations
+        + [{"type": b["type"], "p": b["p"], "amplitude": 0.0, "index": -1} for b in rest],
+        key=lambda b: b["p"],
+    )
+    return br

@@ -35,7 +35,14 @@ from ._power import power_balance
 from ._simulate import Trajectory, simulate
 from ._spectra import oscillation
 
-__all__ = ["STATUS", "SweepResult", "sweep", "rest_eigenvalues", "critical_velocities"]
+__all__ = [
+    "STATUS",
+    "SweepResult",
+    "sweep",
+    "rest_eigenvalues",
+    "critical_velocities",
+    "rest_bifurcations",
+]
 
 STATUS = ("ok", "decayed", "static_divergence", "left_table", "solver_failure")
 
@@ -89,6 +96,89 @@ def critical_velocities(model, table, U_min, U_max, n=401):
         "divergence_velocity": crossing(s, 1),
         "onset_below_range": bool(g[0] > 0),
     }
+
+
+def _with_param(model, param, p, U):
+    """(model, U) at parameter value `p`: `param` is "U" or a params.json path."""
+    if param == "U":
+        return model, p
+    return model.set(param, p), U
+
+
+def _rest_counts(model, table, param, p, U):
+    """(complex pairs with Re > 0, static margin) of the rest Jacobian at `p`."""
+    m, u = _with_param(model, param, p, U)
+    J, modal = rest_jacobian(m, table, u)
+    lam = jnp.linalg.eigvals(J)
+    osc = jnp.abs(lam.imag) > 1e-9 * jnp.maximum(jnp.abs(lam), 1e-300)
+    n_unstable = jnp.sum(osc & (lam.real > 0))
+    n = model.n_modes
+    static = -jnp.min(jnp.linalg.eigvals(modal.M @ (-J[n:, :n])).real)
+    return n_unstable, static
+
+
+def rest_bifurcations(model, table, p_min, p_max, *, param="U", U=None, n=401):
+    """Bifurcations of the rest position between `p_min` and `p_max`: Hopf points (a complex
+    pair of the rest Jacobian crossing the imaginary axis) and static divergence (an
+    eigenvalue of the static stiffness crossing zero), refined by bisection.
+
+    **Arguments:** `param` "U" (m/s) or a params.json path (then `U` is the fixed speed);
+    `n` the scan's points.
+
+    **Returns:** a list, in increasing `p`, of `{"type": "hopf" | "divergence", "p",
+    "direction": "destabilising" | "restabilising", "omega_rad_s" (Hopf only),
+    "eigenvector" (Hopf only, complex state vector)}`.
+    """
+    ps = np.linspace(p_min, p_max, n)
+    fn = jax.jit(lambda p: _rest_counts(model, table, param, p, U))
+    cnt, stat = jax.jit(jax.vmap(lambda p: _rest_counts(model, table, param, p, U)))(
+        jnp.asarray(ps)
+    )
+    cnt, stat = np.asarray(cnt), np.asarray(stat)
+    out = []
+
+    def bisect(lo, hi, side):
+        for _ in range(50):
+            mid = 0.5 * (lo + hi)
+            if side(mid):
+                hi = mid
+            else:
+                lo = mid
+        return 0.5 * (lo + hi)
+
+    for i in range(n - 1):
+        if cnt[i] != cnt[i + 1]:
+            c0 = cnt[i]
+            p = bisect(ps[i], ps[i + 1], lambda q, c0=c0: int(fn(q)[0]) != c0)
+            m, u = _with_param(model, param, p, U)
+            J = np.asarray(rest_jacobian(m, table, u)[0])
+            lam, vec = np.linalg.eig(J)
+            k = int(np.argmin(np.abs(lam.real) + 1e9 * (lam.imag <= 0)))
+            if not (
+                lam[k].imag > 1e-6 * np.abs(lam).max() and abs(lam[k].real) < 1e-6 * abs(lam[k])
+            ):
+                # A complex pair meeting on the real axis (Re > 0 on both sides): not a Hopf.
+                continue
+            out.append(
+                {
+                    "type": "hopf",
+                    "p": float(p),
+                    "direction": "destabilising" if cnt[i + 1] > cnt[i] else "restabilising",
+                    "omega_rad_s": float(lam[k].imag),
+                    "eigenvector": vec[:, k],
+                }
+            )
+        if (stat[i] > 0) != (stat[i + 1] > 0):
+            s0 = stat[i] > 0
+            p = bisect(ps[i], ps[i + 1], lambda q, s0=s0: bool(float(fn(q)[1]) > 0) != s0)
+            out.append(
+                {
+                    "type": "divergence",
+                    "p": float(p),
+                    "direction": "destabilising" if stat[i + 1] > 0 else "restabilising",
+                }
+            )
+    return sorted(out, key=lambda b: b["p"])
 
 
 @dataclasses.dataclass

@@ -321,6 +321,80 @@ def diagnose(
     click.echo(json.dumps({"named_effects": d.named_effects, "verdict": d.verdict}))
 
 
+@main.command("continue")
+@click.option("--params", type=click.Path(exists=True, dir_okay=False))
+@click.option("--table", type=click.Path(exists=True, dir_okay=False))
+@click.option(
+    "--U",
+    "U",
+    required=True,
+    help="START:STOP (m/s) of the continuation in U; with --param, one fixed speed.",
+)
+@click.option("--param", default="U", show_default=True, help="U or a params.json path.")
+@click.option("--range", "prange", default=None, help="START:STOP of --param (SI units).")
+@click.option("--n-steps", default=96, show_default=True, help="Fixed steps per period.")
+@click.option("--ds-max", default=0.08, show_default=True, help="Largest arclength step.")
+@click.option("--max-points", default=150, show_default=True)
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False))
+@click.option("--no-figures", is_flag=True)
+def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, out, no_figures):
+    """Continue the branch of limit cycles; write branch.json and bifurcation.png."""
+    from ._continuation import harvester_continuation
+
+    def span(spec, what):
+        try:
+            a, b = (float(v) for v in spec.split(":"))
+        except (ValueError, AttributeError):
+            raise click.BadParameter(f"{what}: expected START:STOP, got {spec!r}") from None
+        if a == b:
+            raise click.BadParameter(f"{what}: START and STOP must differ")
+        return a, b
+
+    try:
+        if param == "U":
+            rng, U_fixed = span(U, "--U"), None
+        else:
+            if prange is None:
+                raise click.BadParameter("--param needs --range START:STOP")
+            rng = span(prange, "--range")
+            try:
+                U_fixed = float(U)
+            except ValueError:
+                raise click.BadParameter("with --param, --U is one speed (m/s)") from None
+        model, tb = _load(params, table)
+        br = harvester_continuation(
+            model,
+            tb,
+            rng,
+            param=param,
+            U=U_fixed,
+            n_steps=n_steps,
+            ds_max=ds_max,
+            max_points=max_points,
+        )
+    except ValueError as e:
+        _fail(e)
+    os.makedirs(out, exist_ok=True)
+    br.save_json(os.path.join(out, "branch.json"), amplitude_key="amplitude_m")
+    if not no_figures:
+        from . import plots
+
+        plots.bifurcation_diagram(br, os.path.join(out, "bifurcation.png"))
+    counts = {}
+    for b in br.bifurcations:
+        counts[b["type"]] = counts.get(b["type"], 0) + 1
+    click.echo(
+        json.dumps(
+            {
+                "points": len(br.p),
+                "stable": int(np.sum(br.stable)),
+                "bifurcations": counts,
+                "status": br.status,
+            }
+        )
+    )
+
+
 @main.command("infer-defaults")
 @click.option(
     "--out",

@@ -17,6 +17,7 @@ __all__ = [
     "calibration_figures",
     "sweep_figure",
     "diagnosis_figures",
+    "bifurcation_diagram",
 ]
 
 
@@ -278,3 +279,53 @@ def diagnosis_figures(diag, out_dir):
     ax.set_title("the gap after each named effect", fontsize=9)
     paths.append(_save(fig, os.path.join(out_dir, "gap.png")))
     return paths
+
+
+_BIF_MARKERS = {
+    "hopf": ("o", "tab:blue"),
+    "fold": ("s", "tab:red"),
+    "period_doubling": ("^", "tab:green"),
+    "torus": ("D", "tab:purple"),
+    "divergence": ("x", "k"),
+}
+
+
+def bifurcation_diagram(branch, path=None, ax=None, xlabel=None):
+    """Tip amplitude (mm) against the parameter of a [`Branch`][]: stable cycles solid,
+    unstable dashed, the rest position at zero amplitude, markers at the bifurcations."""
+    fig = None
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    p, a, st = np.asarray(branch.p), np.asarray(branch.amplitude) * 1e3, np.asarray(branch.stable)
+    start = 0
+    for i in range(1, len(p) + 1):
+        if i == len(p) or st[i] != st[start]:
+            j = min(i + 1, len(p))  # overlap one point so the segments join
+            ax.plot(
+                p[start:j], a[start:j], "k-" if st[start] else "k--", lw=1.6 if st[start] else 1.2
+            )
+            start = i
+    ax.plot([], [], "k-", label="stable cycle")
+    ax.plot([], [], "k--", label="unstable cycle")
+    seen = set()
+    for b in branch.bifurcations:
+        mk, col = _BIF_MARKERS[b["type"]]
+        ax.plot(
+            b["p"],
+            b["amplitude"] * 1e3,
+            mk,
+            color=col,
+            mfc="none" if mk not in "x" else col,
+            ms=8,
+            mew=1.8,
+            label=b["type"].replace("_", " ") if b["type"] not in seen else None,
+        )
+        seen.add(b["type"])
+    ax.axhline(0.0, color="0.6", lw=0.8)
+    ax.set_xlabel(xlabel or ("U (m/s)" if branch.param == "U" else branch.param))
+    ax.set_ylabel("tip amplitude, half peak to peak (mm)")
+    ax.legend(fontsize=8)
+    if fig is None:
+        return ax
+    fig.tight_layout()
+    return _save(fig, path)

@@ -115,8 +115,12 @@ def test_parkinson_smith_stable_branches_match_transients():
     amps = []
     for k in range(len(br.p) - 1):
         if (br.p[k] - u) * (br.p[k + 1] - u) <= 0 and br.stable[k] and br.stable[k + 1]:
-            w = (u - br.p[k]) / (br.p[k + 1] - br.p[k])
-            amps.append(br.amplitude[k] + w * (br.amplitude[k + 1] - br.amplitude[k]))
+            # The branch's neighbour seeds the orbit at exactly u.
+            o = fj.periodic_orbit(
+                parkinson_smith, br.y0[k], br.T[k], (u, (n_mass, zeta)), n_steps=64
+            )
+            assert int(o.result) == 0 and bool(o.stable)
+            amps.append(float(fj.half_peak_to_peak(o.ys[:, 0])))
     assert len(amps) == 2
     lo, hi = sorted(amps)
     for a0, target in ((0.5 * lo, lo), (1.2 * hi, hi)):

@@ -1,0 +1,67 @@
+"""The harvester's rest branch (Hopf points with direction, divergence) and `feh-jax
+continue` on a Parkinson-Smith table: both folds and the unstable branch between them."""
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+import feh_jax as fj
+from feh_jax.cli import main
+
+
+def test_rest_branch_hopf_and_divergence(model, table):
+    """Default: the complex pair turns real (no Hopf) and divergence follows; with
+    zeta_s = 0.2 a destabilising Hopf appears near 0.545 m/s at the rest eigenfrequency."""
+    b = fj.rest_bifurcations(model, table, 0.5, 0.7, n=101)
+    assert [x["type"] for x in b] == ["divergence"]
+    assert b[0]["p"] == pytest.approx(0.6608, abs=2e-4) and b[0]["direction"] == "destabilising"
+    damped = model.with_effect(fj.StructuralDamping(0.2))
+    b = fj.rest_bifurcations(damped, table, 0.5, 0.7, n=101)
+    hopf = [x for x in b if x["type"] == "hopf"]
+    assert hopf[0]["direction"] == "destabilising"
+    assert hopf[0]["p"] == pytest.approx(0.545, abs=2e-3)
+    lam = np.asarray(fj.rest_eigenvalues(damped, table, hopf[0]["p"]))
+    k = int(np.argmax(lam.imag))
+    assert abs(lam[k].real) < 1e-6 * abs(lam[k])
+    assert hopf[0]["omega_rad_s"] == pytest.approx(float(lam[k].imag), rel=1e-9)
+
+
+def _ps_model(model):
+    return fj.Harvester(
+        beam=model.beam, vi=model.vi, fluid=model.fluid, effects=(fj.StructuralDamping(0.2),)
+    )
+
+
+def test_cli_continue_finds_the_hysteresis_loop(model, tmp_path):
+    """Both folds, the unstable branch between them, stable branches outside; the folds lie
+    within 3 % of Krylov-Bogoliubov's u = 1.237 and 1.835 times the Hopf speed (the mass
+    ratio here is not small, so averaging is only approximate)."""
+    fj.save_params(_ps_model(model), tmp_path / "params.json")
+    fj.parkinson_smith_table().to_csv(tmp_path / "ps.csv")
+    out = tmp_path / "out"
+    args = ["continue", "--params", str(tmp_path / "params.json")]
+    args += ["--table", str(tmp_path / "ps.csv"), "--U", "0.2:0.8", "--n-steps", "64"]
+    r = CliRunner().invoke(main, args + ["--out", str(out)])
+    assert r.exit_code == 0, r.output
+    d = json.loads((out / "branch.json").read_text())
+    assert (out / "bifurcation.png").stat().st_size > 10_000
+    assert set(d) >= {"U", "amplitude_m", "frequency_Hz", "stable", "bifurcations"}
+    kinds = [b["type"] for b in d["bifurcations"]]
+    assert kinds.count("fold") == 2 and kinds.count("hopf") == 1
+    hopf = [b for b in d["bifurcations"] if b["type"] == "hopf"][0]["U"]
+    folds = sorted(b["U"] for b in d["bifurcations"] if b["type"] == "fold")
+    np.testing.assert_allclose(np.array(folds) / hopf, [1.237, 1.835], rtol=3e-2)
+    U, st = np.array(d["U"]), np.array(d["stable"])
+    # Arclength order: stable up to the upper fold, unstable back to the lower, then stable.
+    turn = np.nonzero(np.diff(np.sign(np.diff(U))))[0]
+    assert len(turn) == 2
+    i1, i2 = turn + 1
+    assert st[1 : i1 - 1].all() and not st[i1 + 1 : i2].any() and st[i2 + 1 :].all()
+    assert U[-1] > 0.75
+
+
+def test_cli_continue_bad_range():
+    r = CliRunner().invoke(main, ["continue", "--U", "0.5", "--out", "/tmp/x"])
+    assert r.exit_code != 0 and "START:STOP" in r.output
