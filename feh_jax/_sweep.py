@@ -67,34 +67,26 @@ def _margins(model, table, U):
 
 def critical_velocities(model, table, U_min, U_max, n=401):
     """Onset (galloping from rest) and static-divergence velocities in `[U_min, U_max]`
-    (m/s), from the rest eigenvalues on `n` speeds refined by bisection.
+    (m/s), from the rest branch's bifurcations ([`rest_bifurcations`][]).
 
-    **Returns:** `{"onset_velocity": ..., "divergence_velocity": ...}`; `None` where no
-    crossing lies in the range, with `onset_below_range` True when the rest position is
-    already unstable to galloping at `U_min`.
+    The onset is the first destabilising Hopf point: a complex pair crossing into the right
+    half plane. A real eigenvalue turning positive (strong negative damping, or divergence)
+    is not an onset of galloping.
+
+    **Returns:** `{"onset_velocity", "divergence_velocity", "onset_below_range",
+    "crossings"}`: the velocities (`None` where no crossing lies in the range),
+    `onset_below_range` True when the rest position already has a growing mode at `U_min`,
+    and `crossings` every rest bifurcation `{type, U, direction}`, in increasing U.
     """
-    Us = np.linspace(U_min, U_max, n)
-    g, s = jax.jit(jax.vmap(lambda u: _margins(model, table, u)))(jnp.asarray(Us))
-    g, s = np.asarray(g), np.asarray(s)
-    fn = jax.jit(lambda u: _margins(model, table, u))
-
-    def crossing(vals, which):
-        idx = np.nonzero((vals[:-1] <= 0) & (vals[1:] > 0))[0]
-        if not len(idx):
-            return None
-        lo, hi = Us[idx[0]], Us[idx[0] + 1]
-        for _ in range(50):
-            mid = 0.5 * (lo + hi)
-            if float(fn(mid)[which]) > 0:
-                hi = mid
-            else:
-                lo = mid
-        return 0.5 * (lo + hi)
-
+    bifs = rest_bifurcations(model, table, U_min, U_max, n=n)
+    hopf = [b["p"] for b in bifs if b["type"] == "hopf" and b["direction"] == "destabilising"]
+    div = [b["p"] for b in bifs if b["type"] == "divergence" and b["direction"] == "destabilising"]
+    g0 = float(_margins(model, table, U_min)[0])
     return {
-        "onset_velocity": crossing(g, 0),
-        "divergence_velocity": crossing(s, 1),
-        "onset_below_range": bool(g[0] > 0),
+        "onset_velocity": hopf[0] if hopf else None,
+        "divergence_velocity": div[0] if div else None,
+        "onset_below_range": bool(g0 > 0),
+        "crossings": [{"type": b["type"], "U": b["p"], "direction": b["direction"]} for b in bifs],
     }
 
 
@@ -188,7 +180,9 @@ class SweepResult:
     **Fields:** `axes` {name: values of each lane}; `amplitude_m`, `frequency_Hz`,
     `P_f_to_VI_W`, `P_f_to_b_W`, `max_abs_alpha_r_deg`; `status` (strings of `STATUS`);
     `growth_rate` (1/s, largest real part of the rest eigenvalues); `grid_shape`;
-    `onset_velocity`, `divergence_velocity` (m/s or None, U sweeps only); `n_devices`.
+    `onset_velocity` (the first destabilising Hopf point), `divergence_velocity` (m/s or
+    None, U sweeps only); `crossings`, every rest bifurcation `{type, U, direction}`;
+    `n_devices`.
     """
 
     axes: dict
@@ -204,6 +198,7 @@ class SweepResult:
     divergence_velocity: float | None = None
     onset_below_range: bool = False
     n_devices: int = 1
+    crossings: list = dataclasses.field(default_factory=list)
 
     @property
     def U(self):
@@ -385,4 +380,5 @@ def sweep(
         res.onset_velocity = c["onset_velocity"]
         res.divergence_velocity = c["divergence_velocity"]
         res.onset_below_range = c["onset_below_range"]
+        res.crossings = c["crossings"]
     return res
