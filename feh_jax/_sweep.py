@@ -199,6 +199,8 @@ class SweepResult:
     onset_below_range: bool = False
     n_devices: int = 1
     crossings: list = dataclasses.field(default_factory=list)
+    stable: list = dataclasses.field(default_factory=list)
+    method_used: list = dataclasses.field(default_factory=list)
 
     @property
     def U(self):
@@ -227,6 +229,16 @@ class SweepResult:
         np.savez(path, status=np.array(self.status), grid_shape=np.array(self.grid_shape), **arrays)
 
 
+def _lane_model(model, names, values):
+    m = model
+    for name, v in zip(names, values, strict=True):
+        if name == "rho_f":
+            m = eqx.tree_at(lambda h: h.fluid.rho_f, m, v)
+        elif name != "U":
+            m = _set(m, name, v)
+    return m
+
+
 @eqx.filter_jit
 def _run_lanes(model, table, x, names, t1, fs, dt, w0):
     """All lanes in one vmap; module-level so that repeated sweeps compile once."""
@@ -234,13 +246,8 @@ def _run_lanes(model, table, x, names, t1, fs, dt, w0):
     n_steps = int(np.ceil(t1 / dt))
 
     def lane(values):
-        m = model
+        m = _lane_model(model, names, values)
         U = values[names.index("U")] if "U" in names else None
-        for name, v in zip(names, values, strict=True):
-            if name == "rho_f":
-                m = eqx.tree_at(lambda h: h.fluid.rho_f, m, v)
-            elif name != "U":
-                m = _set(m, name, v)
         traj = simulate(
             m,
             table,
@@ -258,6 +265,68 @@ def _run_lanes(model, table, x, names, t1, fs, dt, w0):
     return jax.vmap(lane)(x)
 
 
+@eqx.filter_jit
+def _orbit_lanes(model, table, x, names, y0s, Ts, n_steps):
+    """The periodic orbit of every lane in one vmap (module-level: compiled once)."""
+    from ._orbit import _differentiable, _harvester_orbit
+
+    solver = _differentiable(None)
+
+    def lane(values, y0, T):
+        m = _lane_model(model, names, values)
+        U = values[names.index("U")]
+        o = _harvester_orbit(m, table, U, y0, T, n_steps, solver, 1e-10, 1e-12, 30)
+        bal = o.mean("P_fluid_beam_velocity") if "fluid_beam_velocity" in m.effect_names else 0.0
+        if "fluid_beam_position" in m.effect_names:
+            bal = bal + o.mean("P_fluid_beam_position")
+        return (
+            o.result,
+            o.amplitude_m,
+            o.frequency_Hz,
+            o.mean("P_f_to_VI"),
+            bal,
+            o.max_abs_alpha_r,
+            o.stable,
+            o.residual,
+        )
+
+    return jax.vmap(lane)(x, y0s, Ts)
+
+
+def _refine_by_orbits(res, model, table, traj, x, names, lanes, fs, n_steps):
+    """Replace each oscillating lane's transient estimate by its periodic orbit."""
+    n = model.n_modes
+    y0s = np.zeros((x.shape[0], 2 * n))
+    Ts = np.ones(x.shape[0])
+    seeded = np.zeros(x.shape[0], bool)
+    for i in range(lanes):
+        if res.status[i] not in ("ok", "left_table"):
+            continue
+        w, y = np.asarray(traj.out["w"][i]), np.asarray(traj.y[i])
+        half = len(w) // 2
+        pk = np.nonzero((w[1:-1] > w[:-2]) & (w[1:-1] >= w[2:]))[0] + 1
+        pk = pk[pk >= half]
+        if len(pk) >= 3:
+            y0s[i], Ts[i], seeded[i] = y[pk[-1]], np.mean(np.diff(pk[-4:])) / fs, True
+    res.stable = [None] * lanes
+    res.method_used = ["transient"] * lanes
+    if not seeded.any():
+        return
+    # Unseeded (and padding) lanes borrow a seeded lane's guess; their result is ignored.
+    j = int(np.argmax(seeded))
+    y0s[~seeded], Ts[~seeded] = y0s[j], Ts[j]
+    out = _orbit_lanes(model, table, x, names, jnp.asarray(y0s), jnp.asarray(Ts), n_steps)
+    result, amp, freq, pvi, pfb, amax, stable, resid = (np.asarray(a) for a in out)
+    for i in range(lanes):
+        if not seeded[i] or result[i] != 0 or not np.isfinite(amp[i]):
+            continue
+        res.amplitude_m[i], res.frequency_Hz[i] = amp[i], freq[i]
+        res.P_f_to_VI_W[i], res.P_f_to_b_W[i] = pvi[i], pfb[i]
+        res.max_abs_alpha_r_deg[i] = np.rad2deg(amax[i])
+        res.stable[i] = bool(stable[i])
+        res.method_used[i] = "orbit"
+
+
 def sweep(
     model: Harvester,
     table: ForceTable,
@@ -270,6 +339,8 @@ def sweep(
     discard=0.5,
     devices=None,
     critical=True,
+    method="transient",
+    n_steps=128,
     **params,
 ) -> SweepResult:
     """Sweep flow speed and/or parameters, one vmapped batch of simulations.
@@ -286,6 +357,11 @@ def sweep(
     - `discard`: transient fraction for the steady analysis.
     - `devices`: devices to shard over (default: all of `jax.devices()`).
     - `critical`: for U sweeps, also find the onset and divergence velocities.
+    - `method`: `"transient"`, or `"orbit"`: each oscillating lane's transient (use a short
+      `t1`, e.g. 5 s) seeds a periodic-orbit Newton solve ([`feh_jax.harvester_orbit`][],
+      `n_steps` per period), all lanes in one vmap; the lane then reports the orbit's
+      amplitude (half peak to peak), frequency, powers and Floquet stability. A lane whose
+      Newton solve fails keeps its transient result (`method_used` says which).
 
     **Returns:** a [`SweepResult`][].
     """
@@ -375,6 +451,10 @@ def sweep(
         grid_shape=shape,
         n_devices=nd,
     )
+    if method == "orbit":
+        _refine_by_orbits(res, model, table, traj, x, names, lanes, float(fs), int(n_steps))
+    elif method != "transient":
+        raise ValueError(f"method must be 'transient' or 'orbit', got {method!r}")
     if critical and names == ("U",) and lanes > 1:
         c = critical_velocities(model, table, float(axes["U"].min()), float(axes["U"].max()))
         res.onset_velocity = c["onset_velocity"]

@@ -218,17 +218,31 @@ def calibrate(campaign, params, table, free, optimizer, max_iter, resample, out,
     show_default=True,
     help="start:stop:count (ends included) or a comma list (m/s).",
 )
-@click.option("--t1", default=30.0, show_default=True, help="Simulated time per lane (s).")
+@click.option(
+    "--t1",
+    default=None,
+    type=float,
+    help="Simulated time per lane (s); default 30, or 5 as the seed of --method orbit.",
+)
+@click.option(
+    "--method",
+    type=click.Choice(["transient", "orbit"]),
+    default="transient",
+    show_default=True,
+    help="orbit: each lane's short transient seeds a periodic-orbit Newton solve.",
+)
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False))
 @click.option("--no-figures", is_flag=True)
-def sweep(params, table, U, t1, out, no_figures):
+def sweep(params, table, U, t1, method, out, no_figures):
     """Sweep the flow speed (vmap, sharded over all devices); write sweep.json, sweep.npz."""
     from ._sweep import sweep as run
 
     Us = _parse_U(U)
     try:
         model, tb = _load(params, table)
-        res = run(model, tb, U=Us, t1=t1)
+        if t1 is None:
+            t1 = 5.0 if method == "orbit" else 30.0
+        res = run(model, tb, U=Us, t1=t1, method=method)
     except ValueError as e:
         _fail(e)
     os.makedirs(out, exist_ok=True)
@@ -243,6 +257,7 @@ def sweep(params, table, U, t1, out, no_figures):
         json.dumps(
             {
                 "lanes": len(res.status),
+                "method_used": {m: res.method_used.count(m) for m in set(res.method_used)},
                 "status": counts,
                 "onset_velocity": res.onset_velocity,
                 "divergence_velocity": res.divergence_velocity,

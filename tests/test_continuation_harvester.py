@@ -65,3 +65,16 @@ def test_cli_continue_finds_the_hysteresis_loop(model, tmp_path):
 def test_cli_continue_bad_range():
     r = CliRunner().invoke(main, ["continue", "--U", "0.5", "--out", "/tmp/x"])
     assert r.exit_code != 0 and "START:STOP" in r.output
+
+
+def test_sweep_by_orbits_matches_single_orbits(model, table):
+    """method="orbit": each lane's orbit equals the single-speed orbit; stability per lane."""
+    Us = [0.60, 0.63]
+    res = fj.sweep(model, table, U=Us, t1=5.0, method="orbit", n_steps=64, critical=False)
+    assert res.method_used == ["orbit", "orbit"] and res.stable == [True, True]
+    for i, U in enumerate(Us):
+        o = fj.harvester_orbit(model, table, U, n_steps=64)
+        assert res.amplitude_m[i] == pytest.approx(float(o.amplitude_m), rel=1e-9)
+        assert res.frequency_Hz[i] == pytest.approx(float(o.frequency_Hz), rel=1e-9)
+    with pytest.raises(ValueError, match="method"):
+        fj.sweep(model, table, U=Us, t1=1.0, method="bogus", critical=False)
