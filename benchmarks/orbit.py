@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import json
 import statistics
+import sys
 import time
 
 import jax
+import numpy as np
 
 import feh_jax as fj
 from feh_jax._orbit import orbit_guess
@@ -26,10 +28,66 @@ def timed(fn, repeats=5):
     return statistics.median(ts), out
 
 
+def sweep_vs_scipy(model, table, lanes=128, scipy_runs=3):
+    """The CLI's orbit sweep end to end (a fresh process: start-up and compilation included)
+    against a SciPy loop of 45-s solve_ivp runs, timed on `scipy_runs` speeds and scaled to
+    `lanes` (each SciPy run costs the same to within a few per cent)."""
+    import os
+    import subprocess
+    import sys
+    import tempfile
+
+    sys.path.insert(0, os.path.dirname(__file__))
+    from run import scipy_peer
+
+    with tempfile.TemporaryDirectory() as out:
+        t = time.perf_counter()
+        subprocess.run(
+            [
+                sys.executable,
+                "-c",
+                "from feh_jax.cli import main; main()",
+                "sweep",
+                "--method",
+                "orbit",
+                "--U",
+                f"0.55:0.64:{lanes}",
+                "--no-figures",
+                "--out",
+                out,
+            ],
+            check=True,
+            capture_output=True,
+        )
+        t_cli = time.perf_counter() - t
+        d = json.load(open(os.path.join(out, "sweep.json")))
+    sim = scipy_peer(model, table)
+    ts = []
+    for U in np.linspace(0.55, 0.64, scipy_runs):
+        t = time.perf_counter()
+        sim(Uinf=float(U), T=45.0)
+        ts.append(time.perf_counter() - t)
+    t_scipy = statistics.median(ts) * lanes
+    return {
+        "lanes": lanes,
+        "cli_orbit_sweep_s": t_cli,
+        "scipy_loop_s_extrapolated": t_scipy,
+        "speedup": t_scipy / t_cli,
+        "lanes_by_orbit": sum(m == "orbit" for m in d["method_used"]),
+    }
+
+
 def main():
     model, table = fj.default_model(), fj.default_table()
     U = 0.63
     res = {}
+    if "--sweep" in sys.argv:
+        res["sweep"] = sweep_vs_scipy(model, table)
+        print(json.dumps(res["sweep"], indent=1), flush=True)
+        with open("benchmarks/orbit_sweep.json", "w") as fh:
+            json.dump(res, fh, indent=1)
+            fh.write("\n")
+        return
     # Reference: the orbit at 1024 steps per period (converged to ~1e-9, see tests).
     ref = fj.harvester_orbit(model, table, U, n_steps=1024)
     f_ref, a_ref = float(ref.frequency_Hz), float(ref.amplitude_m)
