@@ -145,3 +145,23 @@ def test_harvester_orbit_matches_long_tight_transient(model, table):
     # The power balance over one exact period (Eq. 18): P_f->b = -P_f->VI.
     pfb = float(o.mean("P_fluid_beam_velocity") + o.mean("P_fluid_beam_position"))
     assert abs(pfb + float(o.mean("P_f_to_VI"))) < 1e-3 * abs(pfb)
+
+
+@pytest.mark.slow
+def test_harvester_orbit_gradients_match_finite_differences(model, table):
+    """d(amplitude)/d(U, gamma) by the implicit function theorem against central differences
+    of the same discrete orbit (64 steps per period)."""
+    o = fj.harvester_orbit(model, table, 0.63, n_steps=64)
+
+    def amp(U, gamma):
+        m = model.set("effects.fluid_beam_velocity.gamma", gamma)
+        return fj.harvester_orbit(m, table, U, y0=o.y0, T=o.T, n_steps=64).amplitude_m
+
+    g = jax.grad(amp, argnums=(0, 1))(0.63, 0.0626)
+    h = 1e-6
+    fd = (
+        (amp(0.63 + h, 0.0626) - amp(0.63 - h, 0.0626)) / (2 * h),
+        (amp(0.63, 0.0626 + h) - amp(0.63, 0.0626 - h)) / (2 * h),
+    )
+    np.testing.assert_allclose(np.asarray(g), np.asarray(fd), rtol=1e-6)
+    assert abs(float(g[0])) > 0.1  # the amplitude grows with U: a gradient that can fail
