@@ -16,7 +16,9 @@ between consecutive points:
 - `fold`: the tangent's $p$ component changes sign (a multiplier passes +1); refined by
   secant iterations on that component along the arclength;
 - `period_doubling`: a real multiplier passes -1;
-- `torus`: a complex pair crosses the unit circle (Neimark-Sacker).
+- `torus`: a complex pair crosses the unit circle (Neimark-Sacker);
+
+both refined by secant iterations on the log-modulus of the crossing multiplier.
 
 A branch can start from an orbit (for instance one seeded by a transient) or from a Hopf
 point of the rest branch, where the first orbit is solved at a small fixed amplitude along
@@ -323,6 +325,38 @@ def _refine_fold(prob, x, t, ds, tol):
     return float(best[0][-1] * prob.scale[-1]), float(best[4])
 
 
+def _crossing_modulus(mu, kind):
+    """log|mu| of the non-trivial multiplier of `kind` farthest out: the real negative one
+    (period doubling) or a complex one (torus)."""
+    m = _nontrivial(mu)
+    sel = (
+        (m.real < 0) & (np.abs(m.imag) <= 1e-3 * np.abs(m))
+        if kind == "period_doubling"
+        else (np.abs(m.imag) > 1e-3 * np.abs(m))
+    )
+    return float(np.log(np.abs(m[sel]).max())) if sel.any() else np.nan
+
+
+def _refine_crossing(prob, x, t, ds, kind, f0, tol):
+    """Secant on log|mu| of the crossing multiplier along the arclength from point `x`;
+    returns `(p, amplitude)` where it reaches the unit circle."""
+    a, fa = 0.0, f0
+    r = _arclength(prob, x, t, ds, tol)
+    b, fb, best = ds, _crossing_modulus(r[5], kind), r
+    for _ in range(8):
+        if not np.isfinite(fb) or fb == fa:
+            break
+        m = b - fb * (b - a) / (fb - fa)
+        r = _arclength(prob, x, t, m, tol)
+        fm = _crossing_modulus(r[5], kind)
+        if not bool(r[1]) or not np.isfinite(fm):
+            break
+        a, fa, b, fb, best = b, fb, m, fm, r
+        if abs(fm) < 1e-10:
+            break
+    return float(best[0][-1] * prob.scale[-1]), float(best[4])
+
+
 def _assemble(prob, pts, tans, data, param, status, tol):
     X = np.array(pts)
     scale = np.asarray(prob.scale)
@@ -345,14 +379,15 @@ def _assemble(prob, pts, tans, data, param, status, tol):
                 # A +1 crossing without a turn of the branch: a branch point; report it as fold
                 # only when the tangent turns (above), so skip it here.
                 continue
-            bifs.append(
-                {
-                    "type": kind,
-                    "p": float(Z[i, -1] + frac * (Z[i + 1, -1] - Z[i, -1])),
-                    "amplitude": float(amp[i] + frac * (amp[i + 1] - amp[i])),
-                    "index": i,
-                }
-            )
+            p_c = float(Z[i, -1] + frac * (Z[i + 1, -1] - Z[i, -1]))
+            a_c = float(amp[i] + frac * (amp[i + 1] - amp[i]))
+            f0 = _crossing_modulus(mu[i], kind)
+            if np.isfinite(f0):
+                ds = float(np.dot(tans[i], X[i + 1] - X[i]))
+                p_c, a_c = _refine_crossing(
+                    prob, jnp.asarray(X[i]), jnp.asarray(tans[i]), ds, kind, f0, tol
+                )
+            bifs.append({"type": kind, "p": p_c, "amplitude": a_c, "index": i})
     return Branch(
         s=s,
         p=Z[:, -1],

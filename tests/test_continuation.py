@@ -138,3 +138,51 @@ def test_parkinson_smith_stable_branches_match_transients():
         )
         Y = np.asarray(sol.ys[:, 0])
         assert 0.5 * np.ptp(Y) == pytest.approx(target, rel=2e-3)
+
+
+def rossler(t, u, a):
+    c, (aa, b) = a
+    x, y, z = u
+    return jnp.array([-y - z, x + aa * y, b + z * (x - c)])
+
+
+def test_rossler_period_doubling():
+    """Rossler a = b = 0.2: the period-1 cycle doubles near c = 2.832, the first step of the
+    well-known cascade. Started from a transient at c = 2.5; at the refined point a
+    multiplier is -1 (a check independent of the literature value)."""
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(rossler),
+        diffrax.Tsit5(),
+        0.0,
+        300.0,
+        0.01,
+        jnp.array([1.0, 1.0, 0.0]),
+        args=(2.5, (0.2, 0.2)),
+        saveat=diffrax.SaveAt(ts=jnp.linspace(250, 300, 5001)),
+        stepsize_controller=diffrax.PIDController(rtol=1e-9, atol=1e-9),
+        max_steps=100_000,
+    )
+    Y, t = np.asarray(sol.ys), np.linspace(250, 300, 5001)
+    up = np.nonzero((Y[:-1, 1] < 0) & (Y[1:, 1] >= 0))[0]
+    br = fj.continuation(
+        rossler,
+        Y[up[-1]],
+        t[up[-1]] - t[up[-2]],
+        2.5,
+        p_range=(2.5, 3.1),
+        base=(0.2, 0.2),
+        section=[0.0, 1.0, 0.0],
+        n_steps=128,
+        ds=0.05,
+        y_scale=3.0,
+    )
+    pd = br.of_type("period_doubling")
+    assert len(pd) == 1 and not br.of_type("fold") and not br.of_type("torus")
+    assert pd[0]["p"] == pytest.approx(2.832, abs=2e-3)
+    assert br.stable[0] and not br.stable[-1]
+    k = pd[0]["index"]
+    o = fj.periodic_orbit(
+        rossler, br.y0[k], br.T[k], (pd[0]["p"], (0.2, 0.2)), section=[0.0, 1.0, 0.0], n_steps=128
+    )
+    mu = np.asarray(o.multipliers)
+    assert np.min(np.abs(mu + 1.0)) < 1e-6
