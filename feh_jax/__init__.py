@@ -29,6 +29,9 @@ from ._calibrate import calibrate as calibrate
 from ._coefficient import Coefficient as Coefficient
 from ._compile import cache_dir as cache_dir
 from ._compile import enable_compilation_cache as enable_compilation_cache
+from ._continuation import Branch as Branch
+from ._continuation import continuation as continuation
+from ._continuation import harvester_continuation as harvester_continuation
 from ._data import Campaign as Campaign
 from ._data import Record as Record
 from ._data import load_campaign as load_campaign
@@ -73,6 +76,9 @@ from ._force_table import ForceTable as ForceTable
 from ._forcing import SIGN_WIDTH as SIGN_WIDTH
 from ._forcing import quasi_steady_force as quasi_steady_force
 from ._forcing import relative_flow as relative_flow
+from ._galloping import PARKINSON_SMITH as PARKINSON_SMITH
+from ._galloping import parkinson_smith_cfy as parkinson_smith_cfy
+from ._galloping import parkinson_smith_table as parkinson_smith_table
 from ._infer_defaults import infer_patch as infer_patch
 from ._loss import LossSettings as LossSettings
 from ._loss import make_target as make_target
@@ -87,6 +93,12 @@ from ._model import VibrationInducer as VibrationInducer
 from ._model import divergence_beta as divergence_beta
 from ._model import observe as observe
 from ._model import vector_field as vector_field
+from ._orbit import Orbit as Orbit
+from ._orbit import adaptive_multipliers as adaptive_multipliers
+from ._orbit import floquet_multipliers as floquet_multipliers
+from ._orbit import half_peak_to_peak as half_peak_to_peak
+from ._orbit import harvester_orbit as harvester_orbit
+from ._orbit import periodic_orbit as periodic_orbit
 from ._params import load_params as load_params
 from ._params import model_from_dict as model_from_dict
 from ._params import model_to_dict as model_to_dict
@@ -110,6 +122,7 @@ from ._spectra import whole_periods as whole_periods
 from ._sweep import STATUS as STATUS
 from ._sweep import SweepResult as SweepResult
 from ._sweep import critical_velocities as critical_velocities
+from ._sweep import rest_bifurcations as rest_bifurcations
 from ._sweep import rest_eigenvalues as rest_eigenvalues
 from ._sweep import sweep as sweep
 from ._synthetic import synthetic_campaign as synthetic_campaign

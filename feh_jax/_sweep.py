@@ -36,7 +36,14 @@ from ._power import power_balance
 from ._simulate import Trajectory
 from ._spectra import oscillation
 
-__all__ = ["STATUS", "SweepResult", "sweep", "rest_eigenvalues", "critical_velocities"]
+__all__ = [
+    "STATUS",
+    "SweepResult",
+    "sweep",
+    "rest_eigenvalues",
+    "critical_velocities",
+    "rest_bifurcations",
+]
 
 STATUS = ("ok", "decayed", "static_divergence", "left_table", "solver_failure")
 
@@ -61,11 +68,6 @@ def _margins(model, table, U):
     return growth, static
 
 
-# Module-level, so that a new model value or speed range reuses the compiled programs.
-_margins_one = eqx.filter_jit(_margins)
-_margins_lanes = eqx.filter_jit(jax.vmap(_margins, in_axes=(None, None, 0)))
-
-
 def _open_circuit_reduced(model, modal, J):
     """The rest Jacobian with a patch. With a finite load it is `J` itself (at rest the
     charge leaks away, so the static stiffness is the short-circuit one). In open circuit
@@ -82,39 +84,110 @@ def _open_circuit_reduced(model, modal, J):
 
 def critical_velocities(model, table, U_min, U_max, n=401):
     """Onset (galloping from rest) and static-divergence velocities in `[U_min, U_max]`
-    (m/s), from the rest eigenvalues on `n` speeds refined by bisection.
+    (m/s), from the rest branch's bifurcations ([`rest_bifurcations`][]).
 
-    **Returns:** `{"onset_velocity": ..., "divergence_velocity": ...}`; `None` where no
-    crossing lies in the range, with `onset_below_range` True when the rest position is
-    already unstable to galloping at `U_min`.
+    The onset is the first destabilising Hopf point: a complex pair crossing into the right
+    half plane. A real eigenvalue turning positive (strong negative damping, or divergence)
+    is not an onset of galloping.
+
+    **Returns:** `{"onset_velocity", "divergence_velocity", "onset_below_range",
+    "crossings"}`: the velocities (`None` where no crossing lies in the range),
+    `onset_below_range` True when the rest position already has a growing mode at `U_min`,
+    and `crossings` every rest bifurcation `{type, U, direction}`, in increasing U.
     """
-    Us = np.linspace(U_min, U_max, n)
-    with errors_as_nan():
-        g, s = _margins_lanes(model, table, jnp.asarray(Us))
-    g, s = np.asarray(g), np.asarray(s)
+    bifs = rest_bifurcations(model, table, U_min, U_max, n=n)
+    hopf = [b["p"] for b in bifs if b["type"] == "hopf" and b["direction"] == "destabilising"]
+    div = [b["p"] for b in bifs if b["type"] == "divergence" and b["direction"] == "destabilising"]
+    g0 = float(_margins(model, table, U_min)[0])
+    return {
+        "onset_velocity": hopf[0] if hopf else None,
+        "divergence_velocity": div[0] if div else None,
+        "onset_below_range": bool(g0 > 0),
+        "crossings": [{"type": b["type"], "U": b["p"], "direction": b["direction"]} for b in bifs],
+    }
 
-    def fn(u):
-        with errors_as_nan():
-            return _margins_one(model, table, jnp.asarray(u, dtype=float))
 
-    def crossing(vals, which):
-        idx = np.nonzero((vals[:-1] <= 0) & (vals[1:] > 0))[0]
-        if not len(idx):
-            return None
-        lo, hi = Us[idx[0]], Us[idx[0] + 1]
+def _with_param(model, param, p, U):
+    """(model, U) at parameter value `p`: `param` is "U" or a params.json path."""
+    if param == "U":
+        return model, p
+    return model.set(param, p), U
+
+
+def _rest_counts(model, table, param, p, U):
+    """(complex pairs with Re > 0, static margin) of the rest Jacobian at `p`."""
+    m, u = _with_param(model, param, p, U)
+    J, modal = rest_jacobian(m, table, u)
+    lam = jnp.linalg.eigvals(J)
+    osc = jnp.abs(lam.imag) > 1e-9 * jnp.maximum(jnp.abs(lam), 1e-300)
+    n_unstable = jnp.sum(osc & (lam.real > 0))
+    n = model.n_modes
+    static = -jnp.min(jnp.linalg.eigvals(modal.M @ (-J[n : 2 * n, :n])).real)
+    return n_unstable, static
+
+
+def rest_bifurcations(model, table, p_min, p_max, *, param="U", U=None, n=401):
+    """Bifurcations of the rest position between `p_min` and `p_max`: Hopf points (a complex
+    pair of the rest Jacobian crossing the imaginary axis) and static divergence (an
+    eigenvalue of the static stiffness crossing zero), refined by bisection.
+
+    **Arguments:** `param` "U" (m/s) or a params.json path (then `U` is the fixed speed);
+    `n` the scan's points.
+
+    **Returns:** a list, in increasing `p`, of `{"type": "hopf" | "divergence", "p",
+    "direction": "destabilising" | "restabilising", "omega_rad_s" (Hopf only),
+    "eigenvector" (Hopf only, complex state vector)}`.
+    """
+    ps = np.linspace(p_min, p_max, n)
+    fn = jax.jit(lambda p: _rest_counts(model, table, param, p, U))
+    cnt, stat = jax.jit(jax.vmap(lambda p: _rest_counts(model, table, param, p, U)))(
+        jnp.asarray(ps)
+    )
+    cnt, stat = np.asarray(cnt), np.asarray(stat)
+    out = []
+
+    def bisect(lo, hi, side):
         for _ in range(50):
             mid = 0.5 * (lo + hi)
-            if float(fn(mid)[which]) > 0:
+            if side(mid):
                 hi = mid
             else:
                 lo = mid
         return 0.5 * (lo + hi)
 
-    return {
-        "onset_velocity": crossing(g, 0),
-        "divergence_velocity": crossing(s, 1),
-        "onset_below_range": bool(g[0] > 0),
-    }
+    for i in range(n - 1):
+        if cnt[i] != cnt[i + 1]:
+            c0 = cnt[i]
+            p = bisect(ps[i], ps[i + 1], lambda q, c0=c0: int(fn(q)[0]) != c0)
+            m, u = _with_param(model, param, p, U)
+            J = np.asarray(rest_jacobian(m, table, u)[0])
+            lam, vec = np.linalg.eig(J)
+            k = int(np.argmin(np.abs(lam.real) + 1e9 * (lam.imag <= 0)))
+            if not (
+                lam[k].imag > 1e-6 * np.abs(lam).max() and abs(lam[k].real) < 1e-6 * abs(lam[k])
+            ):
+                # A complex pair meeting on the real axis (Re > 0 on both sides): not a Hopf.
+                continue
+            out.append(
+                {
+                    "type": "hopf",
+                    "p": float(p),
+                    "direction": "destabilising" if cnt[i + 1] > cnt[i] else "restabilising",
+                    "omega_rad_s": float(lam[k].imag),
+                    "eigenvector": vec[:, k],
+                }
+            )
+        if (stat[i] > 0) != (stat[i + 1] > 0):
+            s0 = stat[i] > 0
+            p = bisect(ps[i], ps[i + 1], lambda q, s0=s0: bool(float(fn(q)[1]) > 0) != s0)
+            out.append(
+                {
+                    "type": "divergence",
+                    "p": float(p),
+                    "direction": "destabilising" if stat[i + 1] > 0 else "restabilising",
+                }
+            )
+    return sorted(out, key=lambda b: b["p"])
 
 
 @dataclasses.dataclass
@@ -124,7 +197,9 @@ class SweepResult:
     **Fields:** `axes` {name: values of each lane}; `amplitude_m`, `frequency_Hz`,
     `P_f_to_VI_W`, `P_f_to_b_W`, `max_abs_alpha_r_deg`; `status` (strings of `STATUS`);
     `growth_rate` (1/s, largest real part of the rest eigenvalues); `grid_shape`;
-    `onset_velocity`, `divergence_velocity` (m/s or None, U sweeps only); `n_devices`;
+    `onset_velocity` (the first destabilising Hopf point), `divergence_velocity` (m/s or
+    None, U sweeps only); `crossings`, every rest bifurcation `{type, U, direction}`;
+    `n_devices`;
     `warnings`, per lane the list of validity warnings ([`feh_jax.validity`][]) as strings; with
     a piezoelectric patch `P_el_W` (mean power into the load), `V_amplitude_V` (half the
     steady peak-to-peak voltage) and `efficiency`
@@ -148,6 +223,9 @@ class SweepResult:
     P_el_W: np.ndarray | None = None
     V_amplitude_V: np.ndarray | None = None
     efficiency: np.ndarray | None = None
+    crossings: list = dataclasses.field(default_factory=list)
+    stable: list = dataclasses.field(default_factory=list)
+    method_used: list = dataclasses.field(default_factory=list)
 
     @property
     def U(self):
@@ -176,17 +254,24 @@ class SweepResult:
         np.savez(path, status=np.array(self.status), grid_shape=np.array(self.grid_shape), **arrays)
 
 
+def _lane_model(model, names, values):
+    m = model
+    for name, v in zip(names, values, strict=True):
+        if name == "rho_f":
+            m = eqx.tree_at(lambda h: h.fluid.rho_f, m, v)
+        elif name != "U":
+            m = m.set(m.resolve(name), v)
+    return m
+
+
 @eqx.filter_jit
 def _run_lanes(model, table, x, names, ts, n, dt, w0, max_steps):
     """All lanes in one vmap; module-level so that repeated sweeps compile once. `ts` is
     padded to a size bucket beyond its `n` real samples (`feh_jax._compile`)."""
 
     def lane(values):
-        m = model
+        m = _lane_model(model, names, values)
         U = values[names.index("U")] if "U" in names else None
-        for name, v in zip(names, values, strict=True):
-            if name != "U":
-                m = m.set(m.resolve(name), v)
         traj = simulate_record(m, table, U, w0, ts, SimSettings(dt=dt), n=n, max_steps=max_steps)
         growth, static = _margins(m, table, U)
         return traj, growth, static
@@ -229,6 +314,67 @@ def _lane_warnings(model, table, names, values, traj, static):
     return out
 
 
+@eqx.filter_jit
+def _orbit_lanes(model, table, x, names, y0s, Ts, n_steps):
+    """The periodic orbit of every lane in one vmap (module-level: compiled once)."""
+    from ._orbit import _differentiable, _harvester_orbit
+
+    solver = _differentiable(None)
+
+    def lane(values, y0, T):
+        m = _lane_model(model, names, values)
+        U = values[names.index("U")]
+        o = _harvester_orbit(m, table, U, y0, T, n_steps, solver, 1e-10, 1e-12, 30)
+        bal = o.mean("P_fluid_beam_velocity") if "fluid_beam_velocity" in m.effect_names else 0.0
+        if "fluid_beam_position" in m.effect_names:
+            bal = bal + o.mean("P_fluid_beam_position")
+        return (
+            o.result,
+            o.amplitude_m,
+            o.frequency_Hz,
+            o.mean("P_f_to_VI"),
+            bal,
+            o.max_abs_alpha_r,
+            o.stable,
+            o.residual,
+        )
+
+    return jax.vmap(lane)(x, y0s, Ts)
+
+
+def _refine_by_orbits(res, model, table, traj, x, names, lanes, fs, n_steps):
+    """Replace each oscillating lane's transient estimate by its periodic orbit."""
+    y0s = np.zeros((x.shape[0], model.n_state))
+    Ts = np.ones(x.shape[0])
+    seeded = np.zeros(x.shape[0], bool)
+    for i in range(lanes):
+        if res.status[i] not in ("ok", "left_table"):
+            continue
+        w, y = np.asarray(traj.out["w"][i]), np.asarray(traj.y[i])
+        half = len(w) // 2
+        pk = np.nonzero((w[1:-1] > w[:-2]) & (w[1:-1] >= w[2:]))[0] + 1
+        pk = pk[pk >= half]
+        if len(pk) >= 3:
+            y0s[i], Ts[i], seeded[i] = y[pk[-1]], np.mean(np.diff(pk[-4:])) / fs, True
+    res.stable = [None] * lanes
+    res.method_used = ["transient"] * lanes
+    if not seeded.any():
+        return
+    # Unseeded (and padding) lanes borrow a seeded lane's guess; their result is ignored.
+    j = int(np.argmax(seeded))
+    y0s[~seeded], Ts[~seeded] = y0s[j], Ts[j]
+    out = _orbit_lanes(model, table, x, names, jnp.asarray(y0s), jnp.asarray(Ts), n_steps)
+    result, amp, freq, pvi, pfb, amax, stable, resid = (np.asarray(a) for a in out)
+    for i in range(lanes):
+        if not seeded[i] or result[i] != 0 or not np.isfinite(amp[i]):
+            continue
+        res.amplitude_m[i], res.frequency_Hz[i] = amp[i], freq[i]
+        res.P_f_to_VI_W[i], res.P_f_to_b_W[i] = pvi[i], pfb[i]
+        res.max_abs_alpha_r_deg[i] = np.rad2deg(amax[i])
+        res.stable[i] = bool(stable[i])
+        res.method_used[i] = "orbit"
+
+
 def sweep(
     model: Harvester,
     table: ForceTable,
@@ -241,6 +387,8 @@ def sweep(
     discard=0.5,
     devices=None,
     critical=True,
+    method="transient",
+    n_steps=128,
     **params,
 ) -> SweepResult:
     """Sweep flow speed and/or parameters, one vmapped batch of simulations.
@@ -257,6 +405,11 @@ def sweep(
     - `discard`: transient fraction for the steady analysis.
     - `devices`: devices to shard over (default: all of `jax.devices()`).
     - `critical`: for U sweeps, also find the onset and divergence velocities.
+    - `method`: `"transient"`, or `"orbit"`: each oscillating lane's transient (use a short
+      `t1`, e.g. 5 s) seeds a periodic-orbit Newton solve ([`feh_jax.harvester_orbit`][],
+      `n_steps` per period), all lanes in one vmap; the lane then reports the orbit's
+      amplitude (half peak to peak), frequency, powers and Floquet stability. A lane whose
+      Newton solve fails keeps its transient result (`method_used` says which).
 
     **Returns:** a [`SweepResult`][].
     """
@@ -375,6 +528,10 @@ def sweep(
         grid_shape=shape,
         n_devices=nd,
     )
+    if method == "orbit":
+        _refine_by_orbits(res, model, table, traj, x, names, lanes, float(fs), int(n_steps))
+    elif method != "transient":
+        raise ValueError(f"method must be 'transient' or 'orbit', got {method!r}")
     res.warnings = _lane_warnings(model, table, names, values, traj, static)
     if model.electrical is not None:
         res.P_el_W, res.V_amplitude_V = pel, vamp
@@ -389,4 +546,5 @@ def sweep(
         res.onset_velocity = c["onset_velocity"]
         res.divergence_velocity = c["divergence_velocity"]
         res.onset_below_range = c["onset_below_range"]
+        res.crossings = c["crossings"]
     return res
