@@ -26,7 +26,6 @@ import numpy as np
 import jax, jax.numpy as jnp, equinox as eqx
 import matplotlib.pyplot as plt
 import feh_jax as fj
-
 fj.enable_compilation_cache()  # compiled programs kept in ~/.cache/feh_jax for the next session
 
 FAST = os.environ.get("FEH_JAX_FAST") == "1"
@@ -47,28 +46,20 @@ bdiv = float(fj.divergence_beta(model, table, 0.63))
 betas = np.linspace(1.5, 0.995 * bdiv, n)
 ts, mask = sim.times()
 
-
 def loss_at(g, b):
     m = eqx.tree_at(lambda h: (h.effects[1].gamma, h.effects[2].beta), model, (g, b))
-    tr = fj.simulate(
-        m, table, 0.63, ts=ts, w0=float(target.amplitude), adaptive=False, dt=sim.dt, throw=False
-    )
+    tr = fj.simulate(m, table, 0.63, ts=ts, w0=float(target.amplitude), adaptive=False,
+                     dt=sim.dt, throw=False)
     feats = fj.spectral_features(ts, tr.w, settings, mask=mask)
     return jnp.where(tr.result == 0, fj.spectral_loss(feats, target, settings)[0], jnp.nan)
 
-
 G, B = np.meshgrid(gammas, betas, indexing="ij")
-L = np.asarray(jax.jit(jax.vmap(loss_at))(jnp.asarray(G.ravel()), jnp.asarray(B.ravel()))).reshape(
-    G.shape
-)
+L = np.asarray(jax.jit(jax.vmap(loss_at))(jnp.asarray(G.ravel()), jnp.asarray(B.ravel()))).reshape(G.shape)
 fig, ax = plt.subplots(figsize=(6, 4))
 cs = ax.contourf(G, B, np.log10(L), 20)
 plt.colorbar(cs, label="log10 loss")
 ax.plot(0.0626, 3.11, "r*", ms=12, label="paper")
-ax.set_xlabel("gamma")
-ax.set_ylabel("beta")
-ax.legend()
-plt.show()
+ax.set_xlabel("gamma"); ax.set_ylabel("beta"); ax.legend(); plt.show()
 
 # %% [markdown]
 # ## Calibrate from a start 50 % off in gamma and at half of beta
@@ -78,19 +69,13 @@ start = eqx.tree_at(lambda h: (h.effects[1].gamma, h.effects[2].beta), model, (0
 res = fj.calibrate(start, record, free=("gamma", "beta"), table=table, progress=False)
 print(res.parameters, "+/-", res.uncertainty)
 print("paper: gamma = 0.0626, beta = 3.11;", res.message)
-print(
-    "frequency error %.3e, amplitude error %.3e"
-    % (res.records[0]["frequency_error"], res.records[0]["amplitude_error"])
-)
-plt.semilogy(res.history, "k.-")
-plt.xlabel("iteration")
-plt.ylabel("loss")
-plt.show()
+print("frequency error %.3e, amplitude error %.3e" % (res.records[0]["frequency_error"],
+                                                     res.records[0]["amplitude_error"]))
+plt.semilogy(res.history, "k.-"); plt.xlabel("iteration"); plt.ylabel("loss"); plt.show()
 
 
 # %% [markdown]
 # ## m and beta: one record cannot separate them, several flow speeds can
-
 
 # %%
 def synth(U):
@@ -98,16 +83,11 @@ def synth(U):
     tt, ww = np.asarray(tr.t), np.asarray(tr.w)
     return fj.Record(t=tt[tt >= 10] - 10, w=ww[tt >= 10], U=U, name=f"U={U}")
 
-
 speeds = (0.61, 0.63) if FAST else (0.58, 0.61, 0.63)
 recs = [synth(U) for U in speeds]
 # (the tests check this identifiability result with three records; FAST keeps two)
 m_start = eqx.tree_at(lambda h: h.vi.m, model, model.vi.m * 1.01)
 one = fj.calibrate(m_start, recs[-1], free=("m", "beta"), table=table, progress=False)
-many = fj.calibrate(
-    m_start, fj.Campaign("several U", tuple(recs)), free=("m", "beta"), table=table, progress=False
-)
+many = fj.calibrate(m_start, fj.Campaign("several U", tuple(recs)), free=("m", "beta"), table=table, progress=False)
 for name, r in (("one record", one), (f"{len(recs)} records", many)):
-    print(
-        f"{name}: corr(m, beta) = {r.correlation['matrix'][0][1]:+.5f}, std(m) = {r.uncertainty['m']:.2e} kg"
-    )
+    print(f"{name}: corr(m, beta) = {r.correlation['matrix'][0][1]:+.5f}, std(m) = {r.uncertainty['m']:.2e} kg")

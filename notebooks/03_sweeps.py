@@ -21,7 +21,6 @@ import os
 import numpy as np
 import matplotlib.pyplot as plt
 import feh_jax as fj
-
 fj.enable_compilation_cache()  # compiled programs kept in ~/.cache/feh_jax for the next session
 from feh_jax import plots
 
@@ -30,14 +29,9 @@ model, table = fj.default_model(), fj.default_table()
 n = 8 if FAST else 64
 res = fj.sweep(model, table, U=np.linspace(0.55, 0.70, n), t1=15.0 if FAST else 30.0)
 print({s: res.status.count(s) for s in set(res.status)})
-print(
-    "onset:",
-    res.onset_velocity,
-    "(below range)" if res.onset_below_range else "",
-    " divergence: %.4f m/s" % res.divergence_velocity,
-)
-plots.sweep_figure(res)
-plt.show()
+print("onset:", res.onset_velocity, "(below range)" if res.onset_below_range else "",
+      " divergence: %.4f m/s" % res.divergence_velocity)
+plots.sweep_figure(res); plt.show()
 
 # %% [markdown]
 # ## The rest eigenvalues against U
@@ -48,34 +42,19 @@ plt.show()
 Us = np.linspace(0.5, 0.7, 41)
 ev = np.array([np.asarray(fj.rest_eigenvalues(model, table, U)) for U in Us])
 fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
-ax[0].plot(Us, ev.real, "k.")
-ax[0].set_ylabel("Re (1/s)")
-ax[1].plot(Us, np.abs(ev.imag) / (2 * np.pi), "k.")
-ax[1].set_ylabel("|Im| / 2 pi (Hz)")
+ax[0].plot(Us, ev.real, "k."); ax[0].set_ylabel("Re (1/s)")
+ax[1].plot(Us, np.abs(ev.imag) / (2 * np.pi), "k."); ax[1].set_ylabel("|Im| / 2 pi (Hz)")
 for a in ax:
-    a.axvline(res.divergence_velocity, color="r", ls="--")
-    a.set_xlabel("U (m/s)")
+    a.axvline(res.divergence_velocity, color="r", ls="--"); a.set_xlabel("U (m/s)")
 plt.show()
 
 # %% [markdown]
 # ## A grid over U and beta in one call
 
 # %%
-g = fj.sweep(
-    model,
-    table,
-    U=np.linspace(0.58, 0.64, 3 if FAST else 7),
-    beta=np.linspace(2.6, 3.2, 3 if FAST else 7),
-    t1=15.0,
-)
+g = fj.sweep(model, table, U=np.linspace(0.58, 0.64, 3 if FAST else 7),
+             beta=np.linspace(2.6, 3.2, 3 if FAST else 7), t1=15.0)
 F = g.frequency_Hz.reshape(g.grid_shape)
-plt.imshow(
-    F,
-    origin="lower",
-    aspect="auto",
-    extent=[g.axes["beta"].min(), g.axes["beta"].max(), g.axes["U"].min(), g.axes["U"].max()],
-)
-plt.colorbar(label="frequency (Hz)")
-plt.xlabel("beta")
-plt.ylabel("U (m/s)")
-plt.show()
+plt.imshow(F, origin="lower", aspect="auto",
+           extent=[g.axes["beta"].min(), g.axes["beta"].max(), g.axes["U"].min(), g.axes["U"].max()])
+plt.colorbar(label="frequency (Hz)"); plt.xlabel("beta"); plt.ylabel("U (m/s)"); plt.show()

@@ -30,7 +30,6 @@ import numpy as np
 import matplotlib.pyplot as plt
 from IPython.display import Image, display
 import feh_jax as fj
-
 fj.enable_compilation_cache()  # compiled programs kept in ~/.cache/feh_jax for the next session
 from feh_jax import plots
 
@@ -38,11 +37,8 @@ FAST = os.environ.get("FEH_JAX_FAST") == "1"
 # The reconstructed record is a fitted sine plus noise: frequency, amplitude and offset are
 # all it carries (its harmonics were not reconstructed), so only they enter chi^2.
 carried = ("log_frequency", "log_amplitude", "offset")
-settings = (
-    fj.DiagnoseSettings(transient=2.0, window=6.0, features=carried)
-    if FAST
-    else fj.DiagnoseSettings(features=carried)
-)
+settings = (fj.DiagnoseSettings(transient=2.0, window=6.0, features=carried) if FAST
+            else fj.DiagnoseSettings(features=carried))
 table = fj.default_table()
 paper = fj.default_model()
 vi_only = paper.without_effect("fluid_beam_velocity").without_effect("fluid_beam_position")
@@ -56,20 +52,12 @@ record = fj.Record(t=t, w=w, U=fj.U_DEFAULT, name="reconstructed Fig. 4")
 tr = fj.simulate(vi_only, table, fj.U_DEFAULT, t1=20.0, fs=100.0, w0=8.9e-3)
 o = fj.oscillation(tr)
 h = record.harmonic()
-print(f"record : f = {h['frequency_Hz']:.3f} Hz, a = {h['amplitude_m'] * 1e3:.2f} mm")
-print(f"VI-only: f = {o['frequency_Hz']:.3f} Hz, a = {o['amplitude_m'] * 1e3:.2f} mm")
+print(f"record : f = {h['frequency_Hz']:.3f} Hz, a = {h['amplitude_m']*1e3:.2f} mm")
+print(f"VI-only: f = {o['frequency_Hz']:.3f} Hz, a = {o['amplitude_m']*1e3:.2f} mm")
 fig, ax = plt.subplots(figsize=(8, 2.6))
 ax.plot(t[t < 3], w[t < 3] * 1e3, "k.", ms=2, label="record")
-ax.plot(
-    np.asarray(tr.t)[-300:] - np.asarray(tr.t)[-300],
-    np.asarray(tr.w)[-300:] * 1e3,
-    "r-",
-    label="VI-only model",
-)
-ax.set_xlabel("t (s)")
-ax.set_ylabel("w (mm)")
-ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1), frameon=False)
-plt.show()
+ax.plot(np.asarray(tr.t)[-300:] - np.asarray(tr.t)[-300], np.asarray(tr.w)[-300:] * 1e3, "r-", label="VI-only model")
+ax.set_xlabel("t (s)"); ax.set_ylabel("w (mm)"); ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1), frameon=False); plt.show()
 
 # %% [markdown]
 # ## 2. Diagnose: locate, score, name, repeat
@@ -85,34 +73,23 @@ print("where the calibrated VI-only model disagrees (chi^2 by feature):")
 for k, v in d.disagreement["chi2_by_feature"].items():
     print(f"  {k:14s} {v:12.4g}")
 for r in d.candidates:
-    print(
-        f"round {r['round']}: " + ", ".join(f"{s['effect']} {s['score']:.3g}" for s in r["scores"])
-    )
+    print(f"round {r['round']}: " + ", ".join(f"{s['effect']} {s['score']:.3g}" for s in r["scores"]))
 
 # %% [markdown]
 # ## 3. The named effects, with their uncertainty and evidence
 
 # %%
 for s in d.steps:
-    c = ", ".join(
-        f"{k} = {v:.4g} +- {s['uncertainty_final'][k]:.2g}"
-        for k, v in s["coefficients_final"].items()
-    )
+    c = ", ".join(f"{k} = {v:.4g} +- {s['uncertainty_final'][k]:.2g}" for k, v in s["coefficients_final"].items())
     print(f"{s['effect']}: {c}")
-    print(
-        f"   evidence: {s['evidence']['signature']}; largest chi^2 drop in {s['evidence']['largest_reduction']}"
-    )
-    print(
-        f"   chi^2 {s['loss_before']:.4g} -> {s['loss_after']:.4g}; indistinguishable from {s['indistinguishable_from']}"
-    )
+    print(f"   evidence: {s['evidence']['signature']}; largest chi^2 drop in {s['evidence']['largest_reduction']}")
+    print(f"   chi^2 {s['loss_before']:.4g} -> {s['loss_after']:.4g}; indistinguishable from {s['indistinguishable_from']}")
     if "discriminating_measurement" in s:
         m = s["discriminating_measurement"]
         for partner, v in m["partners"].items():
             print(f"   -> {partner}: {v['note']}")
         for name, p in m["predictions"].items():
-            print(
-                f"      {name}: f = {p['frequency_Hz']:.3f} Hz, a = {p['amplitude_m'] * 1e3:.2f} mm at U = {m['U']:.3f} m/s"
-            )
+            print(f"      {name}: f = {p['frequency_Hz']:.3f} Hz, a = {p['amplitude_m']*1e3:.2f} mm at U = {m['U']:.3f} m/s")
 
 # %% [markdown]
 # ## 4. The shrinking gap
@@ -137,16 +114,10 @@ step = next(s for s in d.steps if s["effect"] in pair)
 U_new = step["discriminating_measurement"]["U"]
 # The notebook is also the test of this single-speed case (it runs in the test suite).
 assert {"fluid_beam_position", "added_mass"} <= {step["effect"], *step["indistinguishable_from"]}
-assert (
-    abs(U_new - fj.U_DEFAULT) > 1e-3 and step["discriminating_measurement"]["separation_sigma"] > 3
-)
-print(
-    f"named {step['effect']}, indistinguishable from {step['indistinguishable_from']}; "
-    f"a record at U = {U_new:.3f} m/s is asked for"
-)
-extra = fj.synthetic_campaign(
-    paper, table, (U_new,), T=20.0 if FAST else 45.0, fs=60.0, noise=2e-4, seed=4
-)
+assert abs(U_new - fj.U_DEFAULT) > 1e-3 and step["discriminating_measurement"]["separation_sigma"] > 3
+print(f"named {step['effect']}, indistinguishable from {step['indistinguishable_from']}; "
+      f"a record at U = {U_new:.3f} m/s is asked for")
+extra = fj.synthetic_campaign(paper, table, (U_new,), T=20.0 if FAST else 45.0, fs=60.0, noise=2e-4, seed=4)
 both = fj.Campaign(name="two speeds", records=(record,) + extra.records)
 # FAST (the tests) tries only the terms in question; the full run tries every candidate.
 cands = ("fluid_beam_velocity", "fluid_beam_position", "added_mass") if FAST else None

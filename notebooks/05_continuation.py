@@ -44,7 +44,6 @@ def show(fig):
     plt.close(fig)
     display(Image(data=buf.getvalue()))
 
-
 # %% [markdown]
 # ## The default cycle at 0.63 m/s
 # Newton on the state at "tip velocity zero" and the period; Floquet multipliers from the
@@ -52,12 +51,8 @@ def show(fig):
 
 # %%
 orb = fj.harvester_orbit(model, table, 0.63, n_steps=128)
-print(
-    "converged:",
-    bool(orb.converged),
-    " f = %.6f Hz" % float(orb.frequency_Hz),
-    " a = %.4f mm" % (1e3 * float(orb.amplitude_m)),
-)
+print("converged:", bool(orb.converged), " f = %.6f Hz" % float(orb.frequency_Hz),
+      " a = %.4f mm" % (1e3 * float(orb.amplitude_m)))
 print("multipliers:", np.asarray(orb.multipliers), " stable:", bool(orb.stable))
 print("harmonics (mm):", np.round(1e3 * np.asarray(orb.harmonics_m(3)), 4))
 
@@ -79,18 +74,10 @@ def ps(t, y, a):
 
 
 n_mass = 4.3e-4
-br1 = fj.continuation(
-    ps,
-    jnp.zeros(2),
-    None,
-    1.0,
-    p_range=(0.9, 2.4),
-    base=(n_mass, n_mass * A[0] / 2),
-    hopf=(np.array([1, 1j]) / np.sqrt(2), 1.0, 0.02),
-    n_steps=48 if FAST else 64,
-    ds=0.05,
-    y_scale=0.3,
-)
+br1 = fj.continuation(ps, jnp.zeros(2), None, 1.0, p_range=(0.9, 2.4),
+                      base=(n_mass, n_mass * A[0] / 2),
+                      hopf=(np.array([1, 1j]) / np.sqrt(2), 1.0, 0.02),
+                      n_steps=48 if FAST else 64, ds=0.05, y_scale=0.3)
 
 g = np.polynomial.Polynomial([A[0] / 2, -3 * A[1] / 8, 5 * A[2] / 16, -35 * A[3] / 128])
 x = np.linspace(0, 0.09, 400)
@@ -101,14 +88,8 @@ print("folds (averaging):   ", list(np.round(A[0] / (2 * g(xs)), 4)))
 
 fig, ax = plt.subplots(figsize=(6.4, 4.2))
 ok = (u_kb > 0) & (u_kb < 2.4)
-ax.plot(
-    u_kb[ok],
-    u_kb[ok] * np.sqrt(x[ok]),
-    color="tab:orange",
-    lw=4,
-    alpha=0.4,
-    label="Krylov-Bogoliubov",
-)
+ax.plot(u_kb[ok], u_kb[ok] * np.sqrt(x[ok]), color="tab:orange", lw=4, alpha=0.4,
+        label="Krylov-Bogoliubov")
 p, a, st = br1.p, br1.amplitude, br1.stable
 ax.plot(np.where(st, p, np.nan), np.where(st, a, np.nan), "k-", label="stable (shooting)")
 ax.plot(np.where(~st, p, np.nan), np.where(~st, a, np.nan), "k--", label="unstable")
@@ -128,13 +109,13 @@ show(fig)
 # `feh-jax continue --params P --table T --U 0.2:0.8 --out DIR`.
 
 # %%
-ps_model = fj.Harvester(
-    beam=model.beam, vi=model.vi, fluid=model.fluid, effects=(fj.StructuralDamping(0.2),)
-)
+ps_model = fj.Harvester(beam=model.beam, vi=model.vi, fluid=model.fluid,
+                        effects=(fj.StructuralDamping(0.2),))
 ps_table = fj.parkinson_smith_table()
-br = fj.harvester_continuation(ps_model, ps_table, (0.2, 0.8), n_steps=64, ds_max=0.08)
+br = fj.harvester_continuation(ps_model, ps_table, (0.2, 0.8), n_steps=64,
+                               ds_max=0.08)
 for b in br.bifurcations:
-    print(f"{b['type']:12s} U = {b['p']:.4f} m/s   a = {1e3 * b['amplitude']:.3f} mm")
+    print(f'{b["type"]:12s} U = {b["p"]:.4f} m/s   a = {1e3 * b["amplitude"]:.3f} mm')
 hopf = br.of_type("hopf")[0]["p"]
 folds = sorted(b["p"] for b in br.of_type("fold"))
 print("folds / Hopf speed:", np.round(np.array(folds) / hopf, 3), "(averaging: 1.237, 1.835)")
