@@ -403,45 +403,10 @@ def diagnose(
         quiet = quiet.set(p, 0.0)
 
     # ---------------------------------------------------------------- the data
-    recs = campaign.records
-    harm = [r.harmonic() for r in recs]
-    f0 = np.array([h["frequency_Hz"] for h in harm])
-    a_ref = np.array([h["amplitude_m"] for h in harm])
-    L = settings.max_lines
-    lines = np.zeros((len(recs), L))
-    line_ok = np.zeros((len(recs), L), bool)
-    found = []
-    for i, r in enumerate(recs):
-        ls = extra_lines(*r.steady(), f0[i], max_lines=L)
-        found.append(ls)
-        for j, ln in enumerate(ls):
-            lines[i, j], line_ok[i, j] = ln["frequency_Hz"], True
-    lines = np.where(line_ok, lines, 0.5 * f0[:, None])  # an unused slot: weight 0 below
-    means, stds = [], []
-    for i, r in enumerate(recs):
-        mu, sd, _ = record_signature(r, lines[i], a_ref[i], settings.window, lset)
-        means.append(mu)
-        stds.append(sd)
-    target, std = np.array(means), np.array(stds)
-    n_feat = target.shape[1]
-    fs_rec = np.array([r.fs for r in recs])
-    valid = np.ones_like(target, bool)
-    # A harmonic above 0.45 of the Nyquist rate of the record is aliased: not a feature.
-    valid[:, 3] = 2 * f0 < 0.45 * fs_rec
-    valid[:, 4] = 3 * f0 < 0.45 * fs_rec
-    valid[:, 5:] = line_ok
-    for j, nm in enumerate(FEATURES):
-        valid[:, j] &= nm in settings.features
-    valid[:, 5:] &= "lines" in settings.features
-    # Shrink each record's scatter toward the pooled one: a few windows give a noisy std.
-    pooled = np.sqrt(
-        np.array(
-            [np.mean(std[valid[:, j], j] ** 2) if valid[:, j].any() else 1.0 for j in range(n_feat)]
-        )
-    )
-    sigma = np.sqrt(0.5 * std**2 + 0.5 * pooled[None, :] ** 2) + 1e-9
-    weight = np.where(valid, 1.0 / sigma, 0.0)
-    n_res = int(valid.sum())
+    data = _prepare_data(campaign, settings, lset)
+    recs, f0, a_ref, lines, found = data.records, data.f0, data.a_ref, data.lines, data.found
+    target, sigma, valid, weight = data.target, data.sigma, data.valid, data.weight
+    n_feat, n_res, fs_rec = data.n_feat, data.n_res, data.fs_rec
 
     fs = settings.fs or float(max(50.0, fs_rec.max()))
     dt = settings.dt or float(min(1e-2, 1.0 / (12.0 * f0.max())))
@@ -451,35 +416,10 @@ def diagnose(
     U = np.array([r.U for r in recs])
 
     # ---------------------------------------------------------------- starts
-    v0 = np.array([float(full.get(p)) for p in paths])
-    starts = {c: [{}] for c in candidates}  # per candidate, the starts to try {path: value}
-    shedding_support = []
-    if "vortex_shedding" in candidates:
-        sh = _shedding_starts(quiet, found, U, f0)
-        if not sh:
-            candidates.remove("vortex_shedding")
-            starts.pop("vortex_shedding")
-            log("vortex_shedding: no extra spectral line in any record; not a candidate")
-        else:
-            pv = {k: f"effects.vortex_shedding.{k}" for k in ("St", "F_v")}
-            v0[col[pv["St"]]], v0[col[pv["F_v"]]] = sh[0]["St"], sh[0]["F_v"]
-            starts["vortex_shedding"] = [{pv[k]: x[k] for k in pv} for x in sh]
-            shedding_support = sh
-            log(
-                "vortex_shedding: starts from the extra lines, St = "
-                + ", ".join(f"{x['St']:.4g}" for x in sh)
-            )
-    kinds = [chart_kind(full, p, v0[i]) for i, p in enumerate(paths)]
-    scale = np.array([full.info(p).typical(v0[i]) for i, p in enumerate(paths)])
+    st0 = _starts(full, quiet, paths, candidates, data, U, table, log)
+    v0, kinds, scale, u0, bdiv0 = st0.v0, st0.kinds, st0.scale, st0.u0, st0.bdiv0
+    starts, shedding_support, candidates = st0.starts, st0.shedding, st0.candidates
     U_div = float(np.max(U))
-    ib = next((i for i, k in enumerate(kinds) if k == "softening"), None)
-    u0, bdiv0 = 0.0, np.inf
-    if ib is not None:
-        bdiv0 = float(divergence_beta(quiet, table, U_div))
-        if v0[ib] >= bdiv0:
-            log(f"start beta {v0[ib]:.4g} is beyond divergence ({bdiv0:.4g}); using 0.99 beta_div")
-            v0[ib] = 0.99 * bdiv0
-        u0 = np.log(1.0 - v0[ib] / bdiv0)
     prob = _Problem(
         model=full,
         table=table,
@@ -832,6 +772,141 @@ def diagnose(
             "U": U,
         },
     )
+
+
+@dataclasses.dataclass(frozen=True)
+class _Data:
+    """The records and their signature (stage 1 of the diagnosis).
+
+    **Fields:** `records`; `f0` (Hz) and `a_ref` (m), each record's fitted fundamental and
+    amplitude; `lines` (R, L) the extra-line frequencies tracked (Hz; unused slots hold
+    f0/2 with weight 0) and `found` the lines as found; `target` (R, F) the signature and
+    `sigma` its scatter over windows, shrunk half-way to the pooled one; `valid` (R, F) the
+    features that enter chi^2 and `weight` = valid / sigma; `n_feat`, `n_res` (the number of
+    residuals); `fs_rec` (Hz) the records' sampling rates."""
+
+    records: tuple
+    f0: np.ndarray
+    a_ref: np.ndarray
+    lines: np.ndarray
+    found: list
+    target: np.ndarray
+    sigma: np.ndarray
+    valid: np.ndarray
+    weight: np.ndarray
+    n_feat: int
+    n_res: int
+    fs_rec: np.ndarray
+
+
+def _prepare_data(campaign, settings, lset) -> _Data:
+    """Stage 1: the signature of every record, its scatter and the features that count."""
+    recs = campaign.records
+    harm = [r.harmonic() for r in recs]
+    f0 = np.array([h["frequency_Hz"] for h in harm])
+    a_ref = np.array([h["amplitude_m"] for h in harm])
+    L = settings.max_lines
+    lines = np.zeros((len(recs), L))
+    line_ok = np.zeros((len(recs), L), bool)
+    found = []
+    for i, r in enumerate(recs):
+        ls = extra_lines(*r.steady(), f0[i], max_lines=L)
+        found.append(ls)
+        for j, ln in enumerate(ls):
+            lines[i, j], line_ok[i, j] = ln["frequency_Hz"], True
+    lines = np.where(line_ok, lines, 0.5 * f0[:, None])  # an unused slot: weight 0 below
+    means, stds = [], []
+    for i, r in enumerate(recs):
+        mu, sd, _ = record_signature(r, lines[i], a_ref[i], settings.window, lset)
+        means.append(mu)
+        stds.append(sd)
+    target, std = np.array(means), np.array(stds)
+    n_feat = target.shape[1]
+    fs_rec = np.array([r.fs for r in recs])
+    valid = np.ones_like(target, bool)
+    # A harmonic above 0.45 of the Nyquist rate of the record is aliased: not a feature.
+    valid[:, 3] = 2 * f0 < 0.45 * fs_rec
+    valid[:, 4] = 3 * f0 < 0.45 * fs_rec
+    valid[:, 5:] = line_ok
+    for j, nm in enumerate(FEATURES):
+        valid[:, j] &= nm in settings.features
+    valid[:, 5:] &= "lines" in settings.features
+    # Shrink each record's scatter toward the pooled one: a few windows give a noisy std.
+    pooled = np.sqrt(
+        np.array(
+            [np.mean(std[valid[:, j], j] ** 2) if valid[:, j].any() else 1.0 for j in range(n_feat)]
+        )
+    )
+    sigma = np.sqrt(0.5 * std**2 + 0.5 * pooled[None, :] ** 2) + 1e-9
+    weight = np.where(valid, 1.0 / sigma, 0.0)
+    n_res = int(valid.sum())
+    return _Data(
+        records=recs,
+        f0=f0,
+        a_ref=a_ref,
+        lines=lines,
+        found=found,
+        target=target,
+        sigma=sigma,
+        valid=valid,
+        weight=weight,
+        n_feat=n_feat,
+        n_res=n_res,
+        fs_rec=fs_rec,
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class _Starts:
+    """Where every fit starts (stage 2): `v0` (P,) the start values of the parameter
+    columns, their charts `kinds` and scales `scale`; `u0`, `bdiv0` the softening chart's
+    offset and beta_div at the start; `starts` {candidate: [{path: value}, ...]} the starts
+    tried per candidate ({} means the column values); `shedding` the lines' support of the
+    shedding starts; `candidates` (vortex_shedding dropped without any extra line)."""
+
+    v0: np.ndarray
+    kinds: list
+    scale: np.ndarray
+    u0: float
+    bdiv0: float
+    starts: dict
+    shedding: list
+    candidates: list
+
+
+def _starts(full, quiet, paths, candidates, data, U, table, log) -> _Starts:
+    """Stage 2: the starts, from the model's values and, for vortex shedding, the data."""
+    candidates = list(candidates)
+    v0 = np.array([float(full.get(p)) for p in paths])
+    starts = {c: [{}] for c in candidates}  # per candidate, the starts to try {path: value}
+    shedding_support = []
+    if "vortex_shedding" in candidates:
+        sh = _shedding_starts(quiet, data.found, U, data.f0)
+        if not sh:
+            candidates.remove("vortex_shedding")
+            starts.pop("vortex_shedding")
+            log("vortex_shedding: no extra spectral line in any record; not a candidate")
+        else:
+            pv = {k: f"effects.vortex_shedding.{k}" for k in ("St", "F_v")}
+            v0[paths.index(pv["St"])], v0[paths.index(pv["F_v"])] = sh[0]["St"], sh[0]["F_v"]
+            starts["vortex_shedding"] = [{pv[k]: x[k] for k in pv} for x in sh]
+            shedding_support = sh
+            log(
+                "vortex_shedding: starts from the extra lines, St = "
+                + ", ".join(f"{x['St']:.4g}" for x in sh)
+            )
+    kinds = [chart_kind(full, p, v0[i]) for i, p in enumerate(paths)]
+    scale = np.array([full.info(p).typical(v0[i]) for i, p in enumerate(paths)])
+    U_div = float(np.max(U))
+    ib = next((i for i, k in enumerate(kinds) if k == "softening"), None)
+    u0, bdiv0 = 0.0, np.inf
+    if ib is not None:
+        bdiv0 = float(divergence_beta(quiet, table, U_div))
+        if v0[ib] >= bdiv0:
+            log(f"start beta {v0[ib]:.4g} is beyond divergence ({bdiv0:.4g}); using 0.99 beta_div")
+            v0[ib] = 0.99 * bdiv0
+        u0 = np.log(1.0 - v0[ib] / bdiv0)
+    return _Starts(v0, kinds, scale, u0, bdiv0, starts, shedding_support, candidates)
 
 
 def _candidate_effects(own, candidates):
