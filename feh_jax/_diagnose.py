@@ -7,7 +7,8 @@ add it, recalibrate, and repeat.
 2. **Locate** the disagreement: per record and as trends over U, the
    [signature](feh_jax._signatures) of data and model (frequency, amplitude, offset, 2nd and
    3rd harmonics, extra spectral lines), each residual in units of the data's own scatter.
-3. **Score** every candidate effect of the library that the model lacks: add it, recalibrate
+3. **Score** every candidate effect that the model lacks (the library's, and any effect
+   instance passed in `candidates`, e.g. a user's subclass of `AbstractEffect`): add it, recalibrate
    its coefficients together with the free parameters, and compare by the **Bayesian
    information criterion**
    $$\\mathrm{BIC} = \\chi^2 + k\\ln n,\\qquad \\chi^2 = \\sum_{i,j}\\Big(\\frac{s_{ij}^{model}
@@ -30,6 +31,10 @@ add it, recalibrate, and repeat.
 coefficients; a candidate is a choice of free coordinates. So all candidates of a round
 are recalibrated together, in one compiled, `vmap`ped forward-mode Levenberg-Marquardt
 step over candidates and records, and every round reuses the same compiled graph.
+
+**Stages.** `_prepare_data` (the records' signature and scatter, a `_Data`), `_starts`
+(a `_Starts`), then the rounds, the swap check and the backward check in `diagnose`,
+each Levenberg-Marquardt batch solved by the shared solver of `feh_jax._fit`.
 
 **Starts from the data.** Coefficients start at zero (the effect absent), except where
 the fit is not convex there: `St` of `vortex_shedding` starts from the extra spectral line
