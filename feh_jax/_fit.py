@@ -82,12 +82,22 @@ class SimSettings(eqx.Module):
 
 
 def simulate_record(
-    model: Harvester, table, U, w0, ts, sim: SimSettings, forward=False, n=None, max_steps=None
+    model: Harvester,
+    table,
+    U,
+    w0,
+    ts,
+    sim: SimSettings,
+    forward=False,
+    n=None,
+    max_steps=None,
+    dt=None,
 ):
     """One record's simulation (one sample; vmap outside): `U` (m/s), `w0` start tip
     displacement (m), `ts` (s). `forward` selects forward-mode AD through the solver
     (`diffrax.ForwardMode`, for `jax.jacfwd`). `n` is the number of real samples when `ts`
-    is padded to a size bucket (`feh_jax._compile`); `max_steps` overrides the settings'.
+    is padded to a size bucket (`feh_jax._compile`); `max_steps` and `dt` (s, may be traced)
+    override the settings'.
     **Returns:** a [`Trajectory`][]."""
     return simulate(
         model,
@@ -96,7 +106,7 @@ def simulate_record(
         ts=ts,
         w0=w0,
         adaptive=False,
-        dt=sim.dt,
+        dt=sim.dt if dt is None else dt,
         throw=False,
         max_steps=sim.max_steps() if max_steps is None else max_steps,
         adjoint=diffrax.ForwardMode() if forward else None,

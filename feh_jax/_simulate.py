@@ -209,7 +209,7 @@ def simulate(
     adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
     # Inside a sweep's program (`_n` given) the solve is traced in place: a nested jit there
     # would be traced and then batched a second time.
-    _check_size(ts, model, max_steps, None if adaptive else float(dt))
+    _check_size(ts, model, max_steps, None if adaptive or not _concrete(dt) else float(dt))
     solve = _solve if _n is None else _solve_impl
     with errors_as_nan():
         tr = solve(

@@ -272,7 +272,7 @@ def _run_lanes(model, table, x, names, ts, n, dt, w0, max_steps):
     def lane(values):
         m = _lane_model(model, names, values)
         U = values[names.index("U")] if "U" in names else None
-        traj = simulate_record(m, table, U, w0, ts, SimSettings(dt=dt), n=n, max_steps=max_steps)
+        traj = simulate_record(m, table, U, w0, ts, SimSettings(), n=n, max_steps=max_steps, dt=dt)
         growth, static = _margins(m, table, U)
         return traj, growth, static
 
