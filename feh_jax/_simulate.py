@@ -67,7 +67,9 @@ def initial_state(model: Harvester, w0=1e-3, v0=0.0):
     return y0.at[0].set(w0 / z1).at[n].set(v0 / z1)
 
 
-def _solve_impl(model, table, U, y0, w0, v0, ts, n, solver, controller, dt0, max_steps, adjoint):
+def _solve_impl(
+    model, table, U, y0, w0, v0, ts, n, solver, controller, dt0, max_steps, adjoint, meter
+):
     """One solve, saved at `ts`; only the first `n` samples are real (the rest repeat the last
     time, padding to a size bucket), so the summaries are masked to them."""
     modal = model.modal()
@@ -88,6 +90,7 @@ def _solve_impl(model, table, U, y0, w0, v0, ts, n, solver, controller, dt0, max
         max_steps=max_steps,
         throw=False,
         adjoint=adjoint,
+        progress_meter=meter,
     )
     ys = sol.ys
     out = jax.vmap(lambda t, y: observe(model, modal, table, interp, U, t, y))(ts, ys)
@@ -135,6 +138,7 @@ def simulate(
     max_steps: int = 2**20,
     throw: bool = True,
     adjoint=None,
+    progress: bool = False,
     _n=None,
 ) -> Trajectory:
     """Integrate the harvester from rest-plus-perturbation and sample it.
@@ -152,6 +156,8 @@ def simulate(
     - `max_steps`: solver step budget; generous by default (see the README on adjoints).
     - `throw`: raise on solver failure; with False, `Trajectory.result` carries the status.
     - `adjoint`: a diffrax adjoint; `RecursiveCheckpointAdjoint()` by default.
+    - `progress`: a tqdm bar of the integration on stderr (diffrax's `TqdmProgressMeter`);
+      its host callback keeps that program out of the persistent compilation cache.
 
     **Compilation:** U, the initial state, every model and table parameter, `rtol`, `atol`
     and `dt` are traced values: new values reuse the compiled program. The number of samples
@@ -212,6 +218,7 @@ def simulate(
             dt0,
             max_steps,
             adjoint,
+            diffrax.TqdmProgressMeter() if progress else diffrax.NoProgressMeter(),
         )
     if _n is None and ts.shape[0] != n:
         tr = _first(tr, n)

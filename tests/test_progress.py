@@ -44,3 +44,15 @@ def test_terminal_gets_a_tqdm_bar_and_disabled_is_silent():
     with Progress(4, "x", stream=quiet, enabled=False) as bar:
         bar.update(2)
     assert quiet.getvalue() == ""
+
+
+def test_simulate_progress_bar_same_result(model, table, capfd):
+    import numpy as np
+
+    import feh_jax as fj
+
+    kw = dict(t1=2.0, fs=20.0, adaptive=False, dt=1e-2)
+    quiet = fj.simulate(model, table, 0.6, **kw)
+    shown = fj.simulate(model, table, 0.6, progress=True, **kw)
+    np.testing.assert_array_equal(np.asarray(shown.w), np.asarray(quiet.w))
+    assert "100.00%" in capfd.readouterr().err
