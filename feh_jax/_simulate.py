@@ -75,7 +75,9 @@ def initial_state(model: Harvester, w0=1e-3, v0=0.0):
     return y0
 
 
-def _solve_impl(model, table, U, y0, w0, v0, ts, n, solver, controller, dt0, max_steps, adjoint):
+def _solve_impl(
+    model, table, U, y0, w0, v0, ts, n, solver, controller, dt0, max_steps, adjoint, meter
+):
     """One solve, saved at `ts`; only the first `n` samples are real (the rest repeat the last
     time, padding to a size bucket), so the summaries are masked to them."""
     modal = model.modal()
@@ -96,6 +98,7 @@ def _solve_impl(model, table, U, y0, w0, v0, ts, n, solver, controller, dt0, max
         max_steps=max_steps,
         throw=False,
         adjoint=adjoint,
+        progress_meter=meter,
     )
     ys = sol.ys
     out = jax.vmap(lambda t, y: observe(model, modal, table, interp, U, t, y))(ts, ys)
@@ -144,6 +147,7 @@ def simulate(
     throw: bool = True,
     adjoint=None,
     check: bool = True,
+    progress: bool = False,
     _n=None,
 ) -> Trajectory:
     """Integrate the harvester from rest-plus-perturbation and sample it.
@@ -164,6 +168,8 @@ def simulate(
     - `check`: outside a transformation (jit, grad, vmap), check the run against what the
       model is valid for ([`feh_jax.validity`][]) and emit each violation as a
       [`feh_jax.ValidityWarning`][].
+    - `progress`: a tqdm bar of the integration on stderr (diffrax's `TqdmProgressMeter`);
+      its host callback keeps that program out of the persistent compilation cache.
 
     **Compilation:** U, the initial state, every model and table parameter, `rtol`, `atol`
     and `dt` are traced values: new values reuse the compiled program. The number of samples
@@ -226,6 +232,7 @@ def simulate(
             dt0,
             max_steps,
             adjoint,
+            diffrax.TqdmProgressMeter() if progress else diffrax.NoProgressMeter(),
         )
     if _n is None and ts.shape[0] != n:
         tr = _first(tr, n)
