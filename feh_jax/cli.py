@@ -533,7 +533,9 @@ def infer_defaults_cmd(out):
 @click.option(
     "--free", default="electrical.R", show_default=True, help="Comma list of params.json paths."
 )
-@click.option("--steps", default=30, show_default=True, help="Optimiser iterations (gradient-guided steps).")
+@click.option(
+    "--steps", default=30, show_default=True, help="Optimiser iterations (gradient-guided steps)."
+)
 @click.option("--t1", default=40.0, show_default=True, help="Transient per evaluation (s).")
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False))
 @click.option("--no-figures", is_flag=True)
