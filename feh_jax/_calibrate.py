@@ -43,6 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from ._adequacy import adequacy
 from ._data import Campaign, Record
 from ._fit import (
     SimSettings,
@@ -73,8 +74,17 @@ class CalibrationResult:
     `correlation` (names, matrix); `loss_initial`, `loss_final`; `history` (loss per
     iteration); `records` (per record: `U`, `frequency_measured_Hz`, `frequency_model_Hz`,
     `amplitude_measured_m`, `amplitude_model_m`, and the relative errors); `wall_time_s`;
-    `iterations`; `converged`; `message`; `params` (the fitted params.json dict); `table`
-    (the fitted table as {U, alpha_deg, F_D, F_L} lists, when corrected).
+    `iterations`; `converged` (the optimiser met its stopping criterion; a local minimum,
+    a flat penalty or the iteration limit give False); `message` (why it stopped, and the
+    adequacy verdict); `params` (the fitted params.json dict); `table` (the fitted table
+    as {U, alpha_deg, F_D, F_L} lists, when corrected); `adequacy` (the goodness-of-fit
+    test of each record's log frequency and log amplitude against their scatter between
+    windows: `chi2`, `dof`, `p_value`, `explained`, `unexplained`, `verdict`, see
+    [`feh_jax.adequacy`][]; None when a record holds fewer than two windows);
+    `uncertainty_inflation` (the factor $\\sqrt{\\max(1, \\chi^2/\\nu)}$ already applied to
+    `uncertainty`); `unidentifiable` (parameters the data do not determine, from a
+    degenerate Jacobian: their uncertainty is infinite); `warnings`
+    (validity warnings, written by the CLI).
     """
 
     parameters: dict
@@ -90,6 +100,10 @@ class CalibrationResult:
     message: str
     params: dict
     table: dict | None = None
+    adequacy: dict | None = None
+    uncertainty_inflation: float = 1.0
+    unidentifiable: list = dataclasses.field(default_factory=list)
+    warnings: list = dataclasses.field(default_factory=list)
 
     @property
     def model(self) -> Harvester:
@@ -118,6 +132,10 @@ class CalibrationResult:
     def load(cls, path) -> CalibrationResult:
         with open(path) as fh:
             d = json.load(fh)
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"{path}: not a calibration.json, unknown keys {sorted(unknown)}")
         return cls(**d)
 
 
@@ -297,7 +315,11 @@ def _levenberg_marquardt(problem, theta, max_iter, tol, patience, bar):
     def evaluate(x):
         J, r, fr, w = _eval(problem, jnp.asarray(x[0]), unravel)
         J, n = np.asarray(J), r.shape[0]
-        return np.asarray(r)[None], J[None, :n], (J[None, n:], np.asarray(w)[None])
+        return (
+            np.asarray(r)[None],
+            J[None, :n],
+            (J[None, n:], np.asarray(w)[None], np.asarray(fr)[None]),
+        )
 
     # Gauss-Newton converges fast; two steps without a 2 % gain mean the floor set by the
     # simulation window is reached.
@@ -492,7 +514,7 @@ def calibrate(
     if optimizer == "gauss-newton":
         theta, lm = _levenberg_marquardt(problem, theta, max_iter, tol, patience, bar)
         history, k, message = lm.history[0], lm.iterations, lm.message()
-        Jfr, w_fit = lm.aux[0][0], lm.aux[1][0]
+        Jfr, w_fit, fr_fit = lm.aux[0][0], lm.aux[1][0], lm.aux[2][0]
         best = history[-1]
         converged = lm.converged()
     else:
@@ -543,7 +565,7 @@ def calibrate(
                 break
         theta = best_theta
         fwd = dataclasses.replace(problem, forward=True)
-        J, r_, _, w_fit = _eval(fwd, jax.flatten_util.ravel_pytree(theta)[0], unravel)
+        J, r_, fr_fit, w_fit = _eval(fwd, jax.flatten_util.ravel_pytree(theta)[0], unravel)
         Jfr = np.asarray(J)[len(r_) :]
     bar.close(message)
     model_fit, table_fit = problem.physical(theta)
@@ -575,7 +597,16 @@ def calibrate(
 
     scalar = [k for k in free if k != "table"]
     params = {k: float(model_fit.get(found[k])) for k in scalar}
+    n_fit = int(flat_fit.shape[0])
+    fit_test = _adequacy(campaign, w_fit, ts_np, mask, sim, settings, n_fit)
+    if fit_test is None:
+        messages.append(
+            f"the fit cannot be tested: a record is shorter than two windows of {sim.window:g} s"
+        )
+    if not converged:
+        message += "; the parameters are not a converged fit"
     unc, corr = {k: float("nan") for k in scalar}, {"names": scalar, "matrix": None}
+    unident = []
     if uncertainty and scalar:
         # Covariance in the optimiser's coordinates, mapped to the physical parameters.
         idx = unravel(jnp.arange(flat_fit.shape[0], dtype=float))
@@ -584,11 +615,37 @@ def calibrate(
         D = np.asarray(_physical_jac(problem, flat_fit, unravel))[:, cols]
         try:
             cov, std = gauss_newton_cov(Jt, D)
-            unc = {k: float(s) for k, s in zip(scalar, std, strict=True)}
             with np.errstate(invalid="ignore", divide="ignore"):
                 corr["matrix"] = (cov / np.outer(std, std)).tolist()
+            scale = [max(abs(params[k]), model.info(found[k]).typical(params[k])) for k in scalar]
+            unident = [k for k in unidentifiable(Jt, D, scalar) if k in scalar] + [
+                k for k, s, sc in zip(scalar, std, scale, strict=True) if s < 1e-10 * sc
+            ]
+            unident = list(dict.fromkeys(unident))
+            # Never below what the data support: inflated by sqrt(reduced chi2).
+            if fit_test is not None and np.isfinite(fit_test.inflation):
+                std = std * fit_test.inflation
+            unc = {
+                k: (float("inf") if k in unident else float(s))
+                for k, s in zip(scalar, std, strict=True)
+            }
         except np.linalg.LinAlgError:
-            messages.append("Gauss-Newton matrix is singular: parameters not identifiable")
+            unident = list(scalar)
+            unc = {k: float("inf") for k in scalar}
+        if unident:
+            messages.append(
+                f"not identifiable from these data (degenerate Jacobian): {', '.join(unident)}; "
+                "their uncertainty is reported as infinite"
+            )
+    if fit_test is not None and not fit_test.explained:
+        messages.append(
+            fit_test.verdict
+            + (
+                f"; uncertainties inflated by sqrt(reduced chi2) = {fit_test.inflation:.3g}"
+                if np.isfinite(fit_test.inflation)
+                else "; the uncertainties are not meaningful (nothing left to test them on)"
+            )
+        )
 
     table_out = None
     if "table" in free:
@@ -609,7 +666,70 @@ def calibrate(
         wall_time_s=time.perf_counter() - t_start,
         iterations=k,
         converged=converged,
-        message="; ".join(messages + [message]),
+        message="; ".join([message] + messages),
         params=model_to_dict(model_fit),
         table=table_out,
+        adequacy=None if fit_test is None else fit_test.to_dict() | {"verdict": fit_test.verdict},
+        uncertainty_inflation=(
+            fit_test.inflation
+            if fit_test is not None and np.isfinite(fit_test.inflation) and uncertainty
+            else 1.0
+        ),
+        unidentifiable=unident,
     )
+
+
+def unidentifiable(J, D, names, rel=1e-8):
+    """The parameters of `names` that the data do not determine: those with a loading above
+    0.1 on a direction of the free coordinates whose singular value of `J` (n, p) is below
+    `rel` times the largest, or whose row of `D` (q, p) (the chart's Jacobian) vanishes."""
+    J = np.where(np.isfinite(J), np.asarray(J, float), 0.0)
+    _, s, Vt = np.linalg.svd(J, full_matrices=True)
+    s = np.concatenate([s, np.zeros(Vt.shape[0] - s.size)])
+    null = Vt[s <= rel * max(float(s.max(initial=0.0)), 1e-300)]
+    out = []
+    D = np.asarray(D, float)
+    for i, k in enumerate(names):
+        load = np.abs(null @ D[i]) if null.size else np.zeros(1)
+        if np.all(D[i] == 0) or np.max(load) > 0.1 * np.linalg.norm(D[i]):
+            out.append(k)
+    return out
+
+
+def _adequacy(campaign, w_fit, ts, mask, sim, settings, n_params):
+    """The goodness-of-fit test of the fitted records: the log frequency and log amplitude
+    of each simulated window against the record's, over the record's own scatter between
+    windows of the simulation's length (shrunk half-way to the pooled scatter, as in
+    [`feh_jax.diagnose`][]), which holds the noise and the leakage of a finite window.
+
+    **Returns:** an [`Adequacy`][], or None when a record holds fewer than two windows."""
+    from ._signatures import record_signature, signature
+
+    mus, sds, sims, names = [], [], [], []
+    for i, r in enumerate(campaign.records):
+        h = r.harmonic()
+        lines = np.array([0.5 * h["frequency_Hz"]])  # unused: only features 0 and 1 count
+        try:
+            mu, sd, _ = record_signature(r, lines, h["amplitude_m"], sim.window, settings)
+        except ValueError:
+            return None
+        w = np.asarray(w_fit[i])
+        s = np.asarray(signature(ts, w, jnp.asarray(lines), h["amplitude_m"], settings, mask=mask))
+        mus.append(mu[:2])
+        sds.append(sd[:2])
+        sims.append(s[:2] if np.all(np.isfinite(w)) else np.full(2, np.inf))
+        names.append(r.name)
+    mu, sd, sm = np.array(mus), np.array(sds), np.array(sims)
+    if not np.all(np.isfinite(sd)):
+        return None
+    sigma = np.sqrt(0.5 * sd**2 + 0.5 * np.mean(sd**2, axis=0)[None, :]) + 1e-12
+    z = np.where(np.isfinite(sm), (sm - mu) / sigma, 1e3).ravel()
+    labels = (["log_frequency", "log_amplitude"] * len(names), [n for n in names for _ in (0, 1)])
+    test = adequacy(z, *labels, n_params)
+    if test.dof <= 0:
+        # As many parameters as residuals: a right model meets the data (chi2 near 0), so
+        # a chi2 that fails even on one degree of freedom shows that it cannot.
+        floor = adequacy(z, *labels, z.size - 1)
+        if not floor.explained:
+            return floor
+    return test

@@ -52,6 +52,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._adequacy import adequacy, line_pattern
 from ._data import Campaign, Record
 from ._effects import EFFECTS, AbstractEffect
 from ._fit import (
@@ -91,8 +92,13 @@ class DiagnoseSettings:
     simulation (Hz, default: the highest of the records'); `threshold` the BIC difference
     that counts as significant; `max_effects`; `max_iter` Levenberg-Marquardt iterations
     per round; `max_lines` extra spectral lines tracked per record; `features` the
-    signature features that enter chi^2 (of `FEATURES` and `"lines"`). Leave out what the
-    data cannot carry: a record reconstructed from a fitted sine has no harmonics to match.
+    signature features that enter chi^2 (of `FEATURES` and `"lines"`), or None (default):
+    every feature that the records carry, the harmonics `h2`, `h3` only when one is
+    detectable (above `detect` times its scatter between windows) in at least one record:
+    a record reconstructed from a fitted sine has no harmonics to match. Features named
+    explicitly enter as asked (aliased harmonics still never do). `n_sigma`: a candidate is
+    named only when each coefficient that can vanish is more than `n_sigma` Gauss-Newton
+    standard deviations from zero, besides its BIC drop and its declared plausible bounds.
     """
 
     dt: float | None = None
@@ -103,7 +109,9 @@ class DiagnoseSettings:
     max_effects: int = 3
     max_iter: int = 30
     max_lines: int = 3
-    features: tuple = FEATURES + ("lines",)
+    features: tuple | None = None
+    detect: float = 3.0
+    n_sigma: float = 3.0
 
 
 class _Problem(eqx.Module):
@@ -250,7 +258,11 @@ class Diagnosis:
     located mismatch of the calibrated starting model); `candidates` (every round's scores);
     `criterion`; `params` (the final params.json dict); `lines` (extra spectral lines per
     record); `wall_time_s`; `starts` (the data-derived starts, e.g. St from the lines);
-    `removed` (steps named, then dropped by the backward check).
+    `removed` (steps named, then dropped by the backward check); `adequacy` (the
+    goodness-of-fit test of the final model against the records' scatter: `chi2`, `dof`,
+    `p_value`, `explained`, `unexplained` with z-scores, see [`feh_jax.adequacy`][]). A
+    round's `best_not_named` holds a best candidate refused as insignificant or implausible,
+    with its numbers.
     """
 
     steps: list
@@ -265,6 +277,7 @@ class Diagnosis:
     lines: list
     wall_time_s: float
     starts: dict = dataclasses.field(default_factory=dict)
+    adequacy: dict = dataclasses.field(default_factory=dict)
     removed: list = dataclasses.field(default_factory=list)
     spectra: dict = dataclasses.field(default_factory=dict, repr=False)
 
@@ -384,7 +397,7 @@ def diagnose(
     own = set(model.effect_names)
     cand_effects = _candidate_effects(own, candidates)
     candidates = [e.name for e in cand_effects]
-    unknown = set(settings.features) - set(FEATURES) - {"lines"}
+    unknown = set(settings.features or ()) - set(FEATURES) - {"lines"}
     if unknown:
         raise ValueError(f"unknown features {sorted(unknown)}; known: {list(FEATURES) + ['lines']}")
     model.check()
@@ -523,6 +536,14 @@ def diagnose(
             c_i = min(idx, key=lambda i: chi[i])  # the best of its starts
             lane_of[c] = c_i
             coefs = coefficients(vals[c_i], c)
+            p_c = len(sets[c_i])
+            # Uninflated: the BIC, against which the gate acts, uses the same chi2.
+            sd_c = coefficients(gauss_newton_cov(J[c_i][:, :p_c], D[c_i][:, :p_c])[1], c)
+            zc = {
+                k: abs(v) / sd_c[k] if sd_c[k] > 0 else float("inf")
+                for k, v in coefs.items()
+                if full.info(f"effects.{c}.{k}").transform != "log"  # log: never zero
+            }
             scores.append(
                 {
                     "effect": c,
@@ -533,22 +554,38 @@ def diagnose(
                     "admissible": all(
                         full.info(p).admissible(float(vals[c_i, col[p]])) for p in keys_of(c)
                     ),
+                    "uncertainty": sd_c,
+                    "z": zc,
+                    "significant": all(v > settings.n_sigma for v in zc.values()),
+                    # Within the bounds its class declares (e.g. added mass below a few VI masses).
+                    "plausible": all(
+                        full.info(p).plausible(float(vals[c_i, col[p]])) for p in keys_of(c)
+                    ),
                 }
+            )
+            scores[-1]["nameable"] = (
+                scores[-1]["admissible"] and scores[-1]["significant"] and scores[-1]["plausible"]
             )
         rounds.append(
             {"round": rnd, "chi2_current": float(chi[0]), "k_current": len(free), "scores": scores}
         )
         sig = [s for s in scores if s["score"] > settings.threshold]
-        named_ok = [s for s in sig if s["admissible"]]
+        named_ok = [s for s in sig if s["nameable"]]
+        if scores:
+            top = max(scores, key=lambda s: s["score"])
+            if not top["nameable"]:
+                rounds[-1]["best_not_named"] = _not_named(top, settings)
+                log(f"round {rnd}: {rounds[-1]['best_not_named']['reason']}")
         if not named_ok:
             break
         best = max(sig, key=lambda s: s["score"])
         tied = [s for s in sig if best["score"] - s["score"] < settings.threshold]
-        if not any(s["admissible"] for s in tied):
-            # The best explanations need an unphysical sign: name the best physical one.
+        if not any(s["nameable"] for s in tied):
+            # The best explanations need an unphysical, insignificant or implausible
+            # coefficient: name the best nameable one.
             best = max(named_ok, key=lambda s: s["score"])
             tied = [s for s in sig if abs(best["score"] - s["score"]) < settings.threshold]
-        tied.sort(key=lambda s: (not s["admissible"], order[s["effect"]]))
+        tied.sort(key=lambda s: (not s["nameable"], order[s["effect"]]))
         pick = tied[0]
         c_i = lane_of[pick["effect"]]
         p_used = len(sets[c_i])
@@ -582,12 +619,13 @@ def diagnose(
             },
             "indistinguishable_from": others,
             "inadmissible": [s["effect"] for s in tied if not s["admissible"]],
+            "not_nameable": [s["effect"] for s in tied if not s["nameable"]],
             # Admissible candidates that closed at least half as much of the gap: checked
             # again at the end, in place of this effect, with everything else refitted.
             "_alternatives": [
                 (s["effect"], th[lane_of[s["effect"]]].copy())
                 for s in scores
-                if s["admissible"]
+                if s["nameable"]
                 and s["effect"] != pick["effect"]
                 and s["effect"] not in others
                 and chi[0] - s["chi2"] >= 0.5 * (chi[0] - chi[c_i])
@@ -738,7 +776,15 @@ def diagnose(
     for st in steps:
         st["coefficients_final"] = coefficients(vals_f, st["effect"])
         st["uncertainty_final"] = coefficients(unc_f, st["effect"])
-    verdict = _verdict(named, steps, rounds, gap_initial, gap_final, settings)
+    names = list(FEATURES) + [f"line_{j}" for j in range(n_feat - len(FEATURES))]
+    z_f = np.asarray(r_f).reshape(len(recs), n_feat)
+    ii, jj = np.nonzero(valid)
+    unexpl = adequacy(z_f[ii, jj], [names[j] for j in jj], [recs[i].name for i in ii], len(free))
+    if not unexpl.explained and any(u["feature"].startswith("line") for u in unexpl.unexplained):
+        pat = line_pattern(found, U)
+        if pat:
+            unexpl = dataclasses.replace(unexpl, patterns=(pat,))
+    verdict = _verdict(named, steps, rounds, gap_initial, gap_final, settings, unexpl)
     if removed:
         verdict += (
             " Dropped by the backward check: "
@@ -749,6 +795,7 @@ def diagnose(
             + "."
         )
     return Diagnosis(
+        adequacy=unexpl.to_dict(),
         steps=steps,
         named_effects=named,
         gap_initial=gap_initial,
@@ -833,9 +880,16 @@ def _prepare_data(campaign, settings, lset) -> _Data:
     valid[:, 3] = 2 * f0 < 0.45 * fs_rec
     valid[:, 4] = 3 * f0 < 0.45 * fs_rec
     valid[:, 5:] = line_ok
+    asked = settings.features
+    if asked is None:
+        # A harmonic enters only when some record carries it above its window scatter.
+        pooled_h = np.sqrt(np.mean(std[:, 3:5] ** 2, axis=0))
+        seen = np.abs(target[:, 3:5]) > settings.detect * np.maximum(std[:, 3:5], pooled_h)
+        asked = [nm for j, nm in enumerate(FEATURES) if j < 3 or np.any(seen[:, j - 3])]
+        asked.append("lines")
     for j, nm in enumerate(FEATURES):
-        valid[:, j] &= nm in settings.features
-    valid[:, 5:] &= "lines" in settings.features
+        valid[:, j] &= nm in asked
+    valid[:, 5:] &= "lines" in asked
     # Shrink each record's scatter toward the pooled one: a few windows give a noisy std.
     pooled = np.sqrt(
         np.array(
@@ -1105,12 +1159,46 @@ def _predict(prob, theta, active):
     return r.reshape(prob.U.shape[0], -1)
 
 
-def _verdict(named, steps, rounds, gap_initial, gap_final, settings):
+def _not_named(top, settings):
+    """Why the best candidate of a round is not named, with its numbers."""
+    why = []
+    if top["score"] <= settings.threshold:
+        why.append(f"its BIC drop {top['score']:.3g} is not above {settings.threshold:g}")
+    coefs = ", ".join(
+        f"{k} = {v:.3g} +- {top['uncertainty'][k]:.2g}" for k, v in top["coefficients"].items()
+    )
+    if not top["significant"]:
+        zs = ", ".join(f"{k} at {v:.2g} sigma" for k, v in top["z"].items())
+        why.append(f"not significant ({zs}; {settings.n_sigma:g} needed)")
+    if not top["plausible"]:
+        why.append("implausible (outside the bounds its effect declares)")
+    if not top["admissible"]:
+        why.append("of an unphysical sign")
+    return {
+        "effect": top["effect"],
+        "score": top["score"],
+        "coefficients": top["coefficients"],
+        "uncertainty": top["uncertainty"],
+        "z": top["z"],
+        "reason": f"The best candidate, {top['effect']} ({coefs}), is not named: " + "; ".join(why),
+    }
+
+
+def _verdict(named, steps, rounds, gap_initial, gap_final, settings, fit=None):
+    refused = [r["best_not_named"]["reason"] for r in rounds if "best_not_named" in r]
+    tail = (" " + "; ".join(refused) + ".") if refused else ""
+    if fit is not None and not fit.explained:
+        tail += " Adequacy of the final model: " + fit.verdict + "."
     if not named:
+        head = (
+            "The model is adequate for these data"
+            if fit is None or fit.explained
+            else "No candidate effect of the library is named"
+        )
         return (
-            "The model is adequate for these data: no candidate effect lowers the BIC by "
-            f"more than {settings.threshold:g} (chi2 {gap_initial['chi2']:.4g} over "
-            f"{len(gap_initial['frequency_error'])} record(s))."
+            f"{head}: no candidate effect lowers the BIC by more than {settings.threshold:g} "
+            f"with a significant, plausible coefficient (chi2 {gap_initial['chi2']:.4g} over "
+            f"{len(gap_initial['frequency_error'])} record(s))." + tail
         )
     parts = []
     for s in steps:
@@ -1124,5 +1212,5 @@ def _verdict(named, steps, rounds, gap_initial, gap_final, settings):
         f"{100 * gap_initial['max_abs_frequency_error']:.3g} % to "
         f"{100 * gap_final['max_abs_frequency_error']:.3g} % and the largest amplitude error "
         f"from {100 * gap_initial['max_abs_amplitude_error']:.3g} % to "
-        f"{100 * gap_final['max_abs_amplitude_error']:.3g} %."
+        f"{100 * gap_final['max_abs_amplitude_error']:.3g} %." + tail
     )

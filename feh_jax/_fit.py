@@ -141,15 +141,18 @@ def gauss_newton_cov(J, D, chi2=None, dof=None):
     return cov, np.sqrt(np.maximum(np.diag(cov), 0.0))
 
 
-# Why a lane stopped, by code; every code but "max_iter" means the lane converged.
+# Why a lane stopped, by code. Only the codes of `CONVERGED` mean that the stopping
+# criterion was met: damping beyond lam_max (no step reduces chi2), a flat penalty and the
+# iteration limit are failures to converge, whatever the point reached.
 STOP = ("stalled", "tol", "step", "local_minimum", "no_gradient", "max_iter", "running")
+CONVERGED = ("stalled", "tol", "step")
 STOP_MESSAGES = {
     "stalled": "converged (the gain stayed below the stopping threshold)",
     "tol": "converged (chi2 below tol)",
     "step": "converged (the step vanished)",
-    "local_minimum": "no step reduces the loss (local minimum)",
-    "no_gradient": "no gradient (a failed simulation's flat penalty)",
-    "max_iter": "max_iter reached",
+    "local_minimum": "not converged: no step reduces the loss (damping beyond its limit)",
+    "no_gradient": "not converged: no gradient (a failed simulation's flat penalty)",
+    "max_iter": "not converged: max_iter reached",
     "running": "not started",
 }
 
@@ -188,7 +191,7 @@ class LMResult:
     iterations: int
 
     def converged(self, k: int = 0) -> bool:
-        return self.stop[k] != "max_iter"
+        return self.stop[k] in CONVERGED
 
     def message(self, k: int = 0) -> str:
         return STOP_MESSAGES[self.stop[k]]

@@ -289,7 +289,16 @@ def calibrate(
         json.dumps(
             {
                 k: res.to_dict()[k]
-                for k in ("parameters", "uncertainty", "loss_initial", "loss_final", "wall_time_s")
+                for k in (
+                    "parameters",
+                    "uncertainty",
+                    "converged",
+                    "message",
+                    "adequacy",
+                    "loss_initial",
+                    "loss_final",
+                    "wall_time_s",
+                )
             }
             | {"warnings": msgs}
         )
@@ -375,6 +384,13 @@ def sweep(params, table, U, t1, method, out, no_figures, strict):
 @click.option("--transient", default=3.0, show_default=True, help="Simulated transient (s).")
 @click.option("--threshold", default=10.0, show_default=True, help="BIC drop that counts.")
 @click.option("--max-effects", default=3, show_default=True)
+@click.option(
+    "--features",
+    default="auto",
+    show_default=True,
+    help="Comma list of signature features in chi2 (log_frequency, log_amplitude, offset, "
+    "h2, h3, lines), or 'auto': the harmonics only when a record carries them above its noise.",
+)
 @_RESAMPLE
 @_MAX_GAP
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False))
@@ -390,6 +406,7 @@ def diagnose(
     transient,
     threshold,
     max_effects,
+    features,
     resample,
     max_gap,
     out,
@@ -415,7 +432,11 @@ def diagnose(
             free=split(free),
             candidates=split(candidates),
             settings=DiagnoseSettings(
-                window=window, transient=transient, threshold=threshold, max_effects=max_effects
+                window=window,
+                transient=transient,
+                threshold=threshold,
+                max_effects=max_effects,
+                features=None if features.strip() == "auto" else tuple(split(features)),
             ),
             log=_log,
         )
@@ -433,7 +454,14 @@ def diagnose(
         plots.diagnosis_figures(d, out)
     _warnings(msgs, strict, out, printed=early)
     click.echo(
-        json.dumps({"named_effects": d.named_effects, "verdict": d.verdict, "warnings": msgs})
+        json.dumps(
+            {
+                "named_effects": d.named_effects,
+                "verdict": d.verdict,
+                "adequacy": d.adequacy,
+                "warnings": msgs,
+            }
+        )
     )
 
 

@@ -55,6 +55,7 @@ def test_paper_case_names_the_fluid_beam_terms(model, table, vi_only):
     assert d.steps[-1]["coefficients_final"]
     fbp = next(s for s in d.steps if s["effect"] == "fluid_beam_position")
     assert within(fbv, "gamma", 0.0626) and within(fbp, "beta", 3.11)
+    assert d.adequacy["explained"], d.adequacy
 
 
 @pytest.mark.parametrize(
@@ -95,6 +96,7 @@ def test_lift_offset(model, table):
     assert within(d.steps[0], "F_0", 2e-3)
     assert d.disagreement["largest"] in ("offset", "h2")
     assert closed(d)
+    assert d.adequacy["explained"], d.adequacy
 
 
 def test_vortex_shedding_starts_St_from_the_line(model, table):
@@ -116,10 +118,11 @@ def test_null_case_names_nothing(model, table, tmp_path):
     d = run(model, model, table, seed=6)
     assert d.named_effects == []
     assert "adequate" in d.verdict
+    assert d.adequacy["explained"] and "does not explain" not in d.verdict
     assert d.gap_final["chi2_per_residual"] < 3
     d.save(tmp_path / "diagnosis.json")
     back = json.loads((tmp_path / "diagnosis.json").read_text())
-    for key in ("steps", "named_effects", "gap_initial", "gap_final", "verdict"):
+    for key in ("steps", "named_effects", "gap_initial", "gap_final", "verdict", "adequacy"):
         assert key in back
 
 
