@@ -94,7 +94,7 @@ class DiagnoseSettings:
     per round; `max_lines` extra spectral lines tracked per record; `features` the
     signature features that enter chi^2 (of `FEATURES` and `"lines"`), or None (default):
     every feature that the records carry, the harmonics `h2`, `h3` only when one is
-    detectable (above `detect` times its scatter between windows) in at least one record:
+    detectable (its mean over windows above `detect` standard errors) in at least one record:
     a record reconstructed from a fitted sine has no harmonics to match. Features named
     explicitly enter as asked (aliased harmonics still never do). `n_sigma`: a candidate is
     named only when each coefficient that can vanish is more than `n_sigma` Gauss-Newton
@@ -867,11 +867,12 @@ def _prepare_data(campaign, settings, lset) -> _Data:
         for j, ln in enumerate(ls):
             lines[i, j], line_ok[i, j] = ln["frequency_Hz"], True
     lines = np.where(line_ok, lines, 0.5 * f0[:, None])  # an unused slot: weight 0 below
-    means, stds = [], []
+    means, stds, n_win = [], [], []
     for i, r in enumerate(recs):
-        mu, sd, _ = record_signature(r, lines[i], a_ref[i], settings.window, lset)
+        mu, sd, nw = record_signature(r, lines[i], a_ref[i], settings.window, lset)
         means.append(mu)
         stds.append(sd)
+        n_win.append(nw)
     target, std = np.array(means), np.array(stds)
     n_feat = target.shape[1]
     fs_rec = np.array([r.fs for r in recs])
@@ -882,9 +883,10 @@ def _prepare_data(campaign, settings, lset) -> _Data:
     valid[:, 5:] = line_ok
     asked = settings.features
     if asked is None:
-        # A harmonic enters only when some record carries it above its window scatter.
-        pooled_h = np.sqrt(np.mean(std[:, 3:5] ** 2, axis=0))
-        seen = np.abs(target[:, 3:5]) > settings.detect * np.maximum(std[:, 3:5], pooled_h)
+        # A harmonic enters only when some record carries it: its mean over the windows
+        # above `detect` standard errors of that mean.
+        sem = std[:, 3:5] / np.sqrt(np.array(n_win, float))[:, None]
+        seen = np.abs(target[:, 3:5]) > settings.detect * sem
         asked = [nm for j, nm in enumerate(FEATURES) if j < 3 or np.any(seen[:, j - 3])]
         asked.append("lines")
     for j, nm in enumerate(FEATURES):

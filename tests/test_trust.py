@@ -98,3 +98,25 @@ def test_cli_diagnose_embedded_record_names_nothing(tmp_path):
     # The harmonics of a fitted sine are not carried: they do not enter chi^2.
     assert "h3" not in d["disagreement"]["per_record"][0]["z"]
     assert {"chi2", "dof", "p_value", "explained", "unexplained"} <= set(d["adequacy"])
+
+
+def test_refused_candidate_is_reported_with_its_numbers():
+    """The issue's case: added mass of 0.39 +- 0.35 kg (about 100 VI masses, 1.1 sigma)
+    passes no gate but the BIC one; it is reported as such."""
+    from feh_jax._diagnose import _not_named
+
+    info = fj.AddedMass.meta["m_a"]
+    top = {
+        "effect": "added_mass",
+        "score": 12.0,
+        "coefficients": {"m_a": 0.39},
+        "uncertainty": {"m_a": 0.35},
+        "z": {"m_a": 0.39 / 0.35},
+        "significant": False,
+        "plausible": info.plausible(0.39),
+        "admissible": info.admissible(0.39),
+    }
+    reason = _not_named(top, FAST)["reason"]
+    assert "m_a = 0.39 +- 0.35" in reason and "not significant (m_a at 1.1 sigma" in reason
+    assert "implausible" in reason and "BIC drop" not in reason
+    assert not info.plausible(0.39) and info.plausible(3e-3)
