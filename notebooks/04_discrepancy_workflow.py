@@ -102,31 +102,32 @@ for name in ("gap.png", "spectra.png"):
     display(Image(filename=os.path.join("out_04", name)))
 
 # %% [markdown]
-# ## 5. One speed cannot tell `fluid_beam_position` from `added_mass`
-# With a single U, a softer beam and a heavier tip both lower the frequency. The workflow
-# said so above and named the speed at which a record would separate them. Here we add a
-# record at that speed (generated from the paper's model, standing in for the flume) and
-# diagnose again.
+# ## 5. `fluid_beam_position` against `added_mass`: plausibility at one speed, data at two
+# With a single U, a softer beam and a heavier tip both lower the frequency. An added mass
+# can match the record's frequency only with a mass far beyond its declared plausible bound
+# (`fj.AddedMass.meta`), so the workflow refuses it, and says so, instead of naming it. A
+# record at a second speed lets the data decide as well: the β term scales with U², a mass
+# does not. The second record is at the table's lowest speed (generated from the paper's
+# model, standing in for the flume).
 
 # %%
-pair = ("fluid_beam_position", "added_mass")
-step = next(s for s in d.steps if s["effect"] in pair)
-U_new = step["discriminating_measurement"]["U"]
-# The notebook is also the test of this single-speed case (it runs in the test suite).
-assert {"fluid_beam_position", "added_mass"} <= {step["effect"], *step["indistinguishable_from"]}
-assert abs(U_new - fj.U_DEFAULT) > 1e-3 and step["discriminating_measurement"]["separation_sigma"] > 3
-print(f"named {step['effect']}, indistinguishable from {step['indistinguishable_from']}; "
-      f"a record at U = {U_new:.3f} m/s is asked for")
+r0 = {s["effect"]: s for s in d.candidates[0]["scores"]}
+am, fbp = r0["added_mass"], r0["fluid_beam_position"]
+print(f"one speed: added_mass would need m_a = {am['coefficients']['m_a'] * 1e3:.0f} g "
+      f"(bound {fj.AddedMass.meta['m_a'].bounds[1] * 1e3:.0f} g): plausible = {am['plausible']}; "
+      f"BIC drop {am['score']:.4g} against {fbp['score']:.4g} for fluid_beam_position")
+# The notebook is also the test of this case (it runs in the test suite).
+assert not am["nameable"] and not am["plausible"] and d.steps[0]["effect"] == "fluid_beam_position"
+U_new = float(table.U[0])
 extra = fj.synthetic_campaign(paper, table, (U_new,), T=20.0 if FAST else 45.0, fs=60.0, noise=2e-4, seed=4)
 both = fj.Campaign(name="two speeds", records=(record,) + extra.records)
 # FAST (the tests) tries only the terms in question; the full run tries every candidate.
 cands = ("fluid_beam_velocity", "fluid_beam_position", "added_mass") if FAST else None
 d2 = fj.diagnose(vi_only, both, table, settings=settings, candidates=cands, progress=False)
 print(d2.verdict)
-for s in d2.steps:
-    print(f"{s['effect']}: indistinguishable from {s['indistinguishable_from']}")
-# With the second speed the pair is told apart: fluid_beam_position is named, and added_mass
-# is no longer an equivalent of it. (A small added mass may still be named after it: the
-# reconstructed record is a fitted sine, not a run of this model.)
-fbp2 = next(s for s in d2.steps if s["effect"] == "fluid_beam_position")
-assert "added_mass" not in fbp2["indistinguishable_from"]
+r0b = {s["effect"]: s for s in d2.candidates[0]["scores"]}
+print(f"two speeds: BIC drop {r0b['fluid_beam_position']['score']:.4g} (fluid_beam_position) "
+      f"against {r0b['added_mass']['score']:.4g} (added_mass)")
+# With the second speed the data separate the pair by far more than the BIC threshold.
+assert d2.steps[0]["effect"] == "fluid_beam_position"
+assert r0b["fluid_beam_position"]["score"] - r0b["added_mass"]["score"] > 10
