@@ -18,7 +18,7 @@ G, B = 0.0626, 3.11
 
 
 def synth(model, table, U, fs=60.0, noise=0.0, seed=0):
-    tr = fj.simulate(model, table, U, t1=55.0, fs=fs, w0=8e-3)
+    tr = fj.simulate(model, U, table, t1=55.0, fs=fs, w0=8e-3)
     t, w = np.asarray(tr.t), np.asarray(tr.w)
     sel = t >= 10.0
     rng = np.random.default_rng(seed)

@@ -89,12 +89,12 @@ def main():
             fh.write("\n")
         return
     # Reference: the orbit at 1024 steps per period (converged to ~1e-9, see tests).
-    ref = fj.harvester_orbit(model, table, U, n_steps=1024)
+    ref = fj.harvester_orbit(model, U, table, n_steps=1024)
     f_ref, a_ref = float(ref.frequency_Hz), float(ref.amplitude_m)
 
     # The transient: 30 s, fixed 10-ms Tsit5 (the sweep's default), analysed like sweep.
     def transient():
-        return fj.simulate(model, table, U, t1=30.0, fs=50.0, adaptive=False, dt=1e-2)
+        return fj.simulate(model, U, table, t1=30.0, fs=50.0, adaptive=False, dt=1e-2)
 
     t = time.perf_counter()
     jax.block_until_ready(transient().y)
@@ -106,7 +106,7 @@ def main():
     # The orbit: seeded by a 2-s transient (included), Newton at 128 steps per period.
     def orbit():
         y0, T = orbit_guess(model, table, U, t1=2.0, dt=1e-2)
-        return fj.harvester_orbit(model, table, U, y0=y0, T=T, n_steps=128)
+        return fj.harvester_orbit(model, U, table, y0=y0, T=T, n_steps=128)
 
     t = time.perf_counter()
     jax.block_until_ready(orbit().T)

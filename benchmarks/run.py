@@ -218,7 +218,7 @@ def main():
 
     # -------------------------------------------------- reference and accuracy
     log("reference (adaptive Tsit5, rtol 1e-12)")
-    ref = fj.simulate(model, table, 0.63, t1=45.0, fs=100.0, rtol=1e-12, atol=1e-14)
+    ref = fj.simulate(model, 0.63, table, t1=45.0, fs=100.0, rtol=1e-12, atol=1e-14)
     f_ref, a_ref = osc(ref.t, ref.w)
 
     sp = scipy_peer(model, table)
@@ -227,18 +227,18 @@ def main():
     fixed = dict(adaptive=False, dt=1e-2)
 
     t0 = time.perf_counter()
-    jax.block_until_ready(fj.simulate(model, table, 0.63, t1=45.0, fs=100.0).w)
+    jax.block_until_ready(fj.simulate(model, 0.63, table, t1=45.0, fs=100.0).w)
     compile_adaptive = time.perf_counter() - t0
     t0 = time.perf_counter()
-    jax.block_until_ready(fj.simulate(model, table, 0.63, t1=45.0, fs=100.0, **fixed).w)
+    jax.block_until_ready(fj.simulate(model, 0.63, table, t1=45.0, fs=100.0, **fixed).w)
     compile_fixed = time.perf_counter() - t0
 
     methods = {
         "feh_jax Tsit5 adaptive (rtol 1e-8)": lambda: fj.simulate(
-            model, table, 0.63, t1=45.0, fs=100.0
+            model, 0.63, table, t1=45.0, fs=100.0
         ),
         "feh_jax Tsit5 fixed dt = 10 ms": lambda: fj.simulate(
-            model, table, 0.63, t1=45.0, fs=100.0, **fixed
+            model, 0.63, table, t1=45.0, fs=100.0, **fixed
         ),
         "SciPy RK45 (rtol 1e-8)": lambda: sp(),
         "Numba RK4 dt = 2 ms": lambda: nb(),
@@ -264,9 +264,9 @@ def main():
     # -------------------------------------------------- sweep
     Us = np.linspace(0.57, 0.64, n_sweep)
     log(f"sweep of {n_sweep} velocities")
-    fj.sweep(model, table, U=Us, t1=30.0, critical=False)  # compile
+    fj.sweep(model, Us, table, t1=30.0, critical=False)  # compile
     t_jax = median_time(
-        lambda: fj.sweep(model, table, U=Us, t1=30.0, critical=False), max(1, rep // 2)
+        lambda: fj.sweep(model, Us, table, t1=30.0, critical=False), max(1, rep // 2)
     )
     n_sp = 16 if args.quick else 32
     t_sp = median_time(lambda: [sp(Uinf=u, T=30.0, fs=50.0) for u in Us[:n_sp]], 1) * n_sweep / n_sp
@@ -285,9 +285,9 @@ def main():
     scaling = {}
     for n in sizes:
         u = np.linspace(0.57, 0.64, n)
-        fj.sweep(model, table, U=u, t1=30.0, critical=False)
+        fj.sweep(model, u, table, t1=30.0, critical=False)
         scaling[n] = median_time(
-            lambda u=u: fj.sweep(model, table, U=u, t1=30.0, critical=False), 1
+            lambda u=u: fj.sweep(model, u, table, t1=30.0, critical=False), 1
         )
     res["sweep_scaling_s"] = scaling
 
@@ -299,7 +299,7 @@ def main():
         g, b, FD, FL = p
         m = eqx.tree_at(lambda h: (h.effects[1].gamma, h.effects[2].beta), model, (g, b))
         tb = fj.ForceTable(table.U, table.alpha, FD, FL)
-        return jnp.mean(fj.simulate(m, tb, 0.63, ts=ts, w0=8.9e-3, **fixed).w[150:] ** 2)
+        return jnp.mean(fj.simulate(m, 0.63, tb, ts=ts, w0=8.9e-3, **fixed).w[150:] ** 2)
 
     p0 = (jnp.asarray(0.0626), jnp.asarray(3.11), table.F_D, table.F_L)
     f = jax.jit(J)
@@ -361,9 +361,9 @@ def main():
     lengths = [15.0, 45.0, 135.0]
     res["run_vs_length_s"] = {}
     for T in lengths:
-        jax.block_until_ready(fj.simulate(model, table, 0.63, t1=T, fs=100.0).w)
+        jax.block_until_ready(fj.simulate(model, 0.63, table, t1=T, fs=100.0).w)
         res["run_vs_length_s"][T] = median_time(
-            lambda T=T: jax.block_until_ready(fj.simulate(model, table, 0.63, t1=T, fs=100.0).w),
+            lambda T=T: jax.block_until_ready(fj.simulate(model, 0.63, table, t1=T, fs=100.0).w),
             rep,
         )
 

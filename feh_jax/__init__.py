@@ -136,7 +136,7 @@ from ._validity import linear_frequency as linear_frequency
 from ._validity import static_divergence as static_divergence
 from ._validity import validity as validity
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 
 def __getattr__(name):

@@ -497,7 +497,7 @@ def harvester_continuation(
         g = orbit_guess(m0, table, U0)
         if g is None:
             return _empty(param, "no Hopf point in range and no oscillation at its start")
-        orb = harvester_orbit(m0, table, U0, y0=g[0], T=g[1], n_steps=n_steps)
+        orb = harvester_orbit(m0, U0, table, y0=g[0], T=g[1], n_steps=n_steps)
         a_modal = max(float(orb.amplitude_m), 1e-6) / abs(z[0])
         kw["y_scale"] = np.r_[np.full(n, a_modal), np.full(n, a_modal * 2 * np.pi / float(orb.T))]
         br = continuation(vector_field, orb.y0, orb.T, p0, **kw)

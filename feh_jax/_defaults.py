@@ -9,6 +9,7 @@ recorded run. The defaults are inferred in the open by `scripts/infer_defaults.p
 from __future__ import annotations
 
 import csv
+import functools
 import json
 from importlib import resources
 
@@ -120,6 +121,36 @@ def default_piezo_model(R=None):
 def default_table() -> ForceTable:
     """The default representative force table (see [`shell_coefficients`][])."""
     return ForceTable.from_csv(data_path("force_table.csv"))
+
+
+@functools.cache
+def _embedded_table() -> ForceTable:
+    # Read once per process: a loop of simulate calls should not re-read the CSV.
+    return default_table()
+
+
+def entry_table(where: str, model, U, table) -> ForceTable:
+    """The force table of an entry point called as `where(model, U, table)`: `table`, or
+    the embedded one when it is None.
+
+    **Raises:** `TypeError` when `model` is not a [`Harvester`][], when a [`ForceTable`][]
+    is passed as `U` (the argument order before 0.3 was `(model, table, U)`), or when
+    `table` is neither None nor a [`ForceTable`][].
+    """
+    from ._model import Harvester
+
+    if not isinstance(model, Harvester):
+        raise TypeError(f"{where}: model must be a Harvester, got {type(model).__name__}")
+    if isinstance(U, ForceTable):
+        raise TypeError(
+            f"{where}(model, U, table): a ForceTable was passed as U; the speed comes "
+            "before the table (versions before 0.2 took (model, table, U))"
+        )
+    if table is None:
+        return _embedded_table()
+    if not isinstance(table, ForceTable):
+        raise TypeError(f"{where}: table must be a ForceTable or None, got {type(table).__name__}")
+    return table
 
 
 def reconstructed_record():

@@ -83,8 +83,8 @@ def transient_steady_state(model: Harvester, table: ForceTable, U, s: DesignSett
     ts = jnp.asarray(np.arange(int(round(s.t1 / s.dt)) + 1) * s.dt)
     tr = simulate(
         model,
-        table,
         U,
+        table,
         ts=ts,
         w0=s.w0,
         adaptive=False,
@@ -346,7 +346,7 @@ def power_map(model: Harvester, table: ForceTable, U, R, **sweep_kw) -> dict:
         raise ValueError("power_map needs a model with an electrical block")
     U = np.atleast_1d(np.asarray(U, float))
     R = np.atleast_1d(np.asarray(R, float))
-    sw = sweep(model, table, U=U, critical=False, **{"electrical.R": R}, **sweep_kw)
+    sw = sweep(model, U, table, critical=False, **{"electrical.R": R}, **sweep_kw)
     shape = (len(U), len(R))
     status = np.array(sw.status).reshape(shape)
     P = np.where(status == "ok", sw.P_el_W.reshape(shape), np.nan)

@@ -53,7 +53,7 @@ def paper_model(
 
 def measure(model, table, U=U_DEFAULT, t1=45.0, fs=200.0, w0=1e-3, discard=0.5) -> dict:
     """Simulate and summarise the steady oscillation ([`feh_jax.oscillation`][])."""
-    traj = simulate(model, table, U, t1=t1, fs=fs, w0=w0)
+    traj = simulate(model, U, table, t1=t1, fs=fs, w0=w0)
     return oscillation(traj, discard)
 
 

@@ -287,7 +287,7 @@ def orbit_guess(model, table, U, *, t1=20.0, dt=5e-3, w0=1e-3):
     maxima. Host-side; returns NumPy arrays, or `None` when no oscillation is seen."""
     from ._simulate import simulate
 
-    traj = simulate(model, table, U, t1=t1, fs=1.0 / dt, w0=w0, adaptive=False, dt=dt, throw=False)
+    traj = simulate(model, U, table, t1=t1, fs=1.0 / dt, w0=w0, adaptive=False, dt=dt, throw=False)
     w, y = np.asarray(traj.w), np.asarray(traj.y)
     if not np.all(np.isfinite(w)):
         return None
@@ -314,8 +314,8 @@ def _harvester_orbit(model, table, U, y0, T, n_steps, solver, rtol, atol, max_st
 
 def harvester_orbit(
     model,
-    table,
     U,
+    table=None,
     *,
     y0=None,
     T=None,
@@ -328,7 +328,8 @@ def harvester_orbit(
     """The harvester's limit cycle at flow speed `U` (m/s), by [`periodic_orbit`][] on
     [`feh_jax.vector_field`][] with the section "tip velocity zero".
 
-    **Arguments:** `model`, `table` the [`Harvester`][] and [`ForceTable`][]; `U` (m/s);
+    **Arguments:** `model` the [`Harvester`][]; `U` (m/s); `table` the [`ForceTable`][]
+    (default: the embedded one);
     `y0`, `T` the guess (state, period s; by default from a 20-s transient, see
     [`orbit_guess`][]); `n_steps`, `solver`, `rtol`, `atol`, `max_steps` as in
     [`periodic_orbit`][].
@@ -337,6 +338,9 @@ def harvester_orbit(
     `harmonics_m()`, `mean("P_f_to_VI")`, `multipliers`, `stable`, `converged`. Gradients
     with respect to `model`, `table` and `U` use the implicit function theorem.
     """
+    from ._defaults import entry_table
+
+    table = entry_table("harvester_orbit", model, U, table)
     if y0 is None or T is None:
         g = orbit_guess(model, table, float(U))
         if g is None:

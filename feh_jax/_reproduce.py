@@ -51,7 +51,7 @@ def reproduce(
     modal = model.galerkin()
 
     log(f"[3/5] simulating {t1:g} s at U = {U_DEFAULT} m/s, paper's gamma and beta")
-    traj = simulate(model, table, U_DEFAULT, t1=t1, fs=fs, w0=1e-3, check=False)
+    traj = simulate(model, U_DEFAULT, table, t1=t1, fs=fs, w0=1e-3, check=False)
     issues = check_run(model, table, traj, where="paper's model")
     if int(traj.result) != 0:
         raise RuntimeError(f"the default simulation failed (diffrax result {int(traj.result)})")

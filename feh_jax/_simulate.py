@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._compile import bucket, errors_as_nan
+from ._defaults import entry_table
 from ._force_table import ForceTable
 from ._model import Harvester, observe, vector_field
 
@@ -129,8 +130,8 @@ def _concrete(x) -> bool:
 
 def simulate(
     model: Harvester,
-    table: ForceTable,
     U,
+    table: ForceTable | None = None,
     *,
     t1=None,
     fs=100.0,
@@ -155,8 +156,8 @@ def simulate(
     **Arguments:**
 
     - `model`: the [`Harvester`][].
-    - `table`: the [`ForceTable`][].
     - `U`: $U_\\infty$ (m/s), > 0.
+    - `table`: the [`ForceTable`][] (default: the embedded one).
     - `t1`, `fs`: end time (s) and sampling rate (Hz) of the output, from t = 0; or
     - `ts`: explicit increasing sample times (s), the first being the initial time.
     - `w0`, `v0`: initial tip displacement (m) and velocity (m/s), or `y0` a full state.
@@ -178,7 +179,10 @@ def simulate(
     solver, `adaptive`, `max_steps`, `adjoint`, `n_modes` or set of effects compiles anew.
 
     **Returns:** a [`Trajectory`][].
+
+    **Raises:** `TypeError` for a wrong type, or a table passed where `U` belongs.
     """
+    table = entry_table("simulate", model, U, table)
     if ts is None:
         if t1 is None:
             raise ValueError("give either t1 (with fs) or ts")

@@ -29,6 +29,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ._compile import bucket, errors_as_nan
+from ._defaults import entry_table
 from ._fit import SimSettings, simulate_record
 from ._force_table import ForceTable
 from ._model import Harvester, rest_jacobian
@@ -377,8 +378,8 @@ def _refine_by_orbits(res, model, table, traj, x, names, lanes, fs, n_steps):
 
 def sweep(
     model: Harvester,
-    table: ForceTable,
     U=None,
+    table: ForceTable | None = None,
     *,
     t1=30.0,
     fs=50.0,
@@ -395,8 +396,9 @@ def sweep(
 
     **Arguments:**
 
-    - `model`, `table`: the [`Harvester`][] and [`ForceTable`][].
+    - `model`: the [`Harvester`][].
     - `U`: flow speeds (m/s); a scalar keeps U fixed while other axes vary.
+    - `table`: the [`ForceTable`][] (default: the embedded one).
     - `**params`: other axes by params.json key (`beta=[...]`, `m=[...]`, `rho_f=[...]`) or
       by params.json path (`**{"electrical.R": [...]}`); several axes make a full grid (lanes in C order over `U` then the others).
     - `t1`, `fs`, `dt`, `w0`: each lane's run (s, Hz, fixed Tsit5 step s, initial tip m);
@@ -413,6 +415,7 @@ def sweep(
 
     **Returns:** a [`SweepResult`][].
     """
+    table = entry_table("sweep", model, U, table)
     if U is None:
         raise ValueError("sweep needs U (m/s): an array of speeds or one speed")
     axes = {"U": np.atleast_1d(np.asarray(U, dtype=float))}

@@ -41,7 +41,7 @@ def synthetic_campaign(
     rng = np.random.default_rng(seed)
     records = []
     for u in np.atleast_1d(np.asarray(U, float)):
-        tr = simulate(model, table, float(u), t1=transient + T, fs=fs, w0=w0, throw=False)
+        tr = simulate(model, float(u), table, t1=transient + T, fs=fs, w0=w0, throw=False)
         t, w = np.asarray(tr.t), np.asarray(tr.w)
         if int(tr.result) != 0 or not np.all(np.isfinite(w)):
             raise ValueError(f"the simulation at U = {u:g} m/s failed (result {int(tr.result)})")

@@ -345,7 +345,7 @@ def check_fit(model, table, campaign, window=20.0, fs=50.0) -> list[ValidityIssu
     recs = getattr(campaign, "records", (campaign,))
     for r in recs:
         a = float(r.harmonic()["amplitude_m"])
-        tr = simulate(model, table, r.U, t1=window, fs=fs, w0=a, throw=False, check=False)
+        tr = simulate(model, r.U, table, t1=window, fs=fs, w0=a, throw=False, check=False)
         where = f"final model at record {r.name!r} (U = {r.U:.4g} m/s)"
         out += check_run(model, table, tr, where=where)
         out += check_record(model, table, r)

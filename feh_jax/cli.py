@@ -144,8 +144,8 @@ def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out, strict):
         model, tb = _load(params, table)
         traj = sim(
             model,
-            tb,
             U,
+            tb,
             t1=t1,
             fs=fs,
             w0=w0,
@@ -340,7 +340,7 @@ def sweep(params, table, U, t1, method, out, no_figures, strict):
         model, tb = _load(params, table)
         if t1 is None:
             t1 = 5.0 if method == "orbit" else 30.0
-        res = run(model, tb, U=Us, t1=t1, method=method)
+        res = run(model, Us, tb, t1=t1, method=method)
     except ValueError as e:
         _fail(e)
     os.makedirs(out, exist_ok=True)
@@ -588,7 +588,7 @@ def optimize(params, table, U, free, steps, t1, out, no_figures):
             _log("no electrical block: attaching the default PZT patch (electrical.json)")
             model = model.with_electrical(default_electrical())
         if not np.isfinite(float(model.electrical.R)):
-            f = oscillation(sim(model, tb, Us[0], t1=t1, fs=100.0, w0=5e-3))["frequency_Hz"]
+            f = oscillation(sim(model, Us[0], tb, t1=t1, fs=100.0, w0=5e-3))["frequency_Hz"]
             R0 = 1.0 / (2 * np.pi * f * float(model.electrical.C_p))
             _log(f"open circuit at {f:.3f} Hz: starting from R = 1/(omega C_p) = {R0:.4g} ohm")
             model = model.set("electrical.R", R0)

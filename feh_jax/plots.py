@@ -209,7 +209,7 @@ def calibration_figures(campaign, result, table, out_dir, discard=0.5):
     model = result.model
     paths = []
     for k, r in enumerate(campaign.records):
-        tr = simulate(model, table, r.U, t1=45.0, fs=100.0, w0=r.harmonic()["amplitude_m"])
+        tr = simulate(model, r.U, table, t1=45.0, fs=100.0, w0=r.harmonic()["amplitude_m"])
         p = os.path.join(out_dir, f"fig5_record{k:02d}.png")
         fig5_comparison(
             r.t,

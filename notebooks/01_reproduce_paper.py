@@ -76,7 +76,7 @@ for n in (1, 2, 3, 5):
 # %%
 t_rec, w_rec = fj.reconstructed_record()
 plots.fig4_record(t_rec, w_rec); plt.show()
-traj = fj.simulate(model, table, fj.U_DEFAULT, t1=T, fs=200.0)
+traj = fj.simulate(model, fj.U_DEFAULT, table, t1=T, fs=200.0)
 osc = fj.oscillation(traj)
 print(f"model: f = {osc['frequency_Hz']:.4f} Hz (paper 3.6), a = {osc['amplitude_m']*1e3:.3f} mm (8.9), "
       f"max |alpha_r| = {osc['max_abs_alpha_r_deg']:.1f} deg (< 20), max rotation {osc['max_tip_rotation_deg']:.1f} deg")
@@ -89,7 +89,7 @@ plots.fig5_comparison(t_rec, w_rec, np.asarray(traj.t), np.asarray(traj.w)); plt
 
 # %%
 base = dataclasses.replace(model, effects=())
-tb = fj.simulate(base, table, fj.U_DEFAULT, t1=T, fs=200.0)
+tb = fj.simulate(base, fj.U_DEFAULT, table, t1=T, fs=200.0)
 ob = fj.oscillation(tb)
 print(f"VI only: f = {ob['frequency_Hz']:.2f} Hz, a = {ob['amplitude_m']*1e3:.2f} mm")
 plots.fig5_comparison(t_rec, w_rec, np.asarray(tb.t), np.asarray(tb.w), mod_label="VI-only model"); plt.show()

@@ -48,7 +48,7 @@ ts, mask = sim.times()
 
 def loss_at(g, b):
     m = eqx.tree_at(lambda h: (h.effects[1].gamma, h.effects[2].beta), model, (g, b))
-    tr = fj.simulate(m, table, 0.63, ts=ts, w0=float(target.amplitude), adaptive=False,
+    tr = fj.simulate(m, 0.63, table, ts=ts, w0=float(target.amplitude), adaptive=False,
                      dt=sim.dt, throw=False)
     feats = fj.spectral_features(ts, tr.w, settings, mask=mask)
     return jnp.where(tr.result == 0, fj.spectral_loss(feats, target, settings)[0], jnp.nan)
@@ -79,7 +79,7 @@ plt.semilogy(res.history, "k.-"); plt.xlabel("iteration"); plt.ylabel("loss"); p
 
 # %%
 def synth(U):
-    tr = fj.simulate(model, table, U, t1=55.0, fs=60.0, w0=8e-3)
+    tr = fj.simulate(model, U, table, t1=55.0, fs=60.0, w0=8e-3)
     tt, ww = np.asarray(tr.t), np.asarray(tr.w)
     return fj.Record(t=tt[tt >= 10] - 10, w=ww[tt >= 10], U=U, name=f"U={U}")
 

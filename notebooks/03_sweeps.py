@@ -27,7 +27,7 @@ from feh_jax import plots
 FAST = os.environ.get("FEH_JAX_FAST") == "1"
 model, table = fj.default_model(), fj.default_table()
 n = 8 if FAST else 64
-res = fj.sweep(model, table, U=np.linspace(0.55, 0.70, n), t1=15.0 if FAST else 30.0)
+res = fj.sweep(model, np.linspace(0.55, 0.70, n), table, t1=15.0 if FAST else 30.0)
 print({s: res.status.count(s) for s in set(res.status)})
 print("onset:", res.onset_velocity, "(below range)" if res.onset_below_range else "",
       " divergence: %.4f m/s" % res.divergence_velocity)
@@ -52,7 +52,7 @@ plt.show()
 # ## A grid over U and beta in one call
 
 # %%
-g = fj.sweep(model, table, U=np.linspace(0.58, 0.64, 3 if FAST else 7),
+g = fj.sweep(model, np.linspace(0.58, 0.64, 3 if FAST else 7), table,
              beta=np.linspace(2.6, 3.2, 3 if FAST else 7), t1=15.0)
 F = g.frequency_Hz.reshape(g.grid_shape)
 plt.imshow(F, origin="lower", aspect="auto",

@@ -49,7 +49,7 @@ record = fj.Record(t=t, w=w, U=fj.U_DEFAULT, name="reconstructed Fig. 4")
 # ## 1. The VI-only model against the record
 
 # %%
-tr = fj.simulate(vi_only, table, fj.U_DEFAULT, t1=20.0, fs=100.0, w0=8.9e-3)
+tr = fj.simulate(vi_only, fj.U_DEFAULT, table, t1=20.0, fs=100.0, w0=8.9e-3)
 o = fj.oscillation(tr)
 h = record.harmonic()
 print(f"record : f = {h['frequency_Hz']:.3f} Hz, a = {h['amplitude_m']*1e3:.2f} mm")
@@ -131,3 +131,45 @@ print(f"two speeds: BIC drop {r0b['fluid_beam_position']['score']:.4g} (fluid_be
 # With the second speed the data separate the pair by far more than the BIC threshold.
 assert d2.steps[0]["effect"] == "fluid_beam_position"
 assert r0b["fluid_beam_position"]["score"] - r0b["added_mass"]["score"] > 10
+
+# %% [markdown]
+# ## 6. An effect the library lacks: the user writes it and offers it as a candidate
+# Suppose the flume records hold a restoring force that no effect of the library describes:
+# here a spring at the tip (a signal cable pulling the VI back, say), which stiffens the
+# harvester by the same amount at every speed. The data below are generated with it, at the
+# two ends of the table's speed range. The library alone cannot explain them, and the
+# report says so and where. The user then writes the effect as a subclass of
+# `fj.AbstractEffect` (a name, its coefficients, float fields and a `force`; metadata is
+# optional) and passes an instance among the candidates: its field values are the starts.
+
+# %%
+class TipSpring(fj.AbstractEffect):
+    """A linear spring at the tip (N/m): a support the library does not know."""
+
+    name = "tip_spring"
+    coefficients = ("k_t",)
+    signature = "frequency raised by the same amount at every speed"
+    k_t: float = 0.0
+
+    def force(self, ctx):
+        # The generalised force of -k_t w_tip on each mode: the mode's tip value.
+        return -self.k_t * ctx.w_tip * ctx.modal.z_tip
+
+
+U_pair = (float(table.U[0]), float(table.U[-1]))
+hidden = paper.with_effect(TipSpring(k_t=1.0))
+flume = fj.synthetic_campaign(hidden, table, U_pair, T=16.0 if FAST else 30.0, fs=60.0,
+                              noise=2e-4, seed=3)
+lib_cands = ("added_mass", "cubic_stiffness") if FAST else None
+d_lib = fj.diagnose(paper, flume, table, settings=settings, candidates=lib_cands, progress=False)
+print("library only:", d_lib.verdict)
+print()
+user_cands = [*(lib_cands or fj.CANDIDATES), TipSpring(k_t=0.5)]
+d_user = fj.diagnose(paper, flume, table, settings=settings, candidates=user_cands, progress=False)
+print("with the user's effect:", d_user.verdict)
+k = d_user.steps[0]["coefficients_final"]["k_t"], d_user.steps[0]["uncertainty_final"]["k_t"]
+print(f"k_t = {k[0]:.3f} +- {k[1]:.2g} N/m (hidden: 1.0)")
+# The notebook is also the test of this case.
+assert not d_lib.adequacy["explained"]
+assert d_user.named_effects == ["tip_spring"] and d_user.adequacy["explained"]
+assert abs(k[0] - 1.0) < max(4 * k[1], 0.02)

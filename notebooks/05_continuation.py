@@ -50,7 +50,7 @@ def show(fig):
 # monodromy matrix (one of them is the trivial 1).
 
 # %%
-orb = fj.harvester_orbit(model, table, 0.63, n_steps=128)
+orb = fj.harvester_orbit(model, 0.63, table, n_steps=128)
 print("converged:", bool(orb.converged), " f = %.6f Hz" % float(orb.frequency_Hz),
       " a = %.4f mm" % (1e3 * float(orb.amplitude_m)))
 print("multipliers:", np.asarray(orb.multipliers), " stable:", bool(orb.stable))

@@ -128,7 +128,7 @@ plt.show()
 # %%
 fig, ax = plt.subplots(figsize=(9, 3))
 for label, m in (("start R = 600 kohm", start), ("optimised", res_Rm.model)):
-    tr = fj.simulate(m, table, 0.63, t1=s.t1, fs=100.0, w0=5e-3)
+    tr = fj.simulate(m, 0.63, table, t1=s.t1, fs=100.0, w0=5e-3)
     ax.plot(np.asarray(tr.t), np.asarray(tr.out["V"]), lw=0.7, label=label)
 ax.set_xlim(s.t1 - 2, s.t1)
 ax.set_xlabel("t (s)")

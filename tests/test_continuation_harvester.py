@@ -70,11 +70,11 @@ def test_cli_continue_bad_range():
 def test_sweep_by_orbits_matches_single_orbits(model, table):
     """method="orbit": each lane's orbit equals the single-speed orbit; stability per lane."""
     Us = [0.60, 0.63]
-    res = fj.sweep(model, table, U=Us, t1=5.0, method="orbit", n_steps=64, critical=False)
+    res = fj.sweep(model, Us, table, t1=5.0, method="orbit", n_steps=64, critical=False)
     assert res.method_used == ["orbit", "orbit"] and res.stable == [True, True]
     for i, U in enumerate(Us):
-        o = fj.harvester_orbit(model, table, U, n_steps=64)
+        o = fj.harvester_orbit(model, U, table, n_steps=64)
         assert res.amplitude_m[i] == pytest.approx(float(o.amplitude_m), rel=1e-9)
         assert res.frequency_Hz[i] == pytest.approx(float(o.frequency_Hz), rel=1e-9)
     with pytest.raises(ValueError, match="method"):
-        fj.sweep(model, table, U=Us, t1=1.0, method="bogus", critical=False)
+        fj.sweep(model, Us, table, t1=1.0, method="bogus", critical=False)

@@ -61,7 +61,7 @@ def test_smooth_sign_width_does_not_change_results(model, table):
     res = []
     for scale in (0.5, 1.0, 2.0):
         m = dataclasses.replace(model, sign_width=fj.SIGN_WIDTH * scale)
-        tr = fj.simulate(m, tb, 0.63, t1=20.0, fs=200.0)
+        tr = fj.simulate(m, 0.63, tb, t1=20.0, fs=200.0)
         res.append(fj.oscillation(tr))
     for r in (res[0], res[2]):
         assert r["frequency_Hz"] == pytest.approx(res[1]["frequency_Hz"], rel=1e-4)

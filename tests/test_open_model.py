@@ -46,10 +46,10 @@ def test_user_effect_simulates_and_sweeps(model, table):
     """The spring raises the linear frequency as sqrt(1 + k_t z1^2 / (zeta w^2)) would: the
     limit cycle's frequency rises, and a sweep over k_t by its bare name sees the same."""
     m = model.with_effect(TipSpring(k_t=0.3))
-    f0 = fj.oscillation(fj.simulate(model, table, 0.6, t1=20.0, fs=50.0, w0=8e-3))
-    f1 = fj.oscillation(fj.simulate(m, table, 0.6, t1=20.0, fs=50.0, w0=8e-3))
+    f0 = fj.oscillation(fj.simulate(model, 0.6, table, t1=20.0, fs=50.0, w0=8e-3))
+    f1 = fj.oscillation(fj.simulate(m, 0.6, table, t1=20.0, fs=50.0, w0=8e-3))
     assert f1["frequency_Hz"] > f0["frequency_Hz"] * 1.01
-    sw = fj.sweep(m, table, U=0.6, k_t=[0.0, 0.3], t1=20.0, critical=False)
+    sw = fj.sweep(m, 0.6, table, k_t=[0.0, 0.3], t1=20.0, critical=False)
     assert sw.frequency_Hz[1] == pytest.approx(f1["frequency_Hz"], rel=2e-3)
     assert sw.frequency_Hz[0] == pytest.approx(f0["frequency_Hz"], rel=2e-3)
 

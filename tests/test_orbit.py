@@ -128,9 +128,9 @@ def _crossing_period(t, w):
 def test_harvester_orbit_matches_long_tight_transient(model, table):
     """Default model at 0.63 m/s: amplitude and frequency to 1e-6 of a tight transient; the
     trivial multiplier is 1 to 1e-6 (adaptive monodromy)."""
-    o = fj.harvester_orbit(model, table, 0.63, n_steps=512)
+    o = fj.harvester_orbit(model, 0.63, table, n_steps=512)
     assert int(o.result) == 0
-    tr = fj.simulate(model, table, 0.63, t1=12.0, fs=4000.0, rtol=1e-12, atol=1e-14)
+    tr = fj.simulate(model, 0.63, table, t1=12.0, fs=4000.0, rtol=1e-12, atol=1e-14)
     t, w = np.asarray(tr.t), np.asarray(tr.w)
     keep = t > 6.0
     T_tr = _crossing_period(t[keep], w[keep])
@@ -151,11 +151,11 @@ def test_harvester_orbit_matches_long_tight_transient(model, table):
 def test_harvester_orbit_gradients_match_finite_differences(model, table):
     """d(amplitude)/d(U, gamma) by the implicit function theorem against central differences
     of the same discrete orbit (64 steps per period)."""
-    o = fj.harvester_orbit(model, table, 0.63, n_steps=64)
+    o = fj.harvester_orbit(model, 0.63, table, n_steps=64)
 
     def amp(U, gamma):
         m = model.set("effects.fluid_beam_velocity.gamma", gamma)
-        return fj.harvester_orbit(m, table, U, y0=o.y0, T=o.T, n_steps=64).amplitude_m
+        return fj.harvester_orbit(m, U, table, y0=o.y0, T=o.T, n_steps=64).amplitude_m
 
     g = jax.grad(amp, argnums=(0, 1))(0.63, 0.0626)
     h = 1e-6

@@ -85,7 +85,7 @@ def test_open_circuit_voltage_follows_charge_and_grads_finite():
     model = fj.default_model()
     el = Electrical(Gamma=1e-4, C_p=9e-8, x1=0.0, x2=0.026)
     m = model.with_electrical(el)
-    tr = fj.simulate(m, fj.default_table(), 0.63, t1=2.0, fs=100.0)
+    tr = fj.simulate(m, 0.63, fj.default_table(), t1=2.0, fs=100.0)
     md = m.modal()
     A = np.asarray(tr.y[:, :1])
     np.testing.assert_allclose(
@@ -96,7 +96,7 @@ def test_open_circuit_voltage_follows_charge_and_grads_finite():
     def f(G):
         mm = m.set("electrical.Gamma", G)
         return jnp.mean(
-            fj.simulate(mm, fj.default_table(), 0.63, t1=1.0, fs=50.0, adaptive=False).out["V"] ** 2
+            fj.simulate(mm, 0.63, fj.default_table(), t1=1.0, fs=50.0, adaptive=False).out["V"] ** 2
         )
 
     g = jax.grad(f)(1e-4)
@@ -172,7 +172,7 @@ def test_harmonic_forcing_time_domain_matches_closed_form():
     m = model.set("electrical.R", R).with_effect(fj.VortexShedding(F_v=F_v, St=St))
     m = eqx.tree_at(lambda h: h.vi.D, m, D)
     P, _ = closed_form_single_mode(model, omega, F_v)
-    tr = fj.simulate(m, zero_table(), U, t1=1.2, fs=4000.0, w0=0.0, rtol=1e-10, atol=1e-12)
+    tr = fj.simulate(m, U, zero_table(), t1=1.2, fs=4000.0, w0=0.0, rtol=1e-10, atol=1e-12)
     V = np.asarray(tr.out["V"])[-400:]  # the last ~3 periods
     amp = 0.5 * (V.max() - V.min())
     assert amp == pytest.approx(np.sqrt(2 * R * P(R)), rel=2e-3)
@@ -190,10 +190,10 @@ def test_short_circuit_limit_is_the_mechanical_model():
     """R -> 0: the voltage vanishes and the motion converges to the mechanical one, the
     difference falling in proportion to R."""
     tb = fj.default_table()
-    w_mech = np.asarray(fj.simulate(fj.default_model(), tb, 0.63, t1=2.0, fs=100.0).w)
+    w_mech = np.asarray(fj.simulate(fj.default_model(), 0.63, tb, t1=2.0, fs=100.0).w)
     errs = []
     for R in (1e3, 1e2):
-        tr = fj.simulate(patched_default(R), tb, 0.63, t1=2.0, fs=100.0)
+        tr = fj.simulate(patched_default(R), 0.63, tb, t1=2.0, fs=100.0)
         errs.append(np.abs(np.asarray(tr.w) - w_mech).max())
     assert errs[1] < 3e-3 * np.abs(w_mech).max()
     assert errs[0] / errs[1] == pytest.approx(10.0, rel=0.05)
@@ -201,7 +201,7 @@ def test_short_circuit_limit_is_the_mechanical_model():
 
 def test_energy_over_whole_periods():
     """Fluid input = mechanical dissipation + <V^2/R>, and <P_electromechanical> = -<P_el>."""
-    tr = fj.simulate(patched_default(5e5), fj.default_table(), 0.63, t1=20.0, fs=400.0)
+    tr = fj.simulate(patched_default(5e5), 0.63, fj.default_table(), t1=20.0, fs=400.0)
     bal = fj.power_balance(tr)
     assert bal["P_el_W"] > 1e-5
     assert bal["electrical_balance_error"] < 1e-3
@@ -222,7 +222,7 @@ def test_electrical_damping_moves_the_galloping_onset():
     assert c1["onset_velocity"] > c0["onset_velocity"] + 1e-3
     U_mid = 0.5 * (c0["onset_velocity"] + c1["onset_velocity"])
     for m, grows in ((mech, True), (pm, False)):
-        w = np.asarray(fj.simulate(m, tb, U_mid, t1=20.0, fs=50.0, adaptive=False, dt=5e-3).w)
+        w = np.asarray(fj.simulate(m, U_mid, tb, t1=20.0, fs=50.0, adaptive=False, dt=5e-3).w)
         late, early = np.abs(w[-100:]).max(), np.abs(w[:100]).max()
         assert (late > early) == grows
 
@@ -233,7 +233,7 @@ def test_gradient_wrt_log_R_matches_finite_differences():
 
     def f(u):
         tr = fj.simulate(
-            m.set("electrical.R", jnp.exp(u)), tb, 0.63, t1=3.0, fs=50.0, adaptive=False, dt=5e-3
+            m.set("electrical.R", jnp.exp(u)), 0.63, tb, t1=3.0, fs=50.0, adaptive=False, dt=5e-3
         )
         return jnp.mean(tr.out["P_el"])
 

@@ -52,7 +52,7 @@ def test_simulate_progress_bar_same_result(model, table, capfd):
     import feh_jax as fj
 
     kw = dict(t1=2.0, fs=20.0, adaptive=False, dt=1e-2)
-    quiet = fj.simulate(model, table, 0.6, **kw)
-    shown = fj.simulate(model, table, 0.6, progress=True, **kw)
+    quiet = fj.simulate(model, 0.6, table, **kw)
+    shown = fj.simulate(model, 0.6, table, progress=True, **kw)
     np.testing.assert_array_equal(np.asarray(shown.w), np.asarray(quiet.w))
     assert "100.00%" in capfd.readouterr().err

@@ -37,7 +37,7 @@ def test_steady_part_and_periods():
 
 
 def test_power_balance_closes(model, table):
-    tr = fj.simulate(model, table, 0.63, t1=30.0, fs=400.0)
+    tr = fj.simulate(model, 0.63, table, t1=30.0, fs=400.0)
     bal = fj.power_balance(tr)
     assert bal["periods"] > 40
     # The model conserves energy over a cycle: the balance closes to the axial term's power.
@@ -60,5 +60,5 @@ def test_power_balance_no_oscillation(model, zero_table):
     import dataclasses
 
     m = dataclasses.replace(model, effects=())
-    tr = fj.simulate(m, zero_table, 0.63, t1=2.0, fs=50.0, w0=0.0)
+    tr = fj.simulate(m, 0.63, zero_table, t1=2.0, fs=50.0, w0=0.0)
     assert np.isnan(fj.power_balance(tr)["relative_error"])

@@ -17,7 +17,7 @@ U = np.linspace(0.58, 0.68, 6)
 
 @pytest.fixture(scope="module")
 def swept(model, table):
-    return fj.sweep(model, table, U=U, t1=20.0)
+    return fj.sweep(model, U, table, t1=20.0)
 
 
 def test_statuses_and_no_nan_sinks(swept):
@@ -46,7 +46,7 @@ def test_onset_velocity_with_structural_damping(model, table):
     Uo = c["onset_velocity"]
     assert Uo is not None and 0.3 < Uo < 0.66
     # A small start: above the linear onset the nonlinear system may hold a limit cycle.
-    res = fj.sweep(damped, table, U=[Uo - 0.08, Uo + 0.04], t1=20.0, w0=1e-5, critical=False)
+    res = fj.sweep(damped, [Uo - 0.08, Uo + 0.04], table, t1=20.0, w0=1e-5, critical=False)
     assert res.status[0] == "decayed" or res.status[0] == "left_table"
     assert res.amplitude_m[0] < 1e-7
     assert res.status[1] in ("ok", "left_table") and res.amplitude_m[1] > 1e-4
@@ -58,13 +58,13 @@ def test_default_is_unstable_at_every_speed(swept):
 
 
 def test_grid_over_other_parameters(model, table):
-    res = fj.sweep(model, table, U=[0.6, 0.63], beta=[2.8, 3.0, 3.11], t1=15.0)
+    res = fj.sweep(model, [0.6, 0.63], table, beta=[2.8, 3.0, 3.11], t1=15.0)
     assert res.grid_shape == (2, 3) and len(res.status) == 6
     assert list(res.axes["beta"]) == [2.8, 3.0, 3.11, 2.8, 3.0, 3.11]
     with pytest.raises(ValueError, match="U must be > 0"):
-        fj.sweep(model, table, U=[-0.1, 0.6])
+        fj.sweep(model, [-0.1, 0.6], table)
     with pytest.raises(ValueError, match="non-finite"):
-        fj.sweep(model, table, U=[0.6], beta=[np.nan])
+        fj.sweep(model, [0.6], table, beta=[np.nan])
 
 
 def test_outputs(swept, tmp_path):
@@ -109,9 +109,9 @@ def test_new_lane_count_and_values_do_not_recompile(model, table, compiles):
     # a new step: the lanes' program compiles at most once, and each lane's result does not
     # depend on the padding lanes around it.
     with compiles() as c:
-        a = fj.sweep(model, table, U=np.linspace(0.58, 0.62, 5), t1=4.0, critical=False)
-        b = fj.sweep(model, table, U=np.linspace(0.57, 0.63, 7), t1=4.4, dt=9e-3, critical=False)
+        a = fj.sweep(model, np.linspace(0.58, 0.62, 5), table, t1=4.0, critical=False)
+        b = fj.sweep(model, np.linspace(0.57, 0.63, 7), table, t1=4.4, dt=9e-3, critical=False)
     assert c.count("_run_lanes") <= 1, c.names
     assert len(a.status) == 5 and len(b.status) == 7
-    one = fj.sweep(model, table, U=[0.62], t1=4.0, critical=False)
+    one = fj.sweep(model, [0.62], table, t1=4.0, critical=False)
     assert one.amplitude_m[0] == pytest.approx(a.amplitude_m[-1], rel=1e-12)

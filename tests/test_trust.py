@@ -31,7 +31,7 @@ def test_local_minimum_is_not_converged():
 @pytest.fixture(scope="module")
 def by_L(model, table):
     """A record divided by L by mistake: 82 mm amplitude on a 0.108-m beam."""
-    tr = fj.simulate(model, table, 0.63, t1=40.0, fs=60.0, w0=8e-3)
+    tr = fj.simulate(model, 0.63, table, t1=40.0, fs=60.0, w0=8e-3)
     t, w = np.asarray(tr.t), np.asarray(tr.w)
     sel = t >= 10.0
     rec = fj.Record(t=t[sel] - 10.0, w=w[sel] / float(model.beam.L), U=0.63, name="byL")

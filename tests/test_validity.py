@@ -60,18 +60,18 @@ def test_deflection_limit_is_the_rotation_limit_through_the_mode_shape(model):
 def test_simulate_warns_outside_the_table_and_not_inside(model, table):
     with warnings.catch_warnings():
         warnings.simplefilter("error", fj.ValidityWarning)
-        tr = fj.simulate(model, table, 0.63, t1=5.0, fs=50.0)
+        tr = fj.simulate(model, 0.63, table, t1=5.0, fs=50.0)
     assert fj.validity(model, table, tr) == []
     with pytest.warns(fj.ValidityWarning, match="U = 0.3 m/s lies outside the force table"):
-        fj.simulate(model, table, 0.3, t1=2.0, fs=50.0)
+        fj.simulate(model, 0.3, table, t1=2.0, fs=50.0)
 
 
 def test_a_solver_failure_past_divergence_says_so(model, table):
     stiff = model.set("effects.fluid_beam_position.beta", 5.0)
     with pytest.raises(RuntimeError, match=r"the tip diverged \(static divergence at U = 0.51"):
-        fj.simulate(stiff, table, 0.63, t1=10.0, fs=50.0, max_steps=100)
+        fj.simulate(stiff, 0.63, table, t1=10.0, fs=50.0, max_steps=100)
     with pytest.warns(fj.ValidityWarning, match="the tip diverged"):
-        fj.simulate(stiff, table, 0.63, t1=10.0, fs=50.0)
+        fj.simulate(stiff, 0.63, table, t1=10.0, fs=50.0)
 
 
 def test_records_the_model_cannot_produce(model, table):
@@ -92,7 +92,7 @@ def test_records_the_model_cannot_produce(model, table):
 
 
 def test_sweep_lanes_carry_their_warnings(model, table):
-    sw = fj.sweep(model, table, U=[0.3, 0.63], t1=6.0, critical=False)
+    sw = fj.sweep(model, [0.3, 0.63], table, t1=6.0, critical=False)
     assert any("outside the force table" in m for m in sw.warnings[0])
     assert sw.warnings[1] == [] and sw.to_dict()["warnings"] == sw.warnings
 
