@@ -27,6 +27,7 @@
 # %%
 import os
 import numpy as np
+import jax.numpy as jnp
 import matplotlib.pyplot as plt
 from IPython.display import Image, display
 import feh_jax as fj
@@ -134,42 +135,45 @@ assert r0b["fluid_beam_position"]["score"] - r0b["added_mass"]["score"] > 10
 
 # %% [markdown]
 # ## 6. An effect the library lacks: the user writes it and offers it as a candidate
-# Suppose the flume records hold a restoring force that no effect of the library describes:
-# here a spring at the tip (a signal cable pulling the VI back, say), which stiffens the
-# harvester by the same amount at every speed. The data below are generated with it, at the
-# two ends of the table's speed range. The library alone cannot explain them, and the
-# report says so and where. The user then writes the effect as a subclass of
-# `fj.AbstractEffect` (a name, its coefficients, float fields and a `force`; metadata is
-# optional) and passes an instance among the candidates: its field values are the starts.
+# Suppose the flume's pump shakes the rig at a fixed 5 Hz. No effect of the library does
+# that: vortex shedding also puts a line into the spectrum, but at St U / D, which moves with
+# the speed. The records below are generated with such a forcing, at three speeds. The
+# library alone cannot explain them, and the report says so, and where: an extra line at the
+# same frequency in every record. The user then writes the effect the report points to as a
+# subclass of `fj.AbstractEffect` (a name, its coefficients, float fields and a `force`;
+# metadata is optional) and passes an instance among the candidates; its field values are
+# the starts, read off the report's line.
 
 # %%
-class TipSpring(fj.AbstractEffect):
-    """A linear spring at the tip (N/m): a support the library does not know."""
+class PumpVibration(fj.AbstractEffect):
+    """A tip force F_p sin(2 pi f_p t) (N, Hz) that does not depend on the flow."""
 
-    name = "tip_spring"
-    coefficients = ("k_t",)
-    signature = "frequency raised by the same amount at every speed"
-    k_t: float = 0.0
+    name = "pump_vibration"
+    coefficients = ("F_p", "f_p")
+    signature = "an extra line at one frequency in every record, whatever U"
+    F_p: float = 0.0
+    f_p: float = 0.0
 
     def force(self, ctx):
-        # The generalised force of -k_t w_tip on each mode: the mode's tip value.
-        return -self.k_t * ctx.w_tip * ctx.modal.z_tip
+        # The generalised force of a tip force on each mode is its tip value times the force.
+        return self.F_p * jnp.sin(2.0 * jnp.pi * self.f_p * ctx.t) * ctx.modal.z_tip
 
 
-U_pair = (float(table.U[0]), float(table.U[-1]))
-hidden = paper.with_effect(TipSpring(k_t=1.0))
-flume = fj.synthetic_campaign(hidden, table, U_pair, T=16.0 if FAST else 30.0, fs=60.0,
-                              noise=2e-4, seed=3)
-lib_cands = ("added_mass", "cubic_stiffness") if FAST else None
-d_lib = fj.diagnose(paper, flume, table, settings=settings, candidates=lib_cands, progress=False)
+hidden = paper.with_effect(PumpVibration(F_p=3e-3, f_p=5.0))
+flume = fj.synthetic_campaign(hidden, table, (0.567, 0.60, 0.63), T=20.0 if FAST else 30.0,
+                              fs=60.0, noise=2e-4, seed=5)
+lines = fj.DiagnoseSettings(transient=2.0, window=6.0, max_effects=1) if FAST else fj.DiagnoseSettings()
+lib = ("vortex_shedding", "cubic_stiffness") if FAST else fj.CANDIDATES
+d_lib = fj.diagnose(paper, flume, table, settings=lines, candidates=lib, progress=False)
 print("library only:", d_lib.verdict)
 print()
-user_cands = [*(lib_cands or fj.CANDIDATES), TipSpring(k_t=0.5)]
-d_user = fj.diagnose(paper, flume, table, settings=settings, candidates=user_cands, progress=False)
+d_user = fj.diagnose(paper, flume, table, settings=lines, progress=False,
+                     candidates=[*lib, PumpVibration(F_p=1.5e-3, f_p=4.9)])
 print("with the user's effect:", d_user.verdict)
-k = d_user.steps[0]["coefficients_final"]["k_t"], d_user.steps[0]["uncertainty_final"]["k_t"]
-print(f"k_t = {k[0]:.3f} +- {k[1]:.2g} N/m (hidden: 1.0)")
+step = d_user.steps[0]
+for c in PumpVibration.coefficients:
+    print(f"{c} = {step['coefficients_final'][c]:.4g} +- {step['uncertainty_final'][c]:.2g}")
 # The notebook is also the test of this case.
 assert not d_lib.adequacy["explained"]
-assert d_user.named_effects == ["tip_spring"] and d_user.adequacy["explained"]
-assert abs(k[0] - 1.0) < max(4 * k[1], 0.02)
+assert d_user.named_effects == ["pump_vibration"] and d_user.adequacy["explained"]
+assert abs(step["coefficients_final"]["f_p"] / 5.0 - 1) < 0.01
