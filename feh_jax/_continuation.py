@@ -32,12 +32,10 @@ import dataclasses
 import json
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 
-from ._orbit import _differentiable, flow_map, half_peak_to_peak
+from ._orbit import _differentiable, flow_map, half_peak_to_peak, newton
 
 __all__ = ["Branch", "continuation", "harvester_continuation", "BIFURCATION_TYPES"]
 
@@ -113,13 +111,13 @@ class _Problem(eqx.Module):
         y1, _ = flow_map(self.f, y0, T, self.make_args(p, self.base), self.n_steps, self.solver)
         return jnp.concatenate([(y1 - y0) / self.scale[:-2], (self.c @ y0)[None]])
 
-    def orbit(self, x):
+    def orbit(self, x, J):
+        """Amplitude and multipliers at `x`, from the Jacobian `J` of the residual there."""
         z = x * self.scale
         y0, T, p = z[:-2], z[-2], z[-1]
-        args = self.make_args(p, self.base)
-        _, ys = flow_map(self.f, y0, T, args, self.n_steps, self.solver)
-        M = jax.jacfwd(lambda y: flow_map(self.f, y, T, args, self.n_steps, self.solver)[0])(y0)
-        mu = jnp.linalg.eigvals(M)
+        _, ys = flow_map(self.f, y0, T, self.make_args(p, self.base), self.n_steps, self.solver)
+        d = y0.shape[0]
+        mu = jnp.linalg.eigvals(J[:d, :d] + jnp.eye(d))
         return half_peak_to_peak(ys @ self.o), mu[jnp.argsort(-jnp.abs(mu))]
 
 
@@ -127,21 +125,18 @@ class _Problem(eqx.Module):
 def _step(prob, x_pred, a, b, t_orient, rtol, atol, max_steps):
     """One compiled unit: Newton on F(x) = 0, a . x = b from `x_pred` (the pseudo-arclength
     condition, or a fixed amplitude off a Hopf point), then at the solution the unit tangent
-    oriented by `t_orient`, the amplitude and the multipliers."""
+    oriented by `t_orient`, the amplitude and the multipliers (both Jacobians are Newton's
+    last one: the monodromy's eigenvalues are those of its scaled state block plus I)."""
 
-    def fn(x, _):
+    def fn(x):
         return jnp.concatenate([prob.residual(x), (a @ x - b)[None]])
 
-    sol = optx.root_find(
-        fn, optx.Newton(rtol=rtol, atol=atol), x_pred, None, max_steps=max_steps, throw=False
-    )
-    x = sol.value
-    ok = (sol.result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(x))
-    J = jax.jacfwd(prob.residual)(x)
+    x, J, steps, result = newton(fn, x_pred, rtol, atol, max_steps)
+    ok = (result == 0) & jnp.all(jnp.isfinite(x))
     rhs = jnp.zeros(x.shape[0]).at[-1].set(1.0)
-    t = jnp.linalg.solve(jnp.concatenate([J, t_orient[None]]), rhs)
-    amp, mu = prob.orbit(x)
-    return x, ok, sol.stats["num_steps"], t / jnp.linalg.norm(t), amp, mu
+    t = jnp.linalg.solve(jnp.concatenate([J[:-1], t_orient[None]]), rhs)
+    amp, mu = prob.orbit(x, J)
+    return x, ok, steps, t / jnp.linalg.norm(t), amp, mu
 
 
 def _arclength(prob, x, t, h, tol):

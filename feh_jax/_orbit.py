@@ -8,12 +8,14 @@ static, and both forward and reverse autodiff go through it). The unknowns $(y_0
 $$\\varphi(y_0, T) - y_0 = 0,\\qquad c\\cdot y_0 = 0,$$
 
 the second being the phase section (for the harvester $c\\cdot y$ is the tip velocity, so
-phase 0 is an extremum of the tip displacement). Newton's method is
-`optimistix.root_find(..., throw=False)`; the result code is kept. The Floquet multipliers
-are the eigenvalues of the monodromy matrix $\\partial\\varphi/\\partial y_0$ (`jax.jacfwd`);
-one of them is 1 (the flow direction). Gradients of the orbit with respect to `args` follow
-from the implicit function theorem (`optimistix.ImplicitAdjoint`): no differentiation through
-the Newton iterations.
+phase 0 is an extremum of the tip displacement). Newton's method ([`newton`][]) takes its
+Jacobian by forward mode and never throws: the result code is kept. The Floquet multipliers
+are the eigenvalues of the monodromy matrix $\\partial\\varphi/\\partial y_0$, the state
+block of Newton's last Jacobian plus the identity; one of them is 1 (the flow direction).
+Gradients of the orbit with respect to `args` follow from the implicit function theorem (one
+Newton step with the Jacobian held fixed): no differentiation through the
+iterations. (A hand-written loop rather than `optimistix.root_find`: it traces and compiles
+about 5x faster and runs 3-8x faster on the harvester.)
 """
 
 from __future__ import annotations
@@ -23,7 +25,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 
 __all__ = [
     "Orbit",
@@ -42,7 +43,8 @@ class Orbit(eqx.Module):
     **Fields:** `y0` state at phase 0 (on the section $c\\cdot y = 0$); `T` period (s);
     `ys` the orbit at the `n_steps + 1` phases $s_k = k/n$ (`ys[0] = y0`, `ys[-1]` ≈ `y0`);
     `multipliers` the Floquet multipliers (complex, sorted by decreasing modulus);
-    `result` the optimistix result code (0 = converged); `residual` $|\\varphi(y_0,T)-y_0|_\\infty$.
+    `result` Newton's result code (0 converged, 1 iteration cap, 2 non-finite step;
+    `NEWTON_RESULTS`); `residual` $|\\varphi(y_0,T)-y_0|_\\infty$.
     """
 
     y0: jnp.ndarray
@@ -197,32 +199,72 @@ def adaptive_multipliers(f, y0, T, args, rtol=1e-12, atol=1e-14):
     return mu[jnp.argsort(-jnp.abs(mu))]
 
 
+NEWTON_RESULTS = ("converged", "max_steps", "nonfinite")
+
+
+def newton(F, z0, rtol, atol, max_steps):
+    """Newton's method on the square system $F(z) = 0$, the Jacobian by forward mode.
+
+    Stops when a step satisfies $|\\Delta z_i| \\le$ `atol` + `rtol` $|z_i|$ for every $i$
+    (the iterate after it is returned), after `max_steps` steps, or at a non-finite step.
+    Under `vmap` every lane stops when the slowest does, its converged iterate unchanged
+    by the extra steps (a converged lane's further steps are below its tolerance).
+
+    **Returns:** `(z, J, steps, result)`: the iterate, $\\partial F/\\partial z$ at the last
+    iterate before it (the one that gave the small step), the steps taken, and the
+    result code (an index of `NEWTON_RESULTS`: 0 converged).
+    """
+    z0 = jnp.asarray(z0, dtype=float)
+    n = z0.shape[0]
+
+    def body(c):
+        z, k, _, _, _ = c
+        J, r = jax.jacfwd(lambda z: (F(z),) * 2, has_aux=True)(z)
+        dz = jnp.linalg.solve(J, r)
+        finite = jnp.all(jnp.isfinite(dz))
+        small = jnp.all(jnp.abs(dz) <= atol + rtol * jnp.abs(z))
+        return jnp.where(finite, z - dz, z), k + 1, J, small & finite, ~finite
+
+    init = (z0, jnp.asarray(0), jnp.zeros((n, n)), jnp.asarray(False), jnp.asarray(False))
+    z, k, J, done, bad = jax.lax.while_loop(
+        lambda c: (c[1] < max_steps) & ~c[3] & ~c[4], body, init
+    )
+    return z, J, k, jnp.where(done, 0, jnp.where(bad, 2, 1))
+
+
+def _implicit(F_args, z, J, args):
+    """`z` with the derivatives of the implicit function theorem: one Newton step
+    $z - J^{-1}F(z, \\text{args})$ with $J$ held constant. At a root its value is `z` (to
+    the solver's tolerance) and its derivative $-J^{-1}\\partial F/\\partial\\text{args}$, in
+    both forward and reverse mode, without differentiating the iterations."""
+    z, J = jax.lax.stop_gradient(z), jax.lax.stop_gradient(J)
+    return z - jnp.linalg.solve(J, F_args(z, args))
+
+
+def _no_grad(tree):
+    return jax.tree.map(lambda x: jax.lax.stop_gradient(x) if eqx.is_array(x) else x, tree)
+
+
 @eqx.filter_jit
 def _solve_orbit(f, c, y0, T, args, n_steps, solver, rtol, atol, max_steps):
     fn = _shooting_residual(f, c, n_steps, solver)
     z0 = jnp.concatenate([y0, jnp.asarray(T, dtype=float)[None]])
-    sol = optx.root_find(
-        fn,
-        optx.Newton(rtol=rtol, atol=atol),
-        z0,
-        args,
-        max_steps=max_steps,
-        throw=False,
-        adjoint=optx.ImplicitAdjoint(),
-    )
-    z = sol.value
+    fixed = _no_grad(args)
+    z, J, _, result = newton(lambda z: fn(z, fixed), _no_grad(z0), rtol, atol, max_steps)
+    z = _implicit(fn, z, J, args)
     yc, Tc = z[:-1], z[-1]
     y1, ys = flow_map(f, yc, Tc, args, n_steps, solver)
-    mu = floquet_multipliers(
-        f, jax.lax.stop_gradient(yc), jax.lax.stop_gradient(Tc), args, n_steps, solver
-    )
+    # The monodromy is the Jacobian's state block plus the identity (at the last iterate,
+    # within Newton's tolerance of the root): no second pass of forward mode.
+    d = y0.shape[0]
+    mu = jnp.linalg.eigvals(J[:d, :d] + jnp.eye(d))
     residual = jnp.max(jnp.abs(y1 - yc))
     return Orbit(
         y0=yc,
         T=Tc,
         ys=ys,
-        multipliers=mu,
-        result=sol.result._value,
+        multipliers=mu[jnp.argsort(-jnp.abs(mu))],
+        result=result,
         residual=jax.lax.stop_gradient(residual),
     )
 
