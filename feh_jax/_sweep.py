@@ -68,6 +68,9 @@ def _margins(model, table, U):
     return growth, static
 
 
+_margins_jit = eqx.filter_jit(_margins)
+
+
 def _open_circuit_reduced(model, modal, J):
     """The rest Jacobian with a patch. With a finite load it is `J` itself (at rest the
     charge leaks away, so the static stiffness is the short-circuit one). In open circuit
@@ -98,7 +101,7 @@ def critical_velocities(model, table, U_min, U_max, n=401):
     bifs = rest_bifurcations(model, table, U_min, U_max, n=n)
     hopf = [b["p"] for b in bifs if b["type"] == "hopf" and b["direction"] == "destabilising"]
     div = [b["p"] for b in bifs if b["type"] == "divergence" and b["direction"] == "destabilising"]
-    g0 = float(_margins(model, table, U_min)[0])
+    g0 = float(_margins_jit(model, table, jnp.asarray(U_min, dtype=float))[0])
     return {
         "onset_velocity": hopf[0] if hopf else None,
         "divergence_velocity": div[0] if div else None,
@@ -115,7 +118,7 @@ def _with_param(model, param, p, U):
 
 
 def _rest_counts(model, table, param, p, U):
-    """(complex pairs with Re > 0, static margin) of the rest Jacobian at `p`."""
+    """(complex pairs with Re > 0, static margin, rest Jacobian) at `p`."""
     m, u = _with_param(model, param, p, U)
     J, modal = rest_jacobian(m, table, u)
     lam = jnp.linalg.eigvals(J)
@@ -123,13 +126,22 @@ def _rest_counts(model, table, param, p, U):
     n_unstable = jnp.sum(osc & (lam.real > 0))
     n = model.n_modes
     static = -jnp.min(jnp.linalg.eigvals(modal.M @ (-J[n : 2 * n, :n])).real)
-    return n_unstable, static
+    return n_unstable, static, J
+
+
+@eqx.filter_jit
+def _rest_scan(model, table, param, ps, U):
+    """[`_rest_counts`][] at every `ps` in one vmap (module-level with traced `ps` and `U`:
+    repeated scans and refinements of one model structure compile once)."""
+    return jax.vmap(lambda p: _rest_counts(model, table, param, p, U))(ps)
 
 
 def rest_bifurcations(model, table, p_min, p_max, *, param="U", U=None, n=401):
     """Bifurcations of the rest position between `p_min` and `p_max`: Hopf points (a complex
     pair of the rest Jacobian crossing the imaginary axis) and static divergence (an
-    eigenvalue of the static stiffness crossing zero), refined by bisection.
+    eigenvalue of the static stiffness crossing zero). Each crossing of the `n`-point scan is
+    refined by rescanning its bracket with `n` points, five times (to about
+    $(p_{max}-p_{min})/n^6$), so every call reuses one compiled program.
 
     **Arguments:** `param` "U" (m/s) or a params.json path (then `U` is the fixed speed);
     `n` the scan's points.
@@ -138,29 +150,29 @@ def rest_bifurcations(model, table, p_min, p_max, *, param="U", U=None, n=401):
     "direction": "destabilising" | "restabilising", "omega_rad_s" (Hopf only),
     "eigenvector" (Hopf only, complex state vector)}`.
     """
+    U_arg = None if U is None else jnp.asarray(U, dtype=float)
+
+    def scan(ps):
+        cnt, stat, J = _rest_scan(model, table, param, jnp.asarray(ps, dtype=float), U_arg)
+        return np.asarray(cnt), np.asarray(stat) > 0, np.asarray(J)
+
+    def refine(lo, hi, which, side0):
+        """The bracket's last point on `side0` and first past it, after five rescans."""
+        for _ in range(5):
+            qs = np.linspace(lo, hi, n)
+            v = scan(qs)[which]
+            k = int(np.argmax(v != side0))
+            if k == 0:  # no change inside (it sits at lo to rounding)
+                break
+            lo, hi = qs[k - 1], qs[k]
+        return 0.5 * (lo + hi), scan(np.full(n, 0.5 * (lo + hi)))[2][0]
+
     ps = np.linspace(p_min, p_max, n)
-    fn = jax.jit(lambda p: _rest_counts(model, table, param, p, U))
-    cnt, stat = jax.jit(jax.vmap(lambda p: _rest_counts(model, table, param, p, U)))(
-        jnp.asarray(ps)
-    )
-    cnt, stat = np.asarray(cnt), np.asarray(stat)
+    cnt, stat, _ = scan(ps)
     out = []
-
-    def bisect(lo, hi, side):
-        for _ in range(50):
-            mid = 0.5 * (lo + hi)
-            if side(mid):
-                hi = mid
-            else:
-                lo = mid
-        return 0.5 * (lo + hi)
-
     for i in range(n - 1):
         if cnt[i] != cnt[i + 1]:
-            c0 = cnt[i]
-            p = bisect(ps[i], ps[i + 1], lambda q, c0=c0: int(fn(q)[0]) != c0)
-            m, u = _with_param(model, param, p, U)
-            J = np.asarray(rest_jacobian(m, table, u)[0])
+            p, J = refine(ps[i], ps[i + 1], 0, cnt[i])
             lam, vec = np.linalg.eig(J)
             k = int(np.argmin(np.abs(lam.real) + 1e9 * (lam.imag <= 0)))
             if not (
@@ -177,14 +189,13 @@ def rest_bifurcations(model, table, p_min, p_max, *, param="U", U=None, n=401):
                     "eigenvector": vec[:, k],
                 }
             )
-        if (stat[i] > 0) != (stat[i + 1] > 0):
-            s0 = stat[i] > 0
-            p = bisect(ps[i], ps[i + 1], lambda q, s0=s0: bool(float(fn(q)[1]) > 0) != s0)
+        if stat[i] != stat[i + 1]:
+            p, _ = refine(ps[i], ps[i + 1], 1, stat[i])
             out.append(
                 {
                     "type": "divergence",
                     "p": float(p),
-                    "direction": "destabilising" if stat[i + 1] > 0 else "restabilising",
+                    "direction": "destabilising" if stat[i + 1] else "restabilising",
                 }
             )
     return sorted(out, key=lambda b: b["p"])

@@ -28,6 +28,17 @@ def test_rest_branch_hopf_and_divergence(model, table):
     assert hopf[0]["omega_rad_s"] == pytest.approx(float(lam[k].imag), rel=1e-9)
 
 
+def test_rest_bifurcations_compile_once(model, table, compiles):
+    """Repeated scans (new ranges, new parameter values, refinements) reuse one program."""
+    fj.rest_bifurcations(model, table, 0.5, 0.7, n=101)
+    with compiles() as c:
+        for k in range(3):
+            m = model.set("effects.fluid_beam_position.beta", 3.0 + 0.1 * k)
+            b = fj.rest_bifurcations(m, table, 0.45 + 0.01 * k, 0.75, n=101)
+            assert [x["type"] for x in b] == ["divergence"]
+    assert c.count() == 0, c.names
+
+
 def _ps_model(model):
     return fj.Harvester(
         beam=model.beam, vi=model.vi, fluid=model.fluid, effects=(fj.StructuralDamping(0.2),)
