@@ -453,8 +453,9 @@ def harvester_continuation(
     rest = rest_bifurcations(model, table, lo, hi, param=param, U=U, n=rest_points)
     n = model.n_modes
     z = np.asarray(model.modal().z_tip)
-    c = np.r_[np.zeros(n), z]
-    o = np.r_[z, np.zeros(n)]
+    extra = np.zeros(model.n_state - 2 * n)  # the voltage of an electrical block
+    c = np.r_[np.zeros(n), z, extra]
+    o = np.r_[z, np.zeros(n), extra]
     forward = float(p_range[1]) >= float(p_range[0])
     hopfs = [b for b in rest if b["type"] == "hopf" and b["direction"] == "destabilising"]
     if not forward:
@@ -476,7 +477,7 @@ def harvester_continuation(
         h = hopfs[0]
         om = h["omega_rad_s"]
         a_modal = amplitude_scale / abs(z[0])
-        kw["y_scale"] = np.r_[np.full(n, a_modal), np.full(n, om * a_modal)]
+        kw["y_scale"] = np.r_[np.full(n, a_modal), np.full(n, om * a_modal), extra + 1.0]
         br = continuation(
             vector_field,
             np.zeros(2 * n),
@@ -494,7 +495,8 @@ def harvester_continuation(
             return _empty(param, "no Hopf point in range and no oscillation at its start")
         orb = harvester_orbit(m0, table, U0, y0=g[0], T=g[1], n_steps=n_steps)
         a_modal = max(float(orb.amplitude_m), 1e-6) / abs(z[0])
-        kw["y_scale"] = np.r_[np.full(n, a_modal), np.full(n, a_modal * 2 * np.pi / float(orb.T))]
+        om = 2 * np.pi / float(orb.T)
+        kw["y_scale"] = np.r_[np.full(n, a_modal), np.full(n, a_modal * om), extra + 1.0]
         br = continuation(vector_field, orb.y0, orb.T, p0, **kw)
     br.bifurcations = sorted(
         br.bifurcations

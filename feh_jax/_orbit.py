@@ -317,10 +317,11 @@ def _harvester_args(model, table, U):
 
 
 def harvester_section(model):
-    """The phase section of the harvester: $c\\cdot y = \\dot w(L)$, the tip velocity."""
+    """The phase section of the harvester: $c\\cdot y = \\dot w(L)$, the tip velocity (zero
+    weight on the voltage state of an electrical block)."""
     n = model.n_modes
     z = jnp.asarray(model.modal().z_tip)
-    return jnp.concatenate([jnp.zeros(n), z])
+    return jnp.concatenate([jnp.zeros(n), z, jnp.zeros(model.n_state - 2 * n)])
 
 
 def orbit_guess(model, table, U, *, t1=20.0, dt=5e-3, w0=1e-3):
@@ -386,8 +387,8 @@ def harvester_orbit(
         y0 = g[0] if y0 is None else y0
         T = g[1] if T is None else T
     y0 = jnp.asarray(y0, dtype=float)
-    if y0.shape != (2 * model.n_modes,):
-        raise ValueError(f"y0 must have shape ({2 * model.n_modes},), got {y0.shape}")
+    if y0.shape != (model.n_state,):
+        raise ValueError(f"y0 must have shape ({model.n_state},), got {y0.shape}")
     solver = _differentiable(solver)
     return _harvester_orbit(
         model,

@@ -328,7 +328,7 @@ def _lane_warnings(model, table, names, values, traj, static):
 @eqx.filter_jit
 def _orbit_lanes(model, table, x, names, y0s, Ts, n_steps):
     """The periodic orbit of every lane in one vmap (module-level: compiled once)."""
-    from ._orbit import _differentiable, _harvester_orbit
+    from ._orbit import _differentiable, _harvester_orbit, half_peak_to_peak
 
     solver = _differentiable(None)
 
@@ -339,6 +339,10 @@ def _orbit_lanes(model, table, x, names, y0s, Ts, n_steps):
         bal = o.mean("P_fluid_beam_velocity") if "fluid_beam_velocity" in m.effect_names else 0.0
         if "fluid_beam_position" in m.effect_names:
             bal = bal + o.mean("P_fluid_beam_position")
+        if m.electrical is not None:
+            pel, vamp = o.mean("P_el"), half_peak_to_peak(o.out["V"])
+        else:
+            pel = vamp = jnp.asarray(jnp.nan)
         return (
             o.result,
             o.amplitude_m,
@@ -348,6 +352,8 @@ def _orbit_lanes(model, table, x, names, y0s, Ts, n_steps):
             o.max_abs_alpha_r,
             o.stable,
             o.residual,
+            pel,
+            vamp,
         )
 
     return jax.vmap(lane)(x, y0s, Ts)
@@ -375,13 +381,15 @@ def _refine_by_orbits(res, model, table, traj, x, names, lanes, fs, n_steps):
     j = int(np.argmax(seeded))
     y0s[~seeded], Ts[~seeded] = y0s[j], Ts[j]
     out = _orbit_lanes(model, table, x, names, jnp.asarray(y0s), jnp.asarray(Ts), n_steps)
-    result, amp, freq, pvi, pfb, amax, stable, resid = (np.asarray(a) for a in out)
+    result, amp, freq, pvi, pfb, amax, stable, resid, pel, vamp = (np.asarray(a) for a in out)
     for i in range(lanes):
         if not seeded[i] or result[i] != 0 or not np.isfinite(amp[i]):
             continue
         res.amplitude_m[i], res.frequency_Hz[i] = amp[i], freq[i]
         res.P_f_to_VI_W[i], res.P_f_to_b_W[i] = pvi[i], pfb[i]
         res.max_abs_alpha_r_deg[i] = np.rad2deg(amax[i])
+        if model.electrical is not None:
+            res.P_el_W[i], res.V_amplitude_V[i] = pel[i], vamp[i]
         res.stable[i] = bool(stable[i])
         res.method_used[i] = "orbit"
 
@@ -419,7 +427,8 @@ def sweep(
     - `method`: `"transient"`, or `"orbit"`: each oscillating lane's transient (use a short
       `t1`, e.g. 5 s) seeds a periodic-orbit Newton solve ([`feh_jax.harvester_orbit`][],
       `n_steps` per period), all lanes in one vmap; the lane then reports the orbit's
-      amplitude (half peak to peak), frequency, powers and Floquet stability. A lane whose
+      amplitude (half peak to peak), frequency, powers (with an electrical block also
+      `P_el_W`, `V_amplitude_V` and the efficiency) and Floquet stability. A lane whose
       Newton solve fails keeps its transient result (`method_used` says which).
 
     **Returns:** a [`SweepResult`][].
@@ -539,13 +548,15 @@ def sweep(
         grid_shape=shape,
         n_devices=nd,
     )
+    if model.electrical is not None:
+        res.P_el_W, res.V_amplitude_V = pel, vamp
     if method == "orbit":
         _refine_by_orbits(res, model, table, traj, x, names, lanes, float(fs), int(n_steps))
     elif method != "transient":
         raise ValueError(f"method must be 'transient' or 'orbit', got {method!r}")
     res.warnings = _lane_warnings(model, table, names, values, traj, static)
     if model.electrical is not None:
-        res.P_el_W, res.V_amplitude_V = pel, vamp
+        pel = res.P_el_W
         lane = {k: np.asarray(v) for k, v in res.axes.items()}
         U_l = lane["U"]
         rho_f = lane.get("rho_f", float(model.fluid.rho_f))

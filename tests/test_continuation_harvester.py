@@ -89,3 +89,21 @@ def test_sweep_by_orbits_matches_single_orbits(model, table):
         assert res.frequency_Hz[i] == pytest.approx(float(o.frequency_Hz), rel=1e-9)
     with pytest.raises(ValueError, match="method"):
         fj.sweep(model, table, U=Us, t1=1.0, method="bogus", critical=False)
+
+
+def test_sweep_by_orbits_reports_the_orbit_electrical_power(table):
+    """With a piezoelectric patch the orbit lanes report the orbit's mean P_el and V amplitude;
+    over one exact period the charge energy returns, so mean P_el = -mean P_electromechanical
+    (the latter is the power the patch puts into the structure)."""
+    m = fj.default_piezo_model(R=8e5)
+    res = fj.sweep(m, table, U=[0.63], t1=5.0, method="orbit", n_steps=64, critical=False)
+    assert res.method_used == ["orbit"]
+    o = fj.harvester_orbit(m, U=0.63, table=table, n_steps=64)
+    pel, pem = float(o.mean("P_el")), float(o.mean("P_electromechanical"))
+    assert abs(-pel / pem - 1) < 1e-6
+    assert res.P_el_W[0] == pytest.approx(pel, rel=1e-9)
+    V = np.asarray(o.out["V"])
+    assert res.V_amplitude_V[0] == pytest.approx(0.5 * np.ptp(V), rel=1e-3)
+    assert res.efficiency[0] == pytest.approx(
+        pel / (0.5 * float(m.fluid.rho_f) * 0.63**3 * float(m.vi.D) * float(m.vi.span)), rel=1e-9
+    )
