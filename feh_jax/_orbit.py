@@ -245,8 +245,7 @@ def _no_grad(tree):
     return jax.tree.map(lambda x: jax.lax.stop_gradient(x) if eqx.is_array(x) else x, tree)
 
 
-@eqx.filter_jit
-def _solve_orbit(f, c, y0, T, args, n_steps, solver, rtol, atol, max_steps):
+def _solve_orbit_impl(f, c, y0, T, args, n_steps, solver, rtol, atol, max_steps):
     fn = _shooting_residual(f, c, n_steps, solver)
     z0 = jnp.concatenate([y0, jnp.asarray(T, dtype=float)[None]])
     fixed = _no_grad(args)
@@ -267,6 +266,9 @@ def _solve_orbit(f, c, y0, T, args, n_steps, solver, rtol, atol, max_steps):
         result=result,
         residual=jax.lax.stop_gradient(residual),
     )
+
+
+_solve_orbit = eqx.filter_jit(_solve_orbit_impl)
 
 
 def periodic_orbit(
@@ -343,16 +345,20 @@ def orbit_guess(model, table, U, *, t1=20.0, dt=5e-3, w0=1e-3):
     return y[peaks[-1]], T
 
 
-@eqx.filter_jit
-def _harvester_orbit(model, table, U, y0, T, n_steps, solver, rtol, atol, max_steps):
+def _harvester_orbit_impl(model, table, U, y0, T, n_steps, solver, rtol, atol, max_steps):
+    """The harvester's orbit, unjitted: inside a caller's `vmap` a nested jit would be
+    batched again at every level, which multiplies the tracing time."""
     from ._model import observe, vector_field
 
     args = _harvester_args(model, table, U)
     c = harvester_section(model)
-    orb = _solve_orbit(vector_field, c, y0, T, args, n_steps, solver, rtol, atol, max_steps)
+    orb = _solve_orbit_impl(vector_field, c, y0, T, args, n_steps, solver, rtol, atol, max_steps)
     ts = orb.phases * orb.T
     out = jax.vmap(lambda t, y: observe(*args, t, y))(ts, orb.ys)
     return eqx.tree_at(lambda o: o.out, orb, out, is_leaf=lambda x: x is None)
+
+
+_harvester_orbit = eqx.filter_jit(_harvester_orbit_impl)
 
 
 def harvester_orbit(

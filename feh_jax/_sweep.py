@@ -328,14 +328,15 @@ def _lane_warnings(model, table, names, values, traj, static):
 @eqx.filter_jit
 def _orbit_lanes(model, table, x, names, y0s, Ts, n_steps):
     """The periodic orbit of every lane in one vmap (module-level: compiled once)."""
-    from ._orbit import _differentiable, _harvester_orbit, half_peak_to_peak
+    from ._orbit import _differentiable, _harvester_orbit_impl, half_peak_to_peak
 
-    solver = _differentiable(None)
+    # Forward mode only (no gradients through a sweep): the plain stage loop traces faster.
+    solver = _differentiable(None, "lax")
 
     def lane(values, y0, T):
         m = _lane_model(model, names, values)
         U = values[names.index("U")]
-        o = _harvester_orbit(m, table, U, y0, T, n_steps, solver, 1e-10, 1e-12, 30)
+        o = _harvester_orbit_impl(m, table, U, y0, T, n_steps, solver, 1e-10, 1e-12, 30)
         bal = o.mean("P_fluid_beam_velocity") if "fluid_beam_velocity" in m.effect_names else 0.0
         if "fluid_beam_position" in m.effect_names:
             bal = bal + o.mean("P_fluid_beam_position")
