@@ -19,6 +19,8 @@ from feh_jax._orbit import orbit_guess
 
 
 def timed(fn, repeats=5):
+    """Median wall time of `repeats` calls after one call that compiles."""
+    jax.block_until_ready(jax.tree.leaves(fn()))
     ts = []
     for _ in range(repeats):
         t = time.perf_counter()
@@ -29,7 +31,8 @@ def timed(fn, repeats=5):
 
 
 def sweep_vs_scipy(model, table, lanes=128, scipy_runs=3):
-    """The CLI's orbit sweep end to end (a fresh process: start-up and compilation included)
+    """The CLI's orbit sweep end to end in a fresh process (start-up, tracing and
+    compilation included; once on an empty compilation cache, once on the cache it filled)
     against a SciPy loop of 45-s solve_ivp runs, timed on `scipy_runs` speeds and scaled to
     `lanes` (each SciPy run costs the same to within a few per cent)."""
     import os
@@ -40,7 +43,7 @@ def sweep_vs_scipy(model, table, lanes=128, scipy_runs=3):
     sys.path.insert(0, os.path.dirname(__file__))
     from run import scipy_peer
 
-    with tempfile.TemporaryDirectory() as out:
+    def cli(out, cache):
         t = time.perf_counter()
         subprocess.run(
             [
@@ -58,8 +61,14 @@ def sweep_vs_scipy(model, table, lanes=128, scipy_runs=3):
             ],
             check=True,
             capture_output=True,
+            env=dict(os.environ, FEH_JAX_CACHE_DIR=cache),
         )
-        t_cli = time.perf_counter() - t
+        return time.perf_counter() - t
+
+    # An empty compilation cache (everything compiles), then the same cache filled by it.
+    with tempfile.TemporaryDirectory() as out, tempfile.TemporaryDirectory() as cache:
+        t_cold = cli(out, cache)
+        t_cli = cli(out, cache)
         d = json.load(open(os.path.join(out, "sweep.json")))
     sim = scipy_peer(model, table)
     ts = []
@@ -71,15 +80,88 @@ def sweep_vs_scipy(model, table, lanes=128, scipy_runs=3):
     return {
         "lanes": lanes,
         "cli_orbit_sweep_s": t_cli,
+        "cli_orbit_sweep_empty_cache_s": t_cold,
         "scipy_loop_s_extrapolated": t_scipy,
         "speedup": t_scipy / t_cli,
+        "speedup_empty_cache": t_scipy / t_cold,
         "lanes_by_orbit": sum(m == "orbit" for m in d["method_used"]),
     }
 
 
+def _ps_model(model):
+    """The harvester with the Parkinson-Smith table and 20 % structural damping (a Hopf point
+    at 0.268 m/s, folds of cycles at 0.330 and 0.489 m/s)."""
+    return fj.Harvester(
+        beam=model.beam, vi=model.vi, fluid=model.fluid, effects=(fj.StructuralDamping(0.2),)
+    )
+
+
+def equal_accuracy(model, table, U, *, w0, dt, fs, t_max, target=1e-4, n_steps=64):
+    """The steady state at `U` by an orbit (`n_steps` per period, seeded by a 2-s transient
+    included in its time)
+    and by the shortest fixed-step transient whose fundamental amplitude (fitted over its
+    last 10 periods) is within `target` of the reference orbit (1024 steps per period, seeded
+    by a `t_max` transient from the same `w0`), found on one `t_max` run and then timed at
+    that length. Also the 30-s transient's error and time. Compilation is outside the
+    medians (each timed call is made once before)."""
+    from feh_jax._spectra import dominant_harmonic
+
+    g = orbit_guess(model, table, U, t1=t_max, dt=dt, w0=w0)
+    ref = fj.harvester_orbit(model, U=U, table=table, y0=g[0], T=g[1], n_steps=1024)
+    a_ref, T_ref = float(ref.harmonics_m(1)[0]), float(ref.T)
+    mu = np.abs(np.asarray(ref.multipliers))
+    mu2 = float(mu[np.argmax(np.abs(mu - 1.0))])
+
+    def transient(t1):
+        return fj.simulate(
+            model, U=U, table=table, t1=t1, fs=fs, adaptive=False, dt=dt, w0=w0, throw=False
+        )
+
+    def error(tr, t_end):
+        t, w = np.asarray(tr.t), np.asarray(tr.w)
+        sel = (t > t_end - 10 * T_ref) & (t <= t_end + 1e-9)
+        return abs(dominant_harmonic(t[sel], w[sel])["amplitude_m"] / a_ref - 1)
+
+    long = transient(t_max)
+    grid = [t for t in (5, 10, 20, 30, 45, 60, 90, 120, 180, 240, 360, 480, 720, 960) if t <= t_max]
+    errs = {t: error(long, t) for t in grid}
+    need = next((t for t in grid if all(errs[u] <= target for u in grid if u >= t)), None)
+
+    def orbit():
+        y0, T = orbit_guess(model, table, U, t1=2.0, dt=dt, w0=w0)
+        return fj.harvester_orbit(model, U=U, table=table, y0=y0, T=T, n_steps=n_steps)
+
+    t_orb, orb = timed(orbit, repeats=9)
+    e_orb = abs(float(orb.harmonics_m(1)[0]) / a_ref - 1)
+    same = abs(float(orb.T) / T_ref - 1) < 1e-5
+    t_30, tr30 = timed(lambda: transient(30.0), repeats=3)
+    out = {
+        "U": U,
+        "dt_s": dt,
+        "period_s": T_ref,
+        "second_multiplier": mu2,
+        "reference_stable": bool(ref.stable),
+        "target_error": target,
+        "orbit_s": t_orb,
+        "orbit_error": e_orb,
+        "orbit_on_the_reference_cycle": bool(same),
+        "orbit_meets_target": bool(e_orb <= target),
+        "orbit_n_steps": n_steps,
+        "transient_30s_s": t_30,
+        "transient_30s_error": error(tr30, 30.0),
+        "speedup_vs_30s": t_30 / t_orb,
+        "transient_error_by_length": {str(t): e for t, e in errs.items()},
+        "transient_length_for_target_s": need,
+    }
+    if need is not None:
+        t_need, _ = timed(lambda: transient(float(need)), repeats=3)
+        out["transient_for_target_s"] = t_need
+        out["speedup_at_equal_accuracy"] = t_need / t_orb
+    return out
+
+
 def main():
     model, table = fj.default_model(), fj.default_table()
-    U = 0.63
     res = {}
     if "--sweep" in sys.argv:
         res["sweep"] = sweep_vs_scipy(model, table)
@@ -88,48 +170,20 @@ def main():
             json.dump(res, fh, indent=1)
             fh.write("\n")
         return
-    # Reference: the orbit at 1024 steps per period (converged to ~1e-9, see tests).
-    ref = fj.harvester_orbit(model, table, U, n_steps=1024)
-    f_ref, a_ref = float(ref.frequency_Hz), float(ref.amplitude_m)
-
-    # The transient: 30 s, fixed 10-ms Tsit5 (the sweep's default), analysed like sweep.
-    def transient():
-        return fj.simulate(model, table, U, t1=30.0, fs=50.0, adaptive=False, dt=1e-2)
-
-    t = time.perf_counter()
-    jax.block_until_ready(transient().y)
-    c_tr = time.perf_counter() - t
-    t_tr, tr = timed(transient)
-    o = fj.oscillation(tr, 0.5)
-    e_tr = (abs(o["frequency_Hz"] / f_ref - 1), abs(o["half_peak_to_peak_m"] / a_ref - 1))
-
-    # The orbit: seeded by a 2-s transient (included), Newton at 128 steps per period.
-    def orbit():
-        y0, T = orbit_guess(model, table, U, t1=2.0, dt=1e-2)
-        return fj.harvester_orbit(model, table, U, y0=y0, T=T, n_steps=128)
-
-    t = time.perf_counter()
-    jax.block_until_ready(orbit().T)
-    c_orb = time.perf_counter() - t
-    t_orb, orb = timed(orbit)
-    e_orb = (abs(float(orb.frequency_Hz) / f_ref - 1), abs(float(orb.amplitude_m) / a_ref - 1))
-    res["steady_state"] = {
-        "transient_30s_s": t_tr,
-        "orbit_s": t_orb,
-        "speedup": t_tr / t_orb,
-        "transient_error_f_a": e_tr,
-        "orbit_error_f_a": e_orb,
-        "compile_transient_s": c_tr,
-        "compile_orbit_s": c_orb,
+    ps, pst = _ps_model(model), fj.parkinson_smith_table()
+    # The default at 0.63 m/s (3.6 Hz, the sweep's 10-ms step); the Parkinson-Smith harvester
+    # (17 Hz, a 2-ms step) just past its Hopf point (0.2681 m/s) and just below its upper fold
+    # of cycles (0.4893 m/s), on the small stable cycle (w0 below the unstable one).
+    cases = {
+        "default_0.63": (model, table, 0.63, dict(w0=1e-3, dt=1e-2, fs=50.0, t_max=240.0)),
+        "near_onset": (ps, pst, 0.2685, dict(w0=1e-4, dt=2e-3, fs=500.0, t_max=480.0)),
+        "near_fold": (ps, pst, 0.4892, dict(w0=3e-4, dt=2e-3, fs=500.0, t_max=480.0)),
     }
-    print(json.dumps(res["steady_state"], indent=1), flush=True)
+    for name, (m, tb, U, kw) in cases.items():
+        res[name] = equal_accuracy(m, tb, U, **kw)
+        print(name, json.dumps(res[name], indent=1), flush=True)
 
     # A whole branch through the Parkinson-Smith hysteresis loop (harvester, zeta_s = 0.2).
-    ps = fj.Harvester(
-        beam=model.beam, vi=model.vi, fluid=model.fluid, effects=(fj.StructuralDamping(0.2),)
-    )
-    pst = fj.parkinson_smith_table()
-
     def branch():
         return fj.harvester_continuation(ps, pst, (0.2, 0.8), n_steps=64, ds_max=0.08)
 

@@ -32,6 +32,8 @@ from ._compile import enable_compilation_cache as enable_compilation_cache
 from ._continuation import Branch as Branch
 from ._continuation import continuation as continuation
 from ._continuation import harvester_continuation as harvester_continuation
+from ._continuation import hopf_cycle as hopf_cycle
+from ._continuation import hopf_normal_form as hopf_normal_form
 from ._data import Campaign as Campaign
 from ._data import Record as Record
 from ._data import load_campaign as load_campaign

@@ -328,21 +328,32 @@ def harvester_section(model):
 
 def orbit_guess(model, table, U, *, t1=20.0, dt=5e-3, w0=1e-3):
     """A starting guess `(y0, T)` from a fixed-step transient of `t1` s (m/s, s, m): the state
-    at the last sampled maximum of the tip displacement, and the mean spacing of the last
-    maxima. Host-side; returns NumPy arrays, or `None` when no oscillation is seen."""
+    at the last crossing of the phase section (tip velocity from + to -, a maximum of the
+    tip displacement), interpolated linearly between the samples so that it lies on the
+    section, and the mean spacing of the last crossings. Host-side; returns NumPy arrays, or
+    `None` when no oscillation is seen."""
     from ._simulate import simulate
 
     traj = simulate(model, table, U, t1=t1, fs=1.0 / dt, w0=w0, adaptive=False, dt=dt, throw=False)
     w, y = np.asarray(traj.w), np.asarray(traj.y)
-    if not np.all(np.isfinite(w)):
+    if not np.all(np.isfinite(y)):
         return None
+    return seed_from_samples(y, w, np.asarray(harvester_section(model)), dt)
+
+
+def seed_from_samples(y, w, c, dt):
+    """`(y0, T)` from states `y` sampled every `dt` s (section vector `c`, tip displacement
+    `w`), over their second half: see [`orbit_guess`][]; `None` without three crossings."""
     half = len(w) // 2
-    peaks = np.nonzero((w[1:-1] > w[:-2]) & (w[1:-1] >= w[2:]))[0] + 1
-    peaks = peaks[peaks >= half]
-    if len(peaks) < 3 or np.ptp(w[half:]) < 1e-9:
+    v = y @ c
+    k = np.nonzero((v[:-1] > 0) & (v[1:] <= 0))[0]
+    k = k[k >= half]
+    if len(k) < 3 or np.ptp(w[half:]) < 1e-9:
         return None
-    T = float(np.mean(np.diff(peaks[-4:]))) * dt
-    return y[peaks[-1]], T
+    frac = v[k] / (v[k] - v[k + 1])
+    tc = (k + frac) * dt
+    j = k[-1]
+    return y[j] + frac[-1] * (y[j + 1] - y[j]), float(np.mean(np.diff(tc[-4:])))
 
 
 def _harvester_orbit_impl(model, table, U, y0, T, n_steps, solver, rtol, atol, max_steps):

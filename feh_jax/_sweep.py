@@ -365,15 +365,18 @@ def _refine_by_orbits(res, model, table, traj, x, names, lanes, fs, n_steps):
     y0s = np.zeros((x.shape[0], model.n_state))
     Ts = np.ones(x.shape[0])
     seeded = np.zeros(x.shape[0], bool)
+    from ._orbit import harvester_section, seed_from_samples
+
+    xv = np.asarray(x)
+    c = np.asarray(harvester_section(model))
     for i in range(lanes):
         if res.status[i] not in ("ok", "left_table"):
             continue
-        w, y = np.asarray(traj.out["w"][i]), np.asarray(traj.y[i])
-        half = len(w) // 2
-        pk = np.nonzero((w[1:-1] > w[:-2]) & (w[1:-1] >= w[2:]))[0] + 1
-        pk = pk[pk >= half]
-        if len(pk) >= 3:
-            y0s[i], Ts[i], seeded[i] = y[pk[-1]], np.mean(np.diff(pk[-4:])) / fs, True
+        if names != ("U",):  # the section follows the lane's mode shape
+            c = np.asarray(harvester_section(_lane_model(model, names, xv[i])))
+        g = seed_from_samples(np.asarray(traj.y[i]), np.asarray(traj.out["w"][i]), c, 1.0 / fs)
+        if g is not None:
+            y0s[i], Ts[i], seeded[i] = g[0], g[1], True
     res.stable = [None] * lanes
     res.method_used = ["transient"] * lanes
     if not seeded.any():

@@ -186,3 +186,48 @@ def test_rossler_period_doubling():
     )
     mu = np.asarray(o.multipliers)
     assert np.min(np.abs(mu + 1.0)) < 1e-6
+
+
+def stuart_landau(t, y, a):
+    """z' = (mu + i om) z - (1 + i c)|z|^2 z in Cartesian form."""
+    mu, (om, c) = a
+    x, v = y
+    r2 = x * x + v * v
+    return jnp.array([mu * x - om * v - r2 * (x - c * v), om * x + mu * v - r2 * (v + c * x)])
+
+
+def test_hopf_normal_form_stuart_landau():
+    """With x = 2 Re(z q), |q| = 1, Stuart-Landau's z_SL = x + iv has |z_SL|^2 = 2|z|^2, so
+    its normal form is z' = i om z - 2(1 + ic)|z|^2 z: l1 = Re(c1)/om = -2/om, supercritical;
+    the predicted cycle is the exact one, r = sqrt(mu)."""
+    from feh_jax._continuation import hopf_cycle, hopf_normal_form
+
+    for om, c in ((2.0, 0.5), (3.0, -1.0)):
+        nf = hopf_normal_form(stuart_landau, np.zeros(2), 0.0, base=(om, c))
+        assert nf["omega"] == pytest.approx(om, rel=1e-12)
+        assert nf["l1"] == pytest.approx(-2 / om, rel=1e-9)
+        assert nf["dsigma_dp"] == pytest.approx(1.0, rel=1e-8)
+        assert nf["criticality"] == "supercritical"
+        assert hopf_cycle(nf, np.zeros(2), -0.01) is None
+        y0, T, _ = hopf_cycle(nf, np.zeros(2), 0.01)
+        assert np.hypot(*y0) == pytest.approx(0.1, rel=1e-8) and T == pytest.approx(2 * np.pi / om)
+        o = fj.periodic_orbit(stuart_landau, y0, T, (0.01, (om, c)), n_steps=64)
+        assert int(o.result) == 0 and float(o.T) == pytest.approx(2 * np.pi / (om - 0.01 * c))
+
+
+def test_hopf_normal_form_subcritical():
+    """r' = mu r + r^3 - r^5: l1 = 2/om > 0, subcritical; the cycle lies at mu < 0 with
+    r^2 = (1 - sqrt(1 + 4 mu))/2 = -mu + O(mu^2), and Newton from the prediction finds it."""
+    from feh_jax._continuation import hopf_cycle, hopf_normal_form
+
+    om, b = 1.5, 0.3
+    nf = hopf_normal_form(subcritical, np.zeros(2), 0.0, base=(om, b))
+    assert nf["l1"] == pytest.approx(2 / om, rel=1e-9) and nf["criticality"] == "subcritical"
+    assert hopf_cycle(nf, np.zeros(2), 0.01) is None
+    mu = -0.01
+    y0, T, _ = hopf_cycle(nf, np.zeros(2), mu)
+    r2 = (1 - np.sqrt(1 + 4 * mu)) / 2
+    assert abs(float(y0 @ y0) - r2) < 2 * mu**2
+    o = fj.periodic_orbit(subcritical, y0, T, (mu, (om, b)), n_steps=64, solver=diffrax.Dopri8())
+    assert int(o.result) == 0 and not bool(o.stable)
+    assert float(jnp.hypot(*o.y0)) ** 2 == pytest.approx(r2, rel=1e-9)

@@ -3,6 +3,7 @@ continue` on a Parkinson-Smith table: both folds and the unstable branch between
 
 import json
 
+import equinox as eqx
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -26,6 +27,24 @@ def test_rest_branch_hopf_and_divergence(model, table):
     k = int(np.argmax(lam.imag))
     assert abs(lam[k].real) < 1e-6 * abs(lam[k])
     assert hopf[0]["omega_rad_s"] == pytest.approx(float(lam[k].imag), rel=1e-9)
+
+
+def test_restabilising_hopf_is_not_an_onset(model, table):
+    """The lift reversed: the rest position is unstable at low U (the VI's negative damping),
+    the reversed lift's damping grows with U and restabilises it at a Hopf point, then it
+    diverges statically. For one mode Re(lambda) = -C/(2M) is linear in U, so the Hopf point
+    is the root of the line through two speeds. The sweep reports no onset (the old rule gave
+    the divergence speed) and both crossings with their types."""
+    fl = eqx.tree_at(lambda t: t.F_L, table, -table.F_L)
+    b = fj.rest_bifurcations(model, fl, 0.05, 0.9, n=101)
+    kinds = [(x["type"], x["direction"]) for x in b]
+    assert kinds == [("hopf", "restabilising"), ("divergence", "destabilising")]
+    r1, r2 = (float(np.max(np.asarray(fj.rest_eigenvalues(model, fl, U)).real)) for U in (0.1, 0.2))
+    assert r1 < 0 and b[0]["p"] == pytest.approx(0.1 - 0.1 * r1 / (r2 - r1), rel=1e-8)
+    res = fj.sweep(model, U=[0.05, 0.9], table=fl, t1=5.0)
+    assert res.onset_velocity is None and res.onset_below_range
+    assert res.divergence_velocity == pytest.approx(b[1]["p"], rel=1e-9)
+    assert [(c["type"], c["direction"]) for c in res.crossings] == kinds
 
 
 def test_rest_bifurcations_compile_once(model, table, compiles):

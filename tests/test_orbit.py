@@ -139,7 +139,9 @@ def test_harvester_orbit_matches_long_tight_transient(model, table):
     assert abs(float(o.amplitude_m) / a_tr - 1) < 1e-6
     from feh_jax._orbit import _harvester_args
 
-    mu = adaptive_multipliers(fj.vector_field, o.y0, o.T, _harvester_args(model, table, 0.63))
+    # The adaptive monodromy's own error is ~1e-6 at rtol 1e-12 and 5e-8 at 1e-14.
+    args = _harvester_args(model, table, 0.63)
+    mu = adaptive_multipliers(fj.vector_field, o.y0, o.T, args, rtol=1e-14, atol=1e-16)
     assert abs(complex(mu[0]) - 1) < 1e-6
     assert bool(o.stable) and abs(complex(o.multipliers[1])) < 1e-3
     # The power balance over one exact period (Eq. 18): P_f->b = -P_f->VI.
