@@ -231,3 +231,52 @@ def test_hopf_normal_form_subcritical():
     o = fj.periodic_orbit(subcritical, y0, T, (mu, (om, b)), n_steps=64, solver=diffrax.Dopri8())
     assert int(o.result) == 0 and not bool(o.stable)
     assert float(jnp.hypot(*o.y0)) ** 2 == pytest.approx(r2, rel=1e-9)
+
+
+def two_oscillators(t, y, a):
+    """A Stuart-Landau cycle z1 (r = 1, frequency om1) beside a second oscillator z2 with
+    growth p: the cycle z2 = 0 has the multipliers exp(-2T) and exp((p +- i om2) T), T =
+    2 pi/om1, a complex pair crossing the unit circle at p = 0 (a torus bifurcation)."""
+    p, (om1, om2) = a
+    x1, v1, x2, v2 = y
+    r1, r2 = x1 * x1 + v1 * v1, x2 * x2 + v2 * v2
+    return jnp.array(
+        [
+            (1 - r1) * x1 - om1 * v1,
+            om1 * x1 + (1 - r1) * v1,
+            (p - r2) * x2 - om2 * v2,
+            om2 * x2 + (p - r2) * v2,
+        ]
+    )
+
+
+def test_torus_bifurcation_of_two_oscillators():
+    """Continuation in p finds exactly one torus point, at p = 0, stable before it."""
+    om1, om2 = 1.0, 0.7
+    T = 2 * np.pi / om1
+    br = fj.continuation(
+        two_oscillators,
+        [1.0, 0.0, 0.0, 0.0],
+        T,
+        -0.1,
+        p_range=(-0.1, 0.1),
+        base=(om1, om2),
+        section=[0.0, 1.0, 0.0, 0.0],
+        n_steps=64,
+        solver=diffrax.Dopri8(),
+        ds=0.1,
+        y_scale=1.0,
+    )
+    assert br.status == "left_range"
+    tor = br.of_type("torus")
+    assert len(tor) == 1 and not br.of_type("fold") and not br.of_type("period_doubling")
+    assert abs(tor[0]["p"]) < 1e-8
+    i = tor[0]["index"]
+    assert br.stable[i] and not br.stable[i + 1]
+    # Past the crossing the pair is exp((p +- i om2) T).
+    mu, want = br.multipliers[i + 1], np.exp((br.p[i + 1] + 1j * om2) * T)
+    np.testing.assert_allclose(
+        np.sort_complex(mu[np.abs(mu.imag) > 0.1]),
+        np.sort_complex([want, np.conj(want)]),
+        rtol=1e-8,
+    )
