@@ -21,9 +21,10 @@ between consecutive points:
 both refined by secant iterations on the log-modulus of the crossing multiplier.
 
 A branch can start from an orbit (for instance one seeded by a transient) or from a Hopf
-point of the rest branch, where the first orbit is solved at a small fixed amplitude along
-the critical eigenvector (the normal-form predictor: $y \\approx \\varepsilon\\,\\mathrm{Re}(v
-e^{i\\theta})$, $T \\approx 2\\pi/\\omega$).
+point of the rest branch: either at a small fixed amplitude along the critical eigenvector
+($y \\approx \\varepsilon\\,\\mathrm{Re}(v e^{i\\theta})$, $T \\approx 2\\pi/\\omega$), or from
+the normal form ([`hopf_normal_form`][]: the first Lyapunov coefficient gives the side of the
+Hopf point where the cycle lies and its amplitude $\\propto\\sqrt{|\\Delta p/l_1|}$).
 """
 
 from __future__ import annotations
@@ -213,7 +214,10 @@ def continuation(
     - `y0`, `T`, `p0`: a point of the branch (state at phase 0, period s, parameter), or,
       with `hopf`, the Hopf point: `hopf = (v, omega, eps)`, the critical eigenvector of the
       rest Jacobian (complex), its frequency (rad/s) and the first amplitude along it
-      (then `y0` is the rest state and `T` is ignored).
+      (then `y0` is the rest state and `T` is ignored); or `hopf` the dict of
+      [`hopf_normal_form`][] (optionally with `"dp"`, default 1 % of the range): the first
+      orbit is its predicted cycle `dp` past the Hopf point `p0`, on the side where the cycle
+      exists.
     - `p_range`: `(p_start, p_stop)`: the continuation stops when p leaves it; the first
       step goes towards `p_stop` (off a Hopf point: towards growing amplitude).
     - `section`: phase condition vector $c$ (default: last component); `observable`: the
@@ -233,7 +237,16 @@ def continuation(
     o = jnp.asarray(np.eye(d)[0] if observable is None else observable, dtype=float)
     p_lo, p_hi = sorted(float(v) for v in p_range)
     forward = float(p_range[1]) >= float(p_range[0])
-    if hopf is not None:
+    normal_form = isinstance(hopf, dict)
+    if normal_form:
+        # The normal-form predictor: the first cycle |dp| past the Hopf point, on the side
+        # where it exists (there for l1 < 0 the rest is unstable; for l1 > 0 it is stable).
+        dp = float(hopf.get("dp", 0.01 * (p_hi - p_lo)))
+        side = 1.0 if -hopf["dsigma_dp"] / (hopf["omega"] * hopf["l1"]) > 0 else -1.0
+        y_start, T, _ = hopf_cycle(hopf, np.asarray(y0), side * dp, section=np.asarray(c))
+        p0 = float(p0) + side * dp
+        y_dir = (y_start - np.asarray(y0)) / np.linalg.norm(y_start - np.asarray(y0))
+    elif hopf is not None:
         v, omega, eps = hopf
         v = np.asarray(v, complex)
         # The phase of v for which c . Re(v e^{i th}) = 0 with o . y > 0.
@@ -260,7 +273,12 @@ def continuation(
     )
     x = jnp.asarray(np.r_[y_start, float(T), float(p0)]) / scale
     tol = (rtol, atol, max_newton)
-    if hopf is not None:
+    if normal_form:
+        # The first orbit at the fixed parameter p0; the tangent points to growth.
+        a = jnp.zeros(d + 2).at[-1].set(1.0)
+        grow = jnp.asarray(np.r_[y_dir / ys, 0.0, 0.0])
+        first = _step(prob, x, a, a @ x, grow, *tol)
+    elif hopf is not None:
         # The first orbit at a fixed amplitude eps along y_dir; the tangent points to growth.
         a = jnp.asarray(np.r_[y_dir * ys / ys.max(), 0.0, 0.0])
         grow = jnp.asarray(np.r_[y_dir / ys, 0.0, 0.0])

@@ -280,3 +280,26 @@ def test_torus_bifurcation_of_two_oscillators():
         np.sort_complex([want, np.conj(want)]),
         rtol=1e-8,
     )
+
+
+def test_subcritical_fold_from_the_normal_form_predictor():
+    """Started from the normal form (l1 > 0: the cycle lies at mu < 0), the branch runs back
+    to the fold at mu = -1/4 and turns onto the stable outer cycle."""
+    nf = fj.hopf_normal_form(subcritical, np.zeros(2), 0.0, base=(1.0, 0.3))
+    br = fj.continuation(
+        subcritical,
+        jnp.zeros(2),
+        None,
+        0.0,
+        p_range=(-0.5, 0.2),
+        base=(1.0, 0.3),
+        hopf=dict(nf, dp=0.01),
+        n_steps=48,
+        ds=0.1,
+        y_scale=1.0,
+    )
+    assert br.p[0] == pytest.approx(-0.01) and not br.stable[0]
+    folds = br.of_type("fold")
+    assert len(folds) == 1 and folds[0]["p"] == pytest.approx(-0.25, abs=1e-7)
+    r2 = br.amplitude**2
+    np.testing.assert_allclose(br.p + r2 - r2**2, 0.0, atol=1e-6)
