@@ -31,19 +31,23 @@ def parkinson_smith(t, y, a):
     return jnp.array([V, -Y - 2 * zeta * V + n * U**2 * C])
 
 
-def test_subcritical_fold_and_stability():
-    br = fj.continuation(
+def _subcritical_branch(hopf):
+    return fj.continuation(
         subcritical,
         jnp.zeros(2),
         None,
         0.0,
         p_range=(-0.5, 0.2),
         base=(1.0, 0.3),
-        hopf=(np.array([1, -1j]) / np.sqrt(2), 1.0, 0.05),
+        hopf=hopf,
         n_steps=48,
         ds=0.1,
         y_scale=1.0,
     )
+
+
+def test_subcritical_fold_and_stability():
+    br = _subcritical_branch((np.array([1, -1j]) / np.sqrt(2), 1.0, 0.05))
     folds = br.of_type("fold")
     assert len(folds) == 1
     assert folds[0]["p"] == pytest.approx(-0.25, abs=1e-7)
@@ -286,18 +290,7 @@ def test_subcritical_fold_from_the_normal_form_predictor():
     """Started from the normal form (l1 > 0: the cycle lies at mu < 0), the branch runs back
     to the fold at mu = -1/4 and turns onto the stable outer cycle."""
     nf = fj.hopf_normal_form(subcritical, np.zeros(2), 0.0, base=(1.0, 0.3))
-    br = fj.continuation(
-        subcritical,
-        jnp.zeros(2),
-        None,
-        0.0,
-        p_range=(-0.5, 0.2),
-        base=(1.0, 0.3),
-        hopf=dict(nf, dp=0.01),
-        n_steps=48,
-        ds=0.1,
-        y_scale=1.0,
-    )
+    br = _subcritical_branch(dict(nf, dp=0.01))
     assert br.p[0] == pytest.approx(-0.01) and not br.stable[0]
     folds = br.of_type("fold")
     assert len(folds) == 1 and folds[0]["p"] == pytest.approx(-0.25, abs=1e-7)
