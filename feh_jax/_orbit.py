@@ -245,12 +245,13 @@ def _no_grad(tree):
     return jax.tree.map(lambda x: jax.lax.stop_gradient(x) if eqx.is_array(x) else x, tree)
 
 
-def _solve_orbit_impl(f, c, y0, T, args, n_steps, solver, rtol, atol, max_steps):
+def _solve_orbit_impl(f, c, y0, T, args, n_steps, solver, rtol, atol, max_steps, implicit=True):
     fn = _shooting_residual(f, c, n_steps, solver)
     z0 = jnp.concatenate([y0, jnp.asarray(T, dtype=float)[None]])
     fixed = _no_grad(args)
     z, J, _, result = newton(lambda z: fn(z, fixed), _no_grad(z0), rtol, atol, max_steps)
-    z = _implicit(fn, z, J, args)
+    if implicit:  # the sweep's lanes need no derivatives and skip this step's trace
+        z = _implicit(fn, z, J, args)
     yc, Tc = z[:-1], z[-1]
     y1, ys = flow_map(f, yc, Tc, args, n_steps, solver)
     # The monodromy is the Jacobian's state block plus the identity (at the last iterate,
@@ -356,14 +357,18 @@ def seed_from_samples(y, w, c, dt):
     return y[j] + frac[-1] * (y[j + 1] - y[j]), float(np.mean(np.diff(tc[-4:])))
 
 
-def _harvester_orbit_impl(model, table, U, y0, T, n_steps, solver, rtol, atol, max_steps):
+def _harvester_orbit_impl(
+    model, table, U, y0, T, n_steps, solver, rtol, atol, max_steps, implicit=True
+):
     """The harvester's orbit, unjitted: inside a caller's `vmap` a nested jit would be
     batched again at every level, which multiplies the tracing time."""
     from ._model import observe, vector_field
 
     args = _harvester_args(model, table, U)
     c = harvester_section(model)
-    orb = _solve_orbit_impl(vector_field, c, y0, T, args, n_steps, solver, rtol, atol, max_steps)
+    orb = _solve_orbit_impl(
+        vector_field, c, y0, T, args, n_steps, solver, rtol, atol, max_steps, implicit
+    )
     ts = orb.phases * orb.T
     out = jax.vmap(lambda t, y: observe(*args, t, y))(ts, orb.ys)
     return eqx.tree_at(lambda o: o.out, orb, out, is_leaf=lambda x: x is None)

@@ -336,7 +336,7 @@ def _orbit_lanes(model, table, x, names, y0s, Ts, n_steps):
     def lane(values, y0, T):
         m = _lane_model(model, names, values)
         U = values[names.index("U")]
-        o = _harvester_orbit_impl(m, table, U, y0, T, n_steps, solver, 1e-10, 1e-12, 30)
+        o = _harvester_orbit_impl(m, table, U, y0, T, n_steps, solver, 1e-10, 1e-12, 30, False)
         bal = o.mean("P_fluid_beam_velocity") if "fluid_beam_velocity" in m.effect_names else 0.0
         if "fluid_beam_position" in m.effect_names:
             bal = bal + o.mean("P_fluid_beam_position")
