@@ -21,25 +21,33 @@ between consecutive points:
 both refined by secant iterations on the log-modulus of the crossing multiplier.
 
 A branch can start from an orbit (for instance one seeded by a transient) or from a Hopf
-point of the rest branch, where the first orbit is solved at a small fixed amplitude along
-the critical eigenvector (the normal-form predictor: $y \\approx \\varepsilon\\,\\mathrm{Re}(v
-e^{i\\theta})$, $T \\approx 2\\pi/\\omega$).
+point of the rest branch: either at a small fixed amplitude along the critical eigenvector
+($y \\approx \\varepsilon\\,\\mathrm{Re}(v e^{i\\theta})$, $T \\approx 2\\pi/\\omega$), or from
+the normal form ([`hopf_normal_form`][]: the first Lyapunov coefficient gives the side of the
+Hopf point where the cycle lies and its amplitude $\\propto\\sqrt{|\\Delta p/l_1|}$).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 
-from ._orbit import _differentiable, flow_map, half_peak_to_peak
+from ._orbit import _differentiable, flow_map, half_peak_to_peak, newton
 
-__all__ = ["Branch", "continuation", "harvester_continuation", "BIFURCATION_TYPES"]
+__all__ = [
+    "Branch",
+    "continuation",
+    "harvester_continuation",
+    "hopf_normal_form",
+    "hopf_cycle",
+    "BIFURCATION_TYPES",
+]
 
 BIFURCATION_TYPES = ("hopf", "fold", "period_doubling", "torus", "divergence")
 
@@ -113,13 +121,13 @@ class _Problem(eqx.Module):
         y1, _ = flow_map(self.f, y0, T, self.make_args(p, self.base), self.n_steps, self.solver)
         return jnp.concatenate([(y1 - y0) / self.scale[:-2], (self.c @ y0)[None]])
 
-    def orbit(self, x):
+    def orbit(self, x, J):
+        """Amplitude and multipliers at `x`, from the Jacobian `J` of the residual there."""
         z = x * self.scale
         y0, T, p = z[:-2], z[-2], z[-1]
-        args = self.make_args(p, self.base)
-        _, ys = flow_map(self.f, y0, T, args, self.n_steps, self.solver)
-        M = jax.jacfwd(lambda y: flow_map(self.f, y, T, args, self.n_steps, self.solver)[0])(y0)
-        mu = jnp.linalg.eigvals(M)
+        _, ys = flow_map(self.f, y0, T, self.make_args(p, self.base), self.n_steps, self.solver)
+        d = y0.shape[0]
+        mu = jnp.linalg.eigvals(J[:d, :d] + jnp.eye(d))
         return half_peak_to_peak(ys @ self.o), mu[jnp.argsort(-jnp.abs(mu))]
 
 
@@ -127,21 +135,18 @@ class _Problem(eqx.Module):
 def _step(prob, x_pred, a, b, t_orient, rtol, atol, max_steps):
     """One compiled unit: Newton on F(x) = 0, a . x = b from `x_pred` (the pseudo-arclength
     condition, or a fixed amplitude off a Hopf point), then at the solution the unit tangent
-    oriented by `t_orient`, the amplitude and the multipliers."""
+    oriented by `t_orient`, the amplitude and the multipliers (both Jacobians are Newton's
+    last one: the monodromy's eigenvalues are those of its scaled state block plus I)."""
 
-    def fn(x, _):
+    def fn(x):
         return jnp.concatenate([prob.residual(x), (a @ x - b)[None]])
 
-    sol = optx.root_find(
-        fn, optx.Newton(rtol=rtol, atol=atol), x_pred, None, max_steps=max_steps, throw=False
-    )
-    x = sol.value
-    ok = (sol.result == optx.RESULTS.successful) & jnp.all(jnp.isfinite(x))
-    J = jax.jacfwd(prob.residual)(x)
+    x, J, steps, result = newton(fn, x_pred, rtol, atol, max_steps)
+    ok = (result == 0) & jnp.all(jnp.isfinite(x))
     rhs = jnp.zeros(x.shape[0]).at[-1].set(1.0)
-    t = jnp.linalg.solve(jnp.concatenate([J, t_orient[None]]), rhs)
-    amp, mu = prob.orbit(x)
-    return x, ok, sol.stats["num_steps"], t / jnp.linalg.norm(t), amp, mu
+    t = jnp.linalg.solve(jnp.concatenate([J[:-1], t_orient[None]]), rhs)
+    amp, mu = prob.orbit(x, J)
+    return x, ok, steps, t / jnp.linalg.norm(t), amp, mu
 
 
 def _arclength(prob, x, t, h, tol):
@@ -209,7 +214,10 @@ def continuation(
     - `y0`, `T`, `p0`: a point of the branch (state at phase 0, period s, parameter), or,
       with `hopf`, the Hopf point: `hopf = (v, omega, eps)`, the critical eigenvector of the
       rest Jacobian (complex), its frequency (rad/s) and the first amplitude along it
-      (then `y0` is the rest state and `T` is ignored).
+      (then `y0` is the rest state and `T` is ignored); or `hopf` the dict of
+      [`hopf_normal_form`][] (optionally with `"dp"`, default 1 % of the range): the first
+      orbit is its predicted cycle `dp` past the Hopf point `p0`, on the side where the cycle
+      exists.
     - `p_range`: `(p_start, p_stop)`: the continuation stops when p leaves it; the first
       step goes towards `p_stop` (off a Hopf point: towards growing amplitude).
     - `section`: phase condition vector $c$ (default: last component); `observable`: the
@@ -229,7 +237,16 @@ def continuation(
     o = jnp.asarray(np.eye(d)[0] if observable is None else observable, dtype=float)
     p_lo, p_hi = sorted(float(v) for v in p_range)
     forward = float(p_range[1]) >= float(p_range[0])
-    if hopf is not None:
+    normal_form = isinstance(hopf, dict)
+    if normal_form:
+        # The normal-form predictor: the first cycle |dp| past the Hopf point, on the side
+        # where it exists (there for l1 < 0 the rest is unstable; for l1 > 0 it is stable).
+        dp = float(hopf.get("dp", 0.01 * (p_hi - p_lo)))
+        side = 1.0 if -hopf["dsigma_dp"] / (hopf["omega"] * hopf["l1"]) > 0 else -1.0
+        y_start, T, _ = hopf_cycle(hopf, np.asarray(y0), side * dp, section=np.asarray(c))
+        p0 = float(p0) + side * dp
+        y_dir = (y_start - np.asarray(y0)) / np.linalg.norm(y_start - np.asarray(y0))
+    elif hopf is not None:
         v, omega, eps = hopf
         v = np.asarray(v, complex)
         # The phase of v for which c . Re(v e^{i th}) = 0 with o . y > 0.
@@ -256,7 +273,12 @@ def continuation(
     )
     x = jnp.asarray(np.r_[y_start, float(T), float(p0)]) / scale
     tol = (rtol, atol, max_newton)
-    if hopf is not None:
+    if normal_form:
+        # The first orbit at the fixed parameter p0; the tangent points to growth.
+        a = jnp.zeros(d + 2).at[-1].set(1.0)
+        grow = jnp.asarray(np.r_[y_dir / ys, 0.0, 0.0])
+        first = _step(prob, x, a, a @ x, grow, *tol)
+    elif hopf is not None:
         # The first orbit at a fixed amplitude eps along y_dir; the tangent points to growth.
         a = jnp.asarray(np.r_[y_dir * ys / ys.max(), 0.0, 0.0])
         grow = jnp.asarray(np.r_[y_dir / ys, 0.0, 0.0])
@@ -458,8 +480,9 @@ def harvester_continuation(
     rest = rest_bifurcations(model, table, lo, hi, param=param, U=U, n=rest_points)
     n = model.n_modes
     z = np.asarray(model.modal().z_tip)
-    c = np.r_[np.zeros(n), z]
-    o = np.r_[z, np.zeros(n)]
+    extra = np.zeros(model.n_state - 2 * n)  # the voltage of an electrical block
+    c = np.r_[np.zeros(n), z, extra]
+    o = np.r_[z, np.zeros(n), extra]
     forward = float(p_range[1]) >= float(p_range[0])
     hopfs = [b for b in rest if b["type"] == "hopf" and b["direction"] == "destabilising"]
     if not forward:
@@ -481,7 +504,7 @@ def harvester_continuation(
         h = hopfs[0]
         om = h["omega_rad_s"]
         a_modal = amplitude_scale / abs(z[0])
-        kw["y_scale"] = np.r_[np.full(n, a_modal), np.full(n, om * a_modal)]
+        kw["y_scale"] = np.r_[np.full(n, a_modal), np.full(n, om * a_modal), extra + 1.0]
         br = continuation(
             vector_field,
             np.zeros(2 * n),
@@ -499,7 +522,8 @@ def harvester_continuation(
             return _empty(param, "no Hopf point in range and no oscillation at its start")
         orb = harvester_orbit(m0, U0, table, y0=g[0], T=g[1], n_steps=n_steps)
         a_modal = max(float(orb.amplitude_m), 1e-6) / abs(z[0])
-        kw["y_scale"] = np.r_[np.full(n, a_modal), np.full(n, a_modal * 2 * np.pi / float(orb.T))]
+        om = 2 * np.pi / float(orb.T)
+        kw["y_scale"] = np.r_[np.full(n, a_modal), np.full(n, a_modal * om), extra + 1.0]
         br = continuation(vector_field, orb.y0, orb.T, p0, **kw)
     br.bifurcations = sorted(
         br.bifurcations
@@ -507,3 +531,98 @@ def harvester_continuation(
         key=lambda b: b["p"],
     )
     return br
+
+
+def _multilinear(F, x0, vecs):
+    """The symmetric multilinear form $D^kF(x_0)[v_1, ..., v_k]$ by nested forward mode,
+    extended to complex vectors by multilinearity (real and imaginary parts)."""
+
+    def derivative(g, v):
+        return lambda x: jax.jvp(g, (x,), (v,))[1]
+
+    def real_form(vs):
+        g = F
+        for v in vs:
+            g = derivative(g, v)
+        return g(x0)
+
+    out = 0.0
+    parts = [(np.real(v), np.imag(v)) for v in vecs]
+    for pick in itertools.product((0, 1), repeat=len(vecs)):
+        vs = [jnp.asarray(parts[i][k]) for i, k in enumerate(pick)]
+        out = out + (1j ** sum(pick)) * np.asarray(real_form(vs))
+    return out
+
+
+def hopf_normal_form(f, x0, p, make_args=None, base=None, dp=None):
+    """The Hopf normal form at an equilibrium `x0` of `f(t, x, make_args(p, base))` with a
+    pair of eigenvalues $\\pm i\\omega$ (Kuznetsov, *Elements of Applied Bifurcation Theory*,
+    3rd ed., Eq. 3.20):
+
+    $$l_1 = \\frac{1}{2\\omega}\\,\\mathrm{Re}\\Big(\\langle p, C(q,q,\\bar q)\\rangle
+    - 2\\langle p, B(q, A^{-1}B(q,\\bar q))\\rangle
+    + \\langle p, B(\\bar q, (2i\\omega - A)^{-1}B(q,q))\\rangle\\Big),$$
+
+    with $Aq = i\\omega q$, $A^Tp = -i\\omega p$, $|q| = 1$, $\\langle p, q\\rangle = \\bar p^Tq = 1$,
+    and $B$, $C$ the second and third derivatives of $f$ (nested `jax.jvp`). With
+    $\\sigma' = d\\,\\mathrm{Re}\\lambda/dp$ (central difference of step `dp`), the cycle born at
+    the Hopf point has $x \\approx 2\\,\\mathrm{Re}(z\\,q)$, $|z|^2 = -\\sigma'\\Delta p/(\\omega l_1)$,
+    on the side of $p$ where this is positive: `"supercritical"` ($l_1 < 0$: a stable cycle
+    where the rest is unstable) or `"subcritical"` ($l_1 > 0$).
+
+    **Returns:** `{"omega", "l1", "dsigma_dp", "q", "criticality"}`.
+    """
+    make_args = _default_args if make_args is None else make_args
+    x0 = jnp.asarray(x0, dtype=float)
+
+    def jac(p):
+        return np.asarray(jax.jacfwd(lambda x: f(0.0, x, make_args(p, base)))(x0))
+
+    A = jac(p)
+    lam, V = np.linalg.eig(A)
+    k = int(np.argmin(np.abs(lam.real) + 1e9 * (lam.imag <= 0)))
+    om, q = float(lam[k].imag), V[:, k] / np.linalg.norm(V[:, k])
+    mu, W = np.linalg.eig(A.T)
+    pv = W[:, int(np.argmin(np.abs(mu + 1j * om)))]
+    pv = pv / np.conj(np.vdot(pv, q))  # <p, q> = 1
+    F = lambda x: f(0.0, x, make_args(p, base))  # noqa: E731
+    n = A.shape[0]
+    B = lambda a, b: _multilinear(F, x0, [a, b])  # noqa: E731
+    c3 = _multilinear(F, x0, [q, q, np.conj(q)])
+    t1 = np.linalg.solve(A, B(q, np.conj(q)))
+    t2 = np.linalg.solve(2j * om * np.eye(n) - A, B(q, q))
+    l1 = float(
+        np.real(np.vdot(pv, c3) - 2 * np.vdot(pv, B(q, t1)) + np.vdot(pv, B(np.conj(q), t2)))
+        / (2 * om)
+    )
+    h = dp if dp is not None else 1e-6 * max(abs(float(p)), 1.0)
+
+    def sigma(pp):
+        ev = np.linalg.eigvals(jac(pp))
+        return float(ev[np.argmin(np.abs(ev - lam[k]))].real)
+
+    ds = (sigma(p + h) - sigma(p - h)) / (2 * h)
+    return {
+        "omega": om,
+        "l1": l1,
+        "dsigma_dp": ds,
+        "q": q,
+        "criticality": "supercritical" if l1 < 0 else "subcritical",
+    }
+
+
+def hopf_cycle(nf, x0, dp, section=None):
+    """The normal-form cycle of [`hopf_normal_form`][] at `dp` past the Hopf point:
+    `(y0, T, radius)`: the state $x_0 + 2|z|\\,\\mathrm{Re}(q e^{i\\theta})$ with the phase
+    $\\theta$ on the section $c\\cdot y = 0$ (`section`, default the last component), the period
+    $2\\pi/\\omega$ and $|z|$; `None` when no cycle exists on that side
+    ($-\\sigma'\\Delta p/(\\omega l_1) \\le 0$)."""
+    r2 = -nf["dsigma_dp"] * dp / (nf["omega"] * nf["l1"])
+    if not r2 > 0:
+        return None
+    r = float(np.sqrt(r2))
+    q = nf["q"]
+    c = np.eye(q.shape[0])[-1] if section is None else np.asarray(section, dtype=float)
+    th = np.pi / 2 - np.angle(c @ q)  # c . q e^{i th} is imaginary: on the section
+    y0 = np.asarray(x0, dtype=float) + 2 * r * np.real(q * np.exp(1j * th))
+    return y0, 2 * np.pi / nf["omega"], r

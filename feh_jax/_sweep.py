@@ -1,6 +1,6 @@
 """Vectorised parameter sweeps (vmap), linear stability, and sharding across devices.
 
-`sweep(model, table, U=...)` runs one simulation per lane in a single `vmap`: over flow
+`sweep(model, U, table)` runs one simulation per lane in a single `vmap`: over flow
 speeds, over any other parameter, or over the grid of several. Each lane reports its steady
 amplitude and frequency, the mean power terms, max |alpha_r| and a status, with
 `throw=False` so that one failing lane never fails the batch or fills it with NaN.
@@ -69,6 +69,9 @@ def _margins(model, table, U):
     return growth, static
 
 
+_margins_jit = eqx.filter_jit(_margins)
+
+
 def _open_circuit_reduced(model, modal, J):
     """The rest Jacobian with a patch. With a finite load it is `J` itself (at rest the
     charge leaks away, so the static stiffness is the short-circuit one). In open circuit
@@ -99,7 +102,7 @@ def critical_velocities(model, table, U_min, U_max, n=401):
     bifs = rest_bifurcations(model, table, U_min, U_max, n=n)
     hopf = [b["p"] for b in bifs if b["type"] == "hopf" and b["direction"] == "destabilising"]
     div = [b["p"] for b in bifs if b["type"] == "divergence" and b["direction"] == "destabilising"]
-    g0 = float(_margins(model, table, U_min)[0])
+    g0 = float(_margins_jit(model, table, jnp.asarray(U_min, dtype=float))[0])
     return {
         "onset_velocity": hopf[0] if hopf else None,
         "divergence_velocity": div[0] if div else None,
@@ -116,7 +119,7 @@ def _with_param(model, param, p, U):
 
 
 def _rest_counts(model, table, param, p, U):
-    """(complex pairs with Re > 0, static margin) of the rest Jacobian at `p`."""
+    """(complex pairs with Re > 0, static margin, rest Jacobian) at `p`."""
     m, u = _with_param(model, param, p, U)
     J, modal = rest_jacobian(m, table, u)
     lam = jnp.linalg.eigvals(J)
@@ -124,13 +127,22 @@ def _rest_counts(model, table, param, p, U):
     n_unstable = jnp.sum(osc & (lam.real > 0))
     n = model.n_modes
     static = -jnp.min(jnp.linalg.eigvals(modal.M @ (-J[n : 2 * n, :n])).real)
-    return n_unstable, static
+    return n_unstable, static, J
+
+
+@eqx.filter_jit
+def _rest_scan(model, table, param, ps, U):
+    """[`_rest_counts`][] at every `ps` in one vmap (module-level with traced `ps` and `U`:
+    repeated scans and refinements of one model structure compile once)."""
+    return jax.vmap(lambda p: _rest_counts(model, table, param, p, U))(ps)
 
 
 def rest_bifurcations(model, table, p_min, p_max, *, param="U", U=None, n=401):
     """Bifurcations of the rest position between `p_min` and `p_max`: Hopf points (a complex
     pair of the rest Jacobian crossing the imaginary axis) and static divergence (an
-    eigenvalue of the static stiffness crossing zero), refined by bisection.
+    eigenvalue of the static stiffness crossing zero). Each crossing of the `n`-point scan is
+    refined by rescanning its bracket with `n` points, five times (to about
+    $(p_{max}-p_{min})/n^6$), so every call reuses one compiled program.
 
     **Arguments:** `param` "U" (m/s) or a params.json path (then `U` is the fixed speed);
     `n` the scan's points.
@@ -139,29 +151,29 @@ def rest_bifurcations(model, table, p_min, p_max, *, param="U", U=None, n=401):
     "direction": "destabilising" | "restabilising", "omega_rad_s" (Hopf only),
     "eigenvector" (Hopf only, complex state vector)}`.
     """
+    U_arg = None if U is None else jnp.asarray(U, dtype=float)
+
+    def scan(ps):
+        cnt, stat, J = _rest_scan(model, table, param, jnp.asarray(ps, dtype=float), U_arg)
+        return np.asarray(cnt), np.asarray(stat) > 0, np.asarray(J)
+
+    def refine(lo, hi, which, side0):
+        """The bracket's last point on `side0` and first past it, after five rescans."""
+        for _ in range(5):
+            qs = np.linspace(lo, hi, n)
+            v = scan(qs)[which]
+            k = int(np.argmax(v != side0))
+            if k == 0:  # no change inside (it sits at lo to rounding)
+                break
+            lo, hi = qs[k - 1], qs[k]
+        return 0.5 * (lo + hi), scan(np.full(n, 0.5 * (lo + hi)))[2][0]
+
     ps = np.linspace(p_min, p_max, n)
-    fn = jax.jit(lambda p: _rest_counts(model, table, param, p, U))
-    cnt, stat = jax.jit(jax.vmap(lambda p: _rest_counts(model, table, param, p, U)))(
-        jnp.asarray(ps)
-    )
-    cnt, stat = np.asarray(cnt), np.asarray(stat)
+    cnt, stat, _ = scan(ps)
     out = []
-
-    def bisect(lo, hi, side):
-        for _ in range(50):
-            mid = 0.5 * (lo + hi)
-            if side(mid):
-                hi = mid
-            else:
-                lo = mid
-        return 0.5 * (lo + hi)
-
     for i in range(n - 1):
         if cnt[i] != cnt[i + 1]:
-            c0 = cnt[i]
-            p = bisect(ps[i], ps[i + 1], lambda q, c0=c0: int(fn(q)[0]) != c0)
-            m, u = _with_param(model, param, p, U)
-            J = np.asarray(rest_jacobian(m, table, u)[0])
+            p, J = refine(ps[i], ps[i + 1], 0, cnt[i])
             lam, vec = np.linalg.eig(J)
             k = int(np.argmin(np.abs(lam.real) + 1e9 * (lam.imag <= 0)))
             if not (
@@ -178,14 +190,13 @@ def rest_bifurcations(model, table, p_min, p_max, *, param="U", U=None, n=401):
                     "eigenvector": vec[:, k],
                 }
             )
-        if (stat[i] > 0) != (stat[i + 1] > 0):
-            s0 = stat[i] > 0
-            p = bisect(ps[i], ps[i + 1], lambda q, s0=s0: bool(float(fn(q)[1]) > 0) != s0)
+        if stat[i] != stat[i + 1]:
+            p, _ = refine(ps[i], ps[i + 1], 1, stat[i])
             out.append(
                 {
                     "type": "divergence",
                     "p": float(p),
-                    "direction": "destabilising" if stat[i + 1] > 0 else "restabilising",
+                    "direction": "destabilising" if stat[i + 1] else "restabilising",
                 }
             )
     return sorted(out, key=lambda b: b["p"])
@@ -318,17 +329,22 @@ def _lane_warnings(model, table, names, values, traj, static):
 @eqx.filter_jit
 def _orbit_lanes(model, table, x, names, y0s, Ts, n_steps):
     """The periodic orbit of every lane in one vmap (module-level: compiled once)."""
-    from ._orbit import _differentiable, _harvester_orbit
+    from ._orbit import _differentiable, _harvester_orbit_impl, half_peak_to_peak
 
-    solver = _differentiable(None)
+    # Forward mode only (no gradients through a sweep): the plain stage loop traces faster.
+    solver = _differentiable(None, "lax")
 
     def lane(values, y0, T):
         m = _lane_model(model, names, values)
         U = values[names.index("U")]
-        o = _harvester_orbit(m, table, U, y0, T, n_steps, solver, 1e-10, 1e-12, 30)
+        o = _harvester_orbit_impl(m, table, U, y0, T, n_steps, solver, 1e-10, 1e-12, 30, False)
         bal = o.mean("P_fluid_beam_velocity") if "fluid_beam_velocity" in m.effect_names else 0.0
         if "fluid_beam_position" in m.effect_names:
             bal = bal + o.mean("P_fluid_beam_position")
+        if m.electrical is not None:
+            pel, vamp = o.mean("P_el"), half_peak_to_peak(o.out["V"])
+        else:
+            pel = vamp = jnp.asarray(jnp.nan)
         return (
             o.result,
             o.amplitude_m,
@@ -338,6 +354,8 @@ def _orbit_lanes(model, table, x, names, y0s, Ts, n_steps):
             o.max_abs_alpha_r,
             o.stable,
             o.residual,
+            pel,
+            vamp,
         )
 
     return jax.vmap(lane)(x, y0s, Ts)
@@ -348,15 +366,18 @@ def _refine_by_orbits(res, model, table, traj, x, names, lanes, fs, n_steps):
     y0s = np.zeros((x.shape[0], model.n_state))
     Ts = np.ones(x.shape[0])
     seeded = np.zeros(x.shape[0], bool)
+    from ._orbit import harvester_section, seed_from_samples
+
+    xv = np.asarray(x)
+    c = np.asarray(harvester_section(model))
     for i in range(lanes):
         if res.status[i] not in ("ok", "left_table"):
             continue
-        w, y = np.asarray(traj.out["w"][i]), np.asarray(traj.y[i])
-        half = len(w) // 2
-        pk = np.nonzero((w[1:-1] > w[:-2]) & (w[1:-1] >= w[2:]))[0] + 1
-        pk = pk[pk >= half]
-        if len(pk) >= 3:
-            y0s[i], Ts[i], seeded[i] = y[pk[-1]], np.mean(np.diff(pk[-4:])) / fs, True
+        if names != ("U",):  # the section follows the lane's mode shape
+            c = np.asarray(harvester_section(_lane_model(model, names, xv[i])))
+        g = seed_from_samples(np.asarray(traj.y[i]), np.asarray(traj.out["w"][i]), c, 1.0 / fs)
+        if g is not None:
+            y0s[i], Ts[i], seeded[i] = g[0], g[1], True
     res.stable = [None] * lanes
     res.method_used = ["transient"] * lanes
     if not seeded.any():
@@ -365,13 +386,15 @@ def _refine_by_orbits(res, model, table, traj, x, names, lanes, fs, n_steps):
     j = int(np.argmax(seeded))
     y0s[~seeded], Ts[~seeded] = y0s[j], Ts[j]
     out = _orbit_lanes(model, table, x, names, jnp.asarray(y0s), jnp.asarray(Ts), n_steps)
-    result, amp, freq, pvi, pfb, amax, stable, resid = (np.asarray(a) for a in out)
+    result, amp, freq, pvi, pfb, amax, stable, resid, pel, vamp = (np.asarray(a) for a in out)
     for i in range(lanes):
         if not seeded[i] or result[i] != 0 or not np.isfinite(amp[i]):
             continue
         res.amplitude_m[i], res.frequency_Hz[i] = amp[i], freq[i]
         res.P_f_to_VI_W[i], res.P_f_to_b_W[i] = pvi[i], pfb[i]
         res.max_abs_alpha_r_deg[i] = np.rad2deg(amax[i])
+        if model.electrical is not None:
+            res.P_el_W[i], res.V_amplitude_V[i] = pel[i], vamp[i]
         res.stable[i] = bool(stable[i])
         res.method_used[i] = "orbit"
 
@@ -410,7 +433,8 @@ def sweep(
     - `method`: `"transient"`, or `"orbit"`: each oscillating lane's transient (use a short
       `t1`, e.g. 5 s) seeds a periodic-orbit Newton solve ([`feh_jax.harvester_orbit`][],
       `n_steps` per period), all lanes in one vmap; the lane then reports the orbit's
-      amplitude (half peak to peak), frequency, powers and Floquet stability. A lane whose
+      amplitude (half peak to peak), frequency, powers (with an electrical block also
+      `P_el_W`, `V_amplitude_V` and the efficiency) and Floquet stability. A lane whose
       Newton solve fails keeps its transient result (`method_used` says which).
 
     **Returns:** a [`SweepResult`][].
@@ -531,13 +555,15 @@ def sweep(
         grid_shape=shape,
         n_devices=nd,
     )
+    if model.electrical is not None:
+        res.P_el_W, res.V_amplitude_V = pel, vamp
     if method == "orbit":
         _refine_by_orbits(res, model, table, traj, x, names, lanes, float(fs), int(n_steps))
     elif method != "transient":
         raise ValueError(f"method must be 'transient' or 'orbit', got {method!r}")
     res.warnings = _lane_warnings(model, table, names, values, traj, static)
     if model.electrical is not None:
-        res.P_el_W, res.V_amplitude_V = pel, vamp
+        pel = res.P_el_W
         lane = {k: np.asarray(v) for k, v in res.axes.items()}
         U_l = lane["U"]
         rho_f = lane.get("rho_f", float(model.fluid.rho_f))

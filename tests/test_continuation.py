@@ -31,19 +31,23 @@ def parkinson_smith(t, y, a):
     return jnp.array([V, -Y - 2 * zeta * V + n * U**2 * C])
 
 
-def test_subcritical_fold_and_stability():
-    br = fj.continuation(
+def _subcritical_branch(hopf):
+    return fj.continuation(
         subcritical,
         jnp.zeros(2),
         None,
         0.0,
         p_range=(-0.5, 0.2),
         base=(1.0, 0.3),
-        hopf=(np.array([1, -1j]) / np.sqrt(2), 1.0, 0.05),
+        hopf=hopf,
         n_steps=48,
         ds=0.1,
         y_scale=1.0,
     )
+
+
+def test_subcritical_fold_and_stability():
+    br = _subcritical_branch((np.array([1, -1j]) / np.sqrt(2), 1.0, 0.05))
     folds = br.of_type("fold")
     assert len(folds) == 1
     assert folds[0]["p"] == pytest.approx(-0.25, abs=1e-7)
@@ -186,3 +190,109 @@ def test_rossler_period_doubling():
     )
     mu = np.asarray(o.multipliers)
     assert np.min(np.abs(mu + 1.0)) < 1e-6
+
+
+def stuart_landau(t, y, a):
+    """z' = (mu + i om) z - (1 + i c)|z|^2 z in Cartesian form."""
+    mu, (om, c) = a
+    x, v = y
+    r2 = x * x + v * v
+    return jnp.array([mu * x - om * v - r2 * (x - c * v), om * x + mu * v - r2 * (v + c * x)])
+
+
+def test_hopf_normal_form_stuart_landau():
+    """With x = 2 Re(z q), |q| = 1, Stuart-Landau's z_SL = x + iv has |z_SL|^2 = 2|z|^2, so
+    its normal form is z' = i om z - 2(1 + ic)|z|^2 z: l1 = Re(c1)/om = -2/om, supercritical;
+    the predicted cycle is the exact one, r = sqrt(mu)."""
+    from feh_jax._continuation import hopf_cycle, hopf_normal_form
+
+    for om, c in ((2.0, 0.5), (3.0, -1.0)):
+        nf = hopf_normal_form(stuart_landau, np.zeros(2), 0.0, base=(om, c))
+        assert nf["omega"] == pytest.approx(om, rel=1e-12)
+        assert nf["l1"] == pytest.approx(-2 / om, rel=1e-9)
+        assert nf["dsigma_dp"] == pytest.approx(1.0, rel=1e-8)
+        assert nf["criticality"] == "supercritical"
+        assert hopf_cycle(nf, np.zeros(2), -0.01) is None
+        y0, T, _ = hopf_cycle(nf, np.zeros(2), 0.01)
+        assert np.hypot(*y0) == pytest.approx(0.1, rel=1e-8) and T == pytest.approx(2 * np.pi / om)
+        o = fj.periodic_orbit(stuart_landau, y0, T, (0.01, (om, c)), n_steps=64)
+        assert int(o.result) == 0 and float(o.T) == pytest.approx(2 * np.pi / (om - 0.01 * c))
+
+
+def test_hopf_normal_form_subcritical():
+    """r' = mu r + r^3 - r^5: l1 = 2/om > 0, subcritical; the cycle lies at mu < 0 with
+    r^2 = (1 - sqrt(1 + 4 mu))/2 = -mu + O(mu^2), and Newton from the prediction finds it."""
+    from feh_jax._continuation import hopf_cycle, hopf_normal_form
+
+    om, b = 1.5, 0.3
+    nf = hopf_normal_form(subcritical, np.zeros(2), 0.0, base=(om, b))
+    assert nf["l1"] == pytest.approx(2 / om, rel=1e-9) and nf["criticality"] == "subcritical"
+    assert hopf_cycle(nf, np.zeros(2), 0.01) is None
+    mu = -0.01
+    y0, T, _ = hopf_cycle(nf, np.zeros(2), mu)
+    r2 = (1 - np.sqrt(1 + 4 * mu)) / 2
+    assert abs(float(y0 @ y0) - r2) < 2 * mu**2
+    o = fj.periodic_orbit(subcritical, y0, T, (mu, (om, b)), n_steps=64, solver=diffrax.Dopri8())
+    assert int(o.result) == 0 and not bool(o.stable)
+    assert float(jnp.hypot(*o.y0)) ** 2 == pytest.approx(r2, rel=1e-9)
+
+
+def two_oscillators(t, y, a):
+    """A Stuart-Landau cycle z1 (r = 1, frequency om1) beside a second oscillator z2 with
+    growth p: the cycle z2 = 0 has the multipliers exp(-2T) and exp((p +- i om2) T), T =
+    2 pi/om1, a complex pair crossing the unit circle at p = 0 (a torus bifurcation)."""
+    p, (om1, om2) = a
+    x1, v1, x2, v2 = y
+    r1, r2 = x1 * x1 + v1 * v1, x2 * x2 + v2 * v2
+    return jnp.array(
+        [
+            (1 - r1) * x1 - om1 * v1,
+            om1 * x1 + (1 - r1) * v1,
+            (p - r2) * x2 - om2 * v2,
+            om2 * x2 + (p - r2) * v2,
+        ]
+    )
+
+
+def test_torus_bifurcation_of_two_oscillators():
+    """Continuation in p finds exactly one torus point, at p = 0, stable before it."""
+    om1, om2 = 1.0, 0.7
+    T = 2 * np.pi / om1
+    br = fj.continuation(
+        two_oscillators,
+        [1.0, 0.0, 0.0, 0.0],
+        T,
+        -0.1,
+        p_range=(-0.1, 0.1),
+        base=(om1, om2),
+        section=[0.0, 1.0, 0.0, 0.0],
+        n_steps=64,
+        solver=diffrax.Dopri8(),
+        ds=0.1,
+        y_scale=1.0,
+    )
+    assert br.status == "left_range"
+    tor = br.of_type("torus")
+    assert len(tor) == 1 and not br.of_type("fold") and not br.of_type("period_doubling")
+    assert abs(tor[0]["p"]) < 1e-8
+    i = tor[0]["index"]
+    assert br.stable[i] and not br.stable[i + 1]
+    # Past the crossing the pair is exp((p +- i om2) T).
+    mu, want = br.multipliers[i + 1], np.exp((br.p[i + 1] + 1j * om2) * T)
+    np.testing.assert_allclose(
+        np.sort_complex(mu[np.abs(mu.imag) > 0.1]),
+        np.sort_complex([want, np.conj(want)]),
+        rtol=1e-8,
+    )
+
+
+def test_subcritical_fold_from_the_normal_form_predictor():
+    """Started from the normal form (l1 > 0: the cycle lies at mu < 0), the branch runs back
+    to the fold at mu = -1/4 and turns onto the stable outer cycle."""
+    nf = fj.hopf_normal_form(subcritical, np.zeros(2), 0.0, base=(1.0, 0.3))
+    br = _subcritical_branch(dict(nf, dp=0.01))
+    assert br.p[0] == pytest.approx(-0.01) and not br.stable[0]
+    folds = br.of_type("fold")
+    assert len(folds) == 1 and folds[0]["p"] == pytest.approx(-0.25, abs=1e-7)
+    r2 = br.amplitude**2
+    np.testing.assert_allclose(br.p + r2 - r2**2, 0.0, atol=1e-6)

@@ -3,6 +3,7 @@ continue` on a Parkinson-Smith table: both folds and the unstable branch between
 
 import json
 
+import equinox as eqx
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -26,6 +27,35 @@ def test_rest_branch_hopf_and_divergence(model, table):
     k = int(np.argmax(lam.imag))
     assert abs(lam[k].real) < 1e-6 * abs(lam[k])
     assert hopf[0]["omega_rad_s"] == pytest.approx(float(lam[k].imag), rel=1e-9)
+
+
+def test_restabilising_hopf_is_not_an_onset(model, table):
+    """The lift reversed: the rest position is unstable at low U (the VI's negative damping),
+    the reversed lift's damping grows with U and restabilises it at a Hopf point, then it
+    diverges statically. For one mode Re(lambda) = -C/(2M) is linear in U, so the Hopf point
+    is the root of the line through two speeds. The sweep reports no onset (the old rule gave
+    the divergence speed) and both crossings with their types."""
+    fl = eqx.tree_at(lambda t: t.F_L, table, -table.F_L)
+    b = fj.rest_bifurcations(model, fl, 0.05, 0.9, n=101)
+    kinds = [(x["type"], x["direction"]) for x in b]
+    assert kinds == [("hopf", "restabilising"), ("divergence", "destabilising")]
+    r1, r2 = (float(np.max(np.asarray(fj.rest_eigenvalues(model, fl, U)).real)) for U in (0.1, 0.2))
+    assert r1 < 0 and b[0]["p"] == pytest.approx(0.1 - 0.1 * r1 / (r2 - r1), rel=1e-8)
+    res = fj.sweep(model, U=[0.05, 0.9], table=fl, t1=5.0)
+    assert res.onset_velocity is None and res.onset_below_range
+    assert res.divergence_velocity == pytest.approx(b[1]["p"], rel=1e-9)
+    assert [(c["type"], c["direction"]) for c in res.crossings] == kinds
+
+
+def test_rest_bifurcations_compile_once(model, table, compiles):
+    """Repeated scans (new ranges, new parameter values, refinements) reuse one program."""
+    fj.rest_bifurcations(model, table, 0.5, 0.7, n=101)
+    with compiles() as c:
+        for k in range(3):
+            m = model.set("effects.fluid_beam_position.beta", 3.0 + 0.1 * k)
+            b = fj.rest_bifurcations(m, table, 0.45 + 0.01 * k, 0.75, n=101)
+            assert [x["type"] for x in b] == ["divergence"]
+    assert c.count() == 0, c.names
 
 
 def _ps_model(model):
@@ -70,11 +100,29 @@ def test_cli_continue_bad_range():
 def test_sweep_by_orbits_matches_single_orbits(model, table):
     """method="orbit": each lane's orbit equals the single-speed orbit; stability per lane."""
     Us = [0.60, 0.63]
-    res = fj.sweep(model, Us, table, t1=5.0, method="orbit", n_steps=64, critical=False)
+    res = fj.sweep(model, Us, table=table, t1=5.0, method="orbit", n_steps=64, critical=False)
     assert res.method_used == ["orbit", "orbit"] and res.stable == [True, True]
     for i, U in enumerate(Us):
         o = fj.harvester_orbit(model, U, table, n_steps=64)
         assert res.amplitude_m[i] == pytest.approx(float(o.amplitude_m), rel=1e-9)
         assert res.frequency_Hz[i] == pytest.approx(float(o.frequency_Hz), rel=1e-9)
     with pytest.raises(ValueError, match="method"):
-        fj.sweep(model, Us, table, t1=1.0, method="bogus", critical=False)
+        fj.sweep(model, Us, table=table, t1=1.0, method="bogus", critical=False)
+
+
+def test_sweep_by_orbits_reports_the_orbit_electrical_power(table):
+    """With a piezoelectric patch the orbit lanes report the orbit's mean P_el and V amplitude;
+    over one exact period the charge energy returns, so mean P_el = -mean P_electromechanical
+    (the latter is the power the patch puts into the structure)."""
+    m = fj.default_piezo_model(R=8e5)
+    res = fj.sweep(m, [0.63], table=table, t1=5.0, method="orbit", n_steps=64, critical=False)
+    assert res.method_used == ["orbit"]
+    o = fj.harvester_orbit(m, U=0.63, table=table, n_steps=64)
+    pel, pem = float(o.mean("P_el")), float(o.mean("P_electromechanical"))
+    assert abs(-pel / pem - 1) < 1e-6
+    assert res.P_el_W[0] == pytest.approx(pel, rel=1e-9)
+    V = np.asarray(o.out["V"])
+    assert res.V_amplitude_V[0] == pytest.approx(0.5 * np.ptp(V), rel=1e-3)
+    assert res.efficiency[0] == pytest.approx(
+        pel / (0.5 * float(m.fluid.rho_f) * 0.63**3 * float(m.vi.D) * float(m.vi.span)), rel=1e-9
+    )
