@@ -88,7 +88,7 @@ def test_sharded_sweep_is_identical_to_single_device(tmp_path, swept):
         import json, numpy as np, jax
         import feh_jax as fj
         assert len(jax.devices()) == 2, jax.devices()
-        r = fj.sweep(fj.default_model(), fj.default_table(), U=np.linspace(0.58, 0.68, 6), t1=20.0)
+        r = fj.sweep(fj.default_model(), np.linspace(0.58, 0.68, 6), fj.default_table(), t1=20.0)
         json.dump({{"n": r.n_devices, "a": [float(x) for x in r.amplitude_m],
                     "f": [float(x) for x in r.frequency_Hz], "s": r.status}},
                   open({str(tmp_path / "out.json")!r}, "w"))
