@@ -7,6 +7,10 @@ after the other: the first compiles and fills the cache, the second loads from i
 the wall time of each (median over repeats) and their ratio, measured in this run. The
 commands: `feh-jax sweep` of 128 lanes, and `feh-jax calibrate` of gamma and beta on the
 reconstructed record from (1.5 gamma, 0.5 beta), the campaign `feh-jax reproduce` builds.
+
+Each process runs the CLI through `benchmarks/cli_profile.py`, which also records where its
+time went (imports, tracing, lowering, compiling or loading, the rest); the breakdown of the
+last repetition of each is written beside the times in `cache.json`.
 """
 
 import argparse
@@ -39,20 +43,40 @@ def _campaign(folder: Path):
     return str(manifest), str(folder / "start.json")
 
 
-def _time(cmd, env):
+def _time(cmd, env, report):
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run(
+        cmd[:2] + [str(report)] + cmd[2:],
+        check=True,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     return time.perf_counter() - t0
+
+
+def _breakdown(report):
+    """The stages of one process (s): imports, trace, lower, compile or load, the rest."""
+    d = json.loads(Path(report).read_text())
+    stages = {k: v["seconds"] for k, v in d["jax"].items() if k in ("trace", "lower")}
+    stages["compile_or_load"] = d["jax"].get("compile_or_load", {}).get("seconds", 0.0)
+    out = {"imports": d["import_jax_s"] + d["import_feh_jax_s"] + d["import_cli_s"]}
+    out.update(stages)
+    out["execution_and_host"] = d["command_s"] - sum(stages.values())
+    out["programs"] = d["jax"].get("compile_or_load", {}).get("count", 0)
+    out["traced"] = d["jax"].get("trace", {}).get("count", 0)
+    out["cache"] = d["events"]
+    return out
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", default=str(ROOT / "bench_results"))
     args = ap.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="feh_jax_cache_bench_"))
     manifest, start = _campaign(work)
-    exe = [sys.executable, "-c", "from feh_jax.cli import main; main()"]
+    exe = [sys.executable, str(ROOT / "benchmarks" / "cli_profile.py")]
     commands = {
         "sweep_128": exe + ["sweep", "--U", "0.55:0.70:128", "--out", str(work / "sw")],
         "calibrate_reconstructed": exe
@@ -77,8 +101,8 @@ def main(argv=None):
         for k in range(args.repeats):
             cache = work / f"cache_{name}_{k}"
             e = dict(env, FEH_JAX_CACHE_DIR=str(cache))
-            first.append(_time(cmd, e))
-            second.append(_time(cmd, e))
+            first.append(_time(cmd, e, work / "first.json"))
+            second.append(_time(cmd, e, work / "second.json"))
             shutil.rmtree(cache, ignore_errors=True)
         results[name] = {
             "first_s": statistics.median(first),
@@ -86,11 +110,20 @@ def main(argv=None):
             "ratio": statistics.median(s / f for f, s in zip(first, second, strict=True)),
             "first_all_s": first,
             "second_all_s": second,
+            "first_breakdown_s": _breakdown(work / "first.json"),
+            "second_breakdown_s": _breakdown(work / "second.json"),
         }
         r = results[name]
         print(
             f"{name}: first {r['first_s']:.1f} s, second {r['second_s']:.1f} s, ratio {r['ratio']:.2f}"
         )
+        for which in ("first", "second"):
+            b = r[f"{which}_breakdown_s"]
+            print(
+                f"  {which}: "
+                + ", ".join(f"{k} {v:.2f}" for k, v in b.items() if isinstance(v, float))
+                + f"; {b['programs']} programs, {b['traced']} traced, cache {b['cache']}"
+            )
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, "cache.json"), "w") as fh:
         json.dump({"repeats": args.repeats, "results": results}, fh, indent=2)

@@ -44,6 +44,7 @@ import numpy as np
 import optax
 
 from ._adequacy import adequacy
+from ._compile import exported
 from ._data import Campaign, Record
 from ._fit import (
     SimSettings,
@@ -278,7 +279,7 @@ class _Problem(eqx.Module):
 # Module-level jitted functions: repeated calibrations of the same shapes compile once.
 # One forward-mode pass gives the residuals, their Jacobian, the covariance rows and the
 # simulated records, so a Gauss-Newton calibration compiles a single solver graph.
-@eqx.filter_jit
+@exported
 def _eval(prob, x, unravel):
     def f(y):
         r, fr, w = prob.outputs(unravel(y))
@@ -288,12 +289,15 @@ def _eval(prob, x, unravel):
     return (J,) + aux
 
 
-@eqx.filter_jit
+_divergence_beta = exported(divergence_beta)  # one stored program, not eager ops
+
+
+@exported
 def _loss(prob, theta):
     return prob.loss(theta)
 
 
-@eqx.filter_jit
+@exported
 def _physical_jac(prob, x, unravel):
     """d(physical scalar parameters)/d(optimiser coordinates); beta_div couples them."""
 
@@ -463,7 +467,7 @@ def calibrate(
     )
     for kb in soft:
         m_nobeta, tb = problem.physical(theta, soften=False)
-        bdiv = float(divergence_beta(m_nobeta, tb, jnp.max(U)))
+        bdiv = float(_divergence_beta(m_nobeta, tb, jnp.max(U)))
         b0 = float(model.get(found[kb]))
         if not np.isfinite(bdiv) or bdiv <= 0:
             raise ValueError(
@@ -703,7 +707,7 @@ def _adequacy(campaign, w_fit, ts, mask, sim, settings, n_params):
     [`feh_jax.diagnose`][]), which holds the noise and the leakage of a finite window.
 
     **Returns:** an [`Adequacy`][], or None when a record holds fewer than two windows."""
-    from ._signatures import record_signature, signature
+    from ._signatures import record_signature, signature_program
 
     mus, sds, sims, names = [], [], [], []
     for i, r in enumerate(campaign.records):
@@ -714,7 +718,17 @@ def _adequacy(campaign, w_fit, ts, mask, sim, settings, n_params):
         except ValueError:
             return None
         w = np.asarray(w_fit[i])
-        s = np.asarray(signature(ts, w, jnp.asarray(lines), h["amplitude_m"], settings, mask=mask))
+        s = np.asarray(
+            signature_program(
+                jnp.asarray(ts),
+                jnp.asarray(w),
+                jnp.asarray(lines),
+                jnp.asarray(float(h["amplitude_m"])),
+                settings,
+                mask,
+                0.0,
+            )
+        )
         mus.append(mu[:2])
         sds.append(sd[:2])
         sims.append(s[:2] if np.all(np.isfinite(w)) else np.full(2, np.inf))

@@ -15,17 +15,32 @@ second process skips compilation. The CLI turns it on; the Python API on request
 programs must hold no host callbacks to be cached: equinox's runtime checks
 (`eqx.error_if`) are callbacks unless `EQX_ON_ERROR=nan`, so the switch also makes them return
 NaN, and feh_jax checks values in Python before and after each compiled call instead.
+
+The persistent cache skips compilation, not tracing: a second process still traces and
+lowers each program in Python (seconds for the large ones). The main programs are therefore
+wrapped in [`exported`][]: with the cache on, their lowered program is also kept on disk as
+a serialised `jax.export.Exported`, keyed by the structure and shapes of the arguments, the
+static values, the versions of jax and the libraries and a hash of feh_jax's own source, so a
+second process loads it instead of tracing (and the persistent cache then supplies the
+compiled binary). Anything that cannot be exported (a host callback, several devices, a
+static argument that is not a plain value) falls back to tracing as before.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import functools
+import hashlib
 import os
+import pickle
+import warnings
 from pathlib import Path
 
 import jax
+import numpy as np
 
-__all__ = ["enable_compilation_cache", "bucket", "errors_as_nan"]
+__all__ = ["enable_compilation_cache", "bucket", "errors_as_nan", "exported"]
 
 # Whether the persistent cache is on, and where (None: off).
 _CACHE_DIR: list = [None]
@@ -63,7 +78,9 @@ def enable_compilation_cache(path=None) -> Path | None:
     path.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(path))
     # Cache everything that took noticeable time: the small eager ops too add up at start-up.
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
+    # Every program, however small: loading one takes milliseconds, compiling the many small
+    # eager ops of a CLI call took seconds of a warm start (benchmarks/README.md).
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     if "EQX_ON_ERROR" not in os.environ:
         _set_equinox_on_error("nan")
@@ -96,3 +113,213 @@ def errors_as_nan():
     finally:
         if old is not None:
             _set_equinox_on_error(old)
+
+
+# ---------------------------------------------------------------------------------------
+# Exported (serialised) programs: a second process skips tracing and lowering.
+
+_PLAIN = (str, int, float, bool, complex, type(None))
+
+
+@functools.cache
+def _fingerprint() -> str:
+    """What an exported program depends on besides its arguments: the library versions and
+    feh_jax's own source and data files (any edit invalidates every stored program)."""
+    import importlib.metadata as md
+
+    h = hashlib.sha256()
+    for lib in ("jax", "jaxlib", "equinox", "diffrax", "interpax", "optimistix", "lineax"):
+        try:
+            h.update(f"{lib}={md.version(lib)};".encode())
+        except md.PackageNotFoundError:
+            h.update(f"{lib}=?;".encode())
+    here = Path(__file__).parent
+    data = [f for f in (here / "data").glob("*") if f.is_file() and f.suffix != ".pyc"]
+    for f in sorted(here.glob("*.py")) + sorted(data):
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def _aval_key(x):
+    a = jax.typeof(x)
+    return (tuple(a.shape), str(a.dtype), bool(getattr(a, "weak_type", False)))
+
+
+class _Unkeyable(Exception):
+    """A static argument with no stable key across processes."""
+
+
+def _static_key(x):
+    """A key for a static (non-array) argument that is the same in every process and
+    differs for any two values that could trace differently; `_Unkeyable` otherwise."""
+    if isinstance(x, _PLAIN):
+        return (type(x).__name__, x)
+    if isinstance(x, tuple | list):
+        return (type(x).__name__, tuple(_static_key(v) for v in x))
+    if isinstance(x, jax.tree_util.PyTreeDef):
+        s = str(x)
+        if "..." in s or " at 0x" in s:
+            raise _Unkeyable(s)
+        return ("treedef", s)
+    if isinstance(x, np.dtype) or (isinstance(x, type) and issubclass(x, np.generic)):
+        return ("dtype", str(np.dtype(x)))
+    f = getattr(x, "f", None) if type(x).__name__ == "HashablePartial" else None
+    if isinstance(x, functools.partial):
+        f = x.func
+    if f is not None:  # jax's HashablePartial (ravel_pytree's unravel) or functools.partial
+        return (
+            "partial",
+            _static_key(f),
+            _static_key(tuple(x.args)),
+            tuple(sorted((k, _static_key(v)) for k, v in x.keywords.items()))
+            if isinstance(x, functools.partial)
+            else tuple(sorted((k, _static_key(v)) for k, v in x.kwargs.items())),
+        )
+    if callable(x) and _is_global(x):
+        # A module's own function is the same object in every process (its code is keyed by
+        # the library versions and feh_jax's source); a local one may close over values.
+        return ("function", x.__module__, x.__qualname__)
+    raise _Unkeyable(x)
+
+
+def _code_key(fn) -> str:
+    """`fn`'s own bytecode and constants (functions outside feh_jax are not in the source
+    hash)."""
+    code = getattr(fn, "__code__", None)
+    if code is None:
+        return ""
+    return hashlib.sha256(code.co_code + repr(code.co_consts).encode()).hexdigest()[:16]
+
+
+def _is_global(f) -> bool:
+    import sys
+
+    obj = sys.modules.get(getattr(f, "__module__", None) or "")
+    for part in (getattr(f, "__qualname__", None) or "<>").split("."):
+        obj = getattr(obj, part, None)
+    return obj is f
+
+
+def exported(fn):
+    """Wrap `fn` (a pure function of pytrees, jitted with `eqx.filter_jit` semantics: arrays
+    are traced, everything else is static) so that, while the persistent compilation cache
+    is on ([`enable_compilation_cache`][]), its lowered program is stored on disk with
+    `jax.export` and later processes load it instead of tracing `fn`.
+
+    The stored program is keyed by the arguments' structure, shapes and dtypes, the static
+    values, equinox's `EQX_ON_ERROR`, the backend and [`_fingerprint`][]. With the cache off,
+    under a transformation, with several devices, or whenever the export fails (for example
+    a host callback in the program), `fn` is traced and compiled as by `eqx.filter_jit`.
+    The compiled program is named after `fn`, as the traced one is."""
+    import equinox as eqx
+
+    jitted = eqx.filter_jit(fn)
+    programs: dict = {}  # key -> (jitted call of the Exported, output treedef); None: refused
+
+    @functools.wraps(fn)
+    def wrapper(*args):
+        if _CACHE_DIR[0] is None or jax.device_count() > 1:
+            return jitted(*args)
+        dyn, static = eqx.partition(args, eqx.is_array)
+        leaves, dyn_tree = jax.tree.flatten(dyn)
+        st_leaves, st_tree = jax.tree.flatten(static)
+        if any(isinstance(x, jax.core.Tracer) for x in leaves):
+            return jitted(*args)
+        try:
+            st_key = [_static_key(x) for x in st_leaves]
+        except _Unkeyable:
+            return jitted(*args)
+        structure = str(dyn_tree) + str(st_tree)
+        # The static fields print in the treedefs: a summarised array ("...") or an object
+        # printed by address could stand for different values under one key.
+        if "..." in structure or " at 0x" in structure:
+            return jitted(*args)
+        from equinox import _errors
+
+        key_src = repr(
+            (
+                fn.__module__,
+                fn.__qualname__,
+                _code_key(fn),
+                structure,
+                st_key,
+                [_aval_key(x) for x in leaves],
+                getattr(_errors, "EQX_ON_ERROR", None),
+                jax.default_backend(),
+                bool(jax.config.jax_enable_x64),
+                _fingerprint(),
+            )
+        )
+        key = hashlib.sha256(key_src.encode()).hexdigest()[:40]
+        if key not in programs:
+            programs[key] = _load_or_export(fn, key, leaves, dyn_tree, static)
+        prog = programs[key]
+        if prog is None:
+            return jitted(*args)
+        call, out_tree = prog
+        return jax.tree.unflatten(out_tree, call(*leaves))
+
+    wrapper.jitted = jitted
+    wrapper.programs = programs
+    return wrapper
+
+
+def _named_call(exp, name):
+    """The stored program as a jitted call named `NAME_stored` (compile counts by name still
+    find `NAME`; its trace, which only binds the stored program, is told apart)."""
+
+    def call(*leaves):
+        return exp.call(*leaves)
+
+    call.__name__ = call.__qualname__ = f"{name}_stored"
+    return jax.jit(call)
+
+
+def _load_or_export(fn, key, leaves, dyn_tree, static):
+    """(jitted call, output treedef) from the stored program, else export and store it;
+    None where `fn` cannot be exported."""
+    import equinox as eqx
+
+    folder = Path(_CACHE_DIR[0]) / "exported"
+    path = folder / f"{fn.__name__}-{key}.pkl"
+    if path.exists():
+        try:
+            with open(path, "rb") as fh:
+                skeleton, exp = pickle.load(fh)
+            return _named_call(exp, fn.__name__), jax.tree.structure(skeleton)
+        except Exception:  # a stale or damaged file: export afresh
+            pass
+    box = []
+
+    def flat(*xs):
+        out = fn(*eqx.combine(jax.tree.unflatten(dyn_tree, xs), static))
+        out_leaves, out_tree = jax.tree.flatten(out)
+        box.append(out_tree)
+        return out_leaves
+
+    specs = [jax.ShapeDtypeStruct(*_aval_key(x)[:2], weak_type=_aval_key(x)[2]) for x in leaves]
+    try:
+        exp = jax.export.export(jax.jit(flat))(*specs)
+        # Pickled rather than `Exported.serialize()` (which needs the flatbuffers package);
+        # the key holds jax's version, so the format never meets another jax. The VJP
+        # closure does not pickle: the stored program is for calls outside `grad` only.
+        exp = dataclasses.replace(exp, _get_vjp=None)
+        out_tree = box[-1]
+        # The output's structure as an instance with 0 for each array (equinox's treedefs do
+        # not survive pickling; its Modules do).
+        skeleton = jax.tree.unflatten(out_tree, [0] * out_tree.num_leaves)
+        payload = pickle.dumps((skeleton, exp))
+        if jax.tree.structure(pickle.loads(payload)[0]) != out_tree:
+            return None
+    except Exception:  # not exportable (host callback, non-array output, ...): trace as usual
+        return None
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_bytes(payload)
+        os.replace(tmp, path)
+    except OSError as e:  # a read-only cache still runs, without the stored program
+        warnings.warn(f"feh_jax: could not store the exported program {path}: {e}", stacklevel=3)
+    # The same path as a later process (unpickled), so both compile one module.
+    return _named_call(pickle.loads(payload)[1], fn.__name__), out_tree

@@ -39,6 +39,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._compile import exported
+
 __all__ = [
     "LossSettings",
     "SpectralTarget",
@@ -136,11 +138,14 @@ def spectral_features(t, w, settings: LossSettings, mask=None):
     }
 
 
+_features_program = exported(spectral_features)  # stored compiled (feh_jax._compile)
+
+
 def make_target(record, settings: LossSettings) -> SpectralTarget:
     """The [`SpectralTarget`][] of a measured [`Record`][] (host-side, once)."""
     t, w = record.steady()
     h = record.harmonic()
-    feats = spectral_features(jnp.asarray(t), jnp.asarray(w), settings)
+    feats = _features_program(jnp.asarray(t), jnp.asarray(w), settings)
     sig = h["rms_residual_m"]
     n = len(t)
     T = t[-1] - t[0]

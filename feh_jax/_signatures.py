@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._compile import exported
 from ._loss import LossSettings, spectral_features
 from ._spectra import amplitude_spectrum
 
@@ -144,6 +145,18 @@ def _windows(t, w, length):
     return t[: k * n].reshape(k, n), w[: k * n].reshape(k, n)
 
 
+@exported
+def _window_signatures(tw, ww, lines, a_ref, settings, nv):
+    """[`signature`][] of each window, one compiled (and stored) program."""
+    return jax.vmap(lambda a, b: signature(a, b, lines, a_ref, settings, noise_var=nv))(tw, ww)
+
+
+@exported
+def signature_program(t, w, lines, a_ref, settings, mask, noise_var):
+    """[`signature`][] as one compiled (and stored) program, for host-side callers."""
+    return signature(t, w, lines, a_ref, settings, mask=mask, noise_var=noise_var)
+
+
 def record_signature(record, lines, a_ref, window, settings: LossSettings | None = None):
     """Mean and standard deviation of a record's [`signature`][] over windows of `window` s,
     with the noise variance of [`noise_variance`][].
@@ -153,8 +166,13 @@ def record_signature(record, lines, a_ref, window, settings: LossSettings | None
     t, w = record.steady()
     tw, ww = _windows(t, w, window)
     nv = noise_variance(t, w)
-    sig = jax.vmap(lambda a, b: signature(a, b, jnp.asarray(lines), a_ref, settings, noise_var=nv))(
-        jnp.asarray(tw), jnp.asarray(ww)
+    sig = _window_signatures(
+        jnp.asarray(tw),
+        jnp.asarray(ww),
+        jnp.asarray(lines, dtype=float),
+        jnp.asarray(a_ref, dtype=float),
+        settings,
+        jnp.asarray(nv, dtype=float),
     )
     sig = np.asarray(sig)
     return sig.mean(axis=0), sig.std(axis=0, ddof=1), sig.shape[0]

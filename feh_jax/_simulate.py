@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._compile import bucket, errors_as_nan
+from ._compile import bucket, errors_as_nan, exported
 from ._force_table import ForceTable
 from ._model import Harvester, observe, vector_field
 
@@ -115,7 +115,7 @@ def _solve_impl(
     )
 
 
-_solve = eqx.filter_jit(_solve_impl)
+_solve = exported(_solve_impl)
 
 
 def _traced(x):

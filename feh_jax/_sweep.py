@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ._compile import bucket, errors_as_nan
+from ._compile import bucket, errors_as_nan, exported
 from ._fit import SimSettings, simulate_record
 from ._force_table import ForceTable
 from ._model import Harvester, rest_jacobian
@@ -98,7 +98,7 @@ def critical_velocities(model, table, U_min, U_max, n=401):
     bifs = rest_bifurcations(model, table, U_min, U_max, n=n)
     hopf = [b["p"] for b in bifs if b["type"] == "hopf" and b["direction"] == "destabilising"]
     div = [b["p"] for b in bifs if b["type"] == "divergence" and b["direction"] == "destabilising"]
-    g0 = float(_margins(model, table, U_min)[0])
+    g0 = float(_growth_at(model, table, jnp.asarray(U_min, dtype=float)))
     return {
         "onset_velocity": hopf[0] if hopf else None,
         "divergence_velocity": div[0] if div else None,
@@ -126,6 +126,27 @@ def _rest_counts(model, table, param, p, U):
     return n_unstable, static
 
 
+@exported
+def _rest_counts_one(model, table, param, p, U):
+    return _rest_counts(model, table, param, p, U)
+
+
+@exported
+def _rest_counts_scan(model, table, param, ps, U):
+    return jax.vmap(lambda p: _rest_counts(model, table, param, p, U))(ps)
+
+
+@exported
+def _rest_jacobian_at(model, table, param, p, U):
+    m, u = _with_param(model, param, p, U)
+    return rest_jacobian(m, table, u)[0]
+
+
+@exported
+def _growth_at(model, table, U):
+    return _margins(model, table, U)[0]
+
+
 def rest_bifurcations(model, table, p_min, p_max, *, param="U", U=None, n=401):
     """Bifurcations of the rest position between `p_min` and `p_max`: Hopf points (a complex
     pair of the rest Jacobian crossing the imaginary axis) and static divergence (an
@@ -139,10 +160,14 @@ def rest_bifurcations(model, table, p_min, p_max, *, param="U", U=None, n=401):
     "eigenvector" (Hopf only, complex state vector)}`.
     """
     ps = np.linspace(p_min, p_max, n)
-    fn = jax.jit(lambda p: _rest_counts(model, table, param, p, U))
-    cnt, stat = jax.jit(jax.vmap(lambda p: _rest_counts(model, table, param, p, U)))(
-        jnp.asarray(ps)
-    )
+    # The model, table and speeds are arguments (not constants closed over), so that one
+    # stored program serves every model of this structure (`feh_jax._compile.exported`).
+    Ua = None if U is None else jnp.asarray(U, dtype=float)
+
+    def fn(q):
+        return _rest_counts_one(model, table, param, jnp.asarray(q, dtype=float), Ua)
+
+    cnt, stat = _rest_counts_scan(model, table, param, jnp.asarray(ps), Ua)
     cnt, stat = np.asarray(cnt), np.asarray(stat)
     out = []
 
@@ -159,8 +184,7 @@ def rest_bifurcations(model, table, p_min, p_max, *, param="U", U=None, n=401):
         if cnt[i] != cnt[i + 1]:
             c0 = cnt[i]
             p = bisect(ps[i], ps[i + 1], lambda q, c0=c0: int(fn(q)[0]) != c0)
-            m, u = _with_param(model, param, p, U)
-            J = np.asarray(rest_jacobian(m, table, u)[0])
+            J = np.asarray(_rest_jacobian_at(model, table, param, jnp.asarray(p), Ua))
             lam, vec = np.linalg.eig(J)
             k = int(np.argmin(np.abs(lam.real) + 1e9 * (lam.imag <= 0)))
             if not (
@@ -264,7 +288,7 @@ def _lane_model(model, names, values):
     return m
 
 
-@eqx.filter_jit
+@exported
 def _run_lanes(model, table, x, names, ts, n, dt, w0, max_steps):
     """All lanes in one vmap; module-level so that repeated sweeps compile once. `ts` is
     padded to a size bucket beyond its `n` real samples (`feh_jax._compile`)."""

@@ -23,9 +23,10 @@ from __future__ import annotations
 import dataclasses
 import warnings
 
-import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
+
+from ._compile import exported
 
 __all__ = [
     "ValidityWarning",
@@ -81,7 +82,7 @@ def warn(issues, stacklevel: int = 2) -> None:
         warnings.warn(str(i), ValidityWarning, stacklevel=stacklevel + 1)
 
 
-@eqx.filter_jit
+@exported
 def _static(model, table, U):
     from ._sweep import _margins  # _sweep imports the simulation stack; keep this module light
 
@@ -118,10 +119,15 @@ def static_divergence(model, table, U) -> dict:
     return {"velocity": float(np.sqrt(u2_b)), "stiffness_fraction": frac, "past": sU <= 0}
 
 
+@exported
+def _tip_ratio_program(model):
+    modal = model.modal()
+    return modal.dz_tip[0] * model.beam.L / modal.z_tip[0]
+
+
 def _tip_ratio(model) -> float:
     """θ_tip/(w_tip/L) of mode 1: turns the rotation limit into a |w|/L limit."""
-    modal = model.modal()
-    return float(modal.dz_tip[0] * model.beam.L / modal.z_tip[0])
+    return float(_tip_ratio_program(model))
 
 
 def deflection_limit(model) -> float:

@@ -1,0 +1,93 @@
+"""Exported programs (`feh_jax._compile.exported`): a later process loads the stored program
+instead of tracing it, with the same results; anything that cannot be stored falls back."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax import monitoring
+
+import feh_jax as fj
+from feh_jax._compile import _static_key, _Unkeyable, exported
+
+
+class _Traces:
+    """Counts the top-level traces (jaxpr) by function name while active."""
+
+    def __init__(self):
+        self.names, self.active = [], False
+        monitoring.register_event_duration_secs_listener(self)
+
+    def __call__(self, event, duration, fun_name=None, **kw):
+        if self.active and event == "/jax/core/compile/jaxpr_trace_duration":
+            self.names.append(fun_name)
+
+
+_TRACES = _Traces()
+
+
+@exported
+def _toy(x, n):
+    return {"y": jnp.sin(x) * n, "n": jnp.asarray(n)}
+
+
+@exported
+def _with_callback(x):
+    jax.debug.callback(lambda v: None, x)
+    return 2.0 * x
+
+
+def test_stored_program_is_loaded_not_traced(model, table):
+    # A second process is simulated by forgetting the in-process programs: the next call
+    # must load the stored one from the cache folder (no trace of the solve) and give the
+    # same numbers to the last bit.
+    assert fj._compile._CACHE_DIR[0] is not None  # conftest turns the cache on
+    a = fj.simulate(model, U=0.61, table=table, t1=1.9, fs=50.0)
+    stored = list((fj._compile._CACHE_DIR[0] / "exported").glob("_solve_impl-*.pkl"))
+    assert stored
+    fj._simulate._solve.programs.clear()
+    _TRACES.names.clear()
+    _TRACES.active = True
+    try:
+        b = fj.simulate(model, U=0.61, table=table, t1=1.9, fs=50.0)
+    finally:
+        _TRACES.active = False
+    assert "_solve_impl_stored" in _TRACES.names  # loaded from the folder
+    assert not [n for n in _TRACES.names if n in ("_solve_impl", "flat")], _TRACES.names
+    np.testing.assert_array_equal(np.asarray(a.y), np.asarray(b.y))
+    np.testing.assert_array_equal(np.asarray(a.out["F_l"]), np.asarray(b.out["F_l"]))
+
+
+def test_static_values_and_shapes_are_keyed():
+    # A new static value or a new shape is another program, never a stale one.
+    x = jnp.linspace(0.0, 1.0, 5)
+    for n in (2, 3):
+        np.testing.assert_allclose(np.asarray(_toy(x, n)["y"]), n * np.sin(np.asarray(x)))
+    x7 = jnp.linspace(0.0, 1.0, 7)
+    np.testing.assert_allclose(np.asarray(_toy(x7, 3)["y"]), 3 * np.sin(np.asarray(x7)))
+    _toy.programs.clear()  # from the stored programs, as a new process would
+    np.testing.assert_allclose(np.asarray(_toy(x, 2)["y"]), 2 * np.sin(np.asarray(x)))
+    assert int(_toy(x, 3)["n"]) == 3
+
+
+def test_transformations_and_callbacks_fall_back():
+    # Under grad the arguments are tracers: the traced program, with its derivative.
+    g = jax.grad(lambda x: _toy(x, 3)["y"])(0.4)
+    assert float(g) == pytest.approx(3 * np.cos(0.4), rel=1e-12)
+    # A host callback cannot be stored: the program is traced as usual and runs.
+    assert float(_with_callback(jnp.asarray(1.5))) == 3.0
+    assert not list((fj._compile._CACHE_DIR[0] / "exported").glob("_with_callback-*"))
+
+
+def test_static_keys():
+    assert _static_key(0.1) != _static_key(float(np.nextafter(0.1, 1.0)))
+    assert _static_key(1) != _static_key(1.0) != _static_key(True)
+    assert _static_key(np.sin) == ("function", "numpy", "sin")
+    p = functools.partial(np.add, 1.0)
+    assert _static_key(p) != _static_key(functools.partial(np.add, 2.0))
+    with pytest.raises(_Unkeyable):
+        _static_key(lambda v: v)  # a local function may carry anything
+    with pytest.raises(_Unkeyable):
+        _static_key(object())
