@@ -187,9 +187,15 @@ def _code_key(fn) -> str:
     """`fn`'s own bytecode and constants (functions outside feh_jax are not in the source
     hash)."""
     code = getattr(fn, "__code__", None)
-    if code is None:
-        return ""
-    return hashlib.sha256(code.co_code + repr(code.co_consts).encode()).hexdigest()[:16]
+    return "" if code is None else hashlib.sha256(_code_bytes(code)).hexdigest()[:16]
+
+
+def _code_bytes(code) -> bytes:
+    # Nested code objects (lambdas) print with their address: their bytes instead.
+    parts = [code.co_code]
+    for c in code.co_consts:
+        parts.append(_code_bytes(c) if hasattr(c, "co_code") else repr(c).encode())
+    return b"|".join(parts)
 
 
 def _is_global(f) -> bool:
@@ -221,37 +227,10 @@ def exported(fn):
     def wrapper(*args):
         if _CACHE_DIR[0] is None or jax.device_count() > 1:
             return jitted(*args)
-        dyn, static = eqx.partition(args, eqx.is_array)
-        leaves, dyn_tree = jax.tree.flatten(dyn)
-        st_leaves, st_tree = jax.tree.flatten(static)
-        if any(isinstance(x, jax.core.Tracer) for x in leaves):
+        keyed = _program_key(fn, args)
+        if keyed is None:
             return jitted(*args)
-        try:
-            st_key = [_static_key(x) for x in st_leaves]
-        except _Unkeyable:
-            return jitted(*args)
-        structure = str(dyn_tree) + str(st_tree)
-        # The static fields print in the treedefs: a summarised array ("...") or an object
-        # printed by address could stand for different values under one key.
-        if "..." in structure or " at 0x" in structure:
-            return jitted(*args)
-        from equinox import _errors
-
-        key_src = repr(
-            (
-                fn.__module__,
-                fn.__qualname__,
-                _code_key(fn),
-                structure,
-                st_key,
-                [_aval_key(x) for x in leaves],
-                getattr(_errors, "EQX_ON_ERROR", None),
-                jax.default_backend(),
-                bool(jax.config.jax_enable_x64),
-                _fingerprint(),
-            )
-        )
-        key = hashlib.sha256(key_src.encode()).hexdigest()[:40]
+        key, leaves, dyn_tree, static = keyed
         if key not in programs:
             programs[key] = _load_or_export(fn, key, leaves, dyn_tree, static)
         prog = programs[key]
@@ -263,6 +242,44 @@ def exported(fn):
     wrapper.jitted = jitted
     wrapper.programs = programs
     return wrapper
+
+
+def _program_key(fn, args):
+    """`(key, array leaves, their treedef, the static part)` of a call of `fn`, the key the
+    same in every process for the same program; None where the call cannot be keyed (traced
+    arguments, a static value without a stable key)."""
+    import equinox as eqx
+    from equinox import _errors
+
+    dyn, static = eqx.partition(args, eqx.is_array)
+    leaves, dyn_tree = jax.tree.flatten(dyn)
+    st_leaves, st_tree = jax.tree.flatten(static)
+    if any(isinstance(x, jax.core.Tracer) for x in leaves):
+        return None
+    try:
+        st_key = [_static_key(x) for x in st_leaves]
+    except _Unkeyable:
+        return None
+    structure = str(dyn_tree) + str(st_tree)
+    # The static fields print in the treedefs: a summarised array ("...") or an object
+    # printed by address could stand for different values under one key.
+    if "..." in structure or " at 0x" in structure:
+        return None
+    key_src = repr(
+        (
+            fn.__module__,
+            fn.__qualname__,
+            _code_key(fn),
+            structure,
+            st_key,
+            [_aval_key(x) for x in leaves],
+            getattr(_errors, "EQX_ON_ERROR", None),
+            jax.default_backend(),
+            bool(jax.config.jax_enable_x64),
+            _fingerprint(),
+        )
+    )
+    return hashlib.sha256(key_src.encode()).hexdigest()[:40], leaves, dyn_tree, static
 
 
 def _named_call(exp, name):

@@ -2,6 +2,9 @@
 instead of tracing it, with the same results; anything that cannot be stored falls back."""
 
 import functools
+import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -91,3 +94,41 @@ def test_static_keys():
         _static_key(lambda v: v)  # a local function may carry anything
     with pytest.raises(_Unkeyable):
         _static_key(object())
+
+
+_KEYS = """
+import sys
+if sys.argv[1] == "1":  # another history of allocations before the functions are made
+    junk = [compile(f"x = {i}", "junk", "exec") for i in range(3000)]
+    import matplotlib.pyplot
+import jax.numpy as jnp, numpy as np
+import feh_jax as fj
+from feh_jax import _compile, _sweep
+m, tb = fj.default_model(), fj.default_table()
+x = jnp.asarray(np.linspace(0.55, 0.7, 8)[:, None])
+ts = jnp.asarray(np.arange(64) / 50.0)
+calls = [
+    (_sweep._run_lanes, (m, tb, x, ("U",), ts, jnp.asarray(60), jnp.asarray(0.01),
+                         jnp.asarray(1e-3), 512)),
+    (_sweep._rest_counts_scan, (m, tb, "U", jnp.linspace(0.5, 0.7, 5), None)),
+]
+print(" ".join(_compile._program_key(f.__wrapped__, a)[0] for f, a in calls))
+"""
+
+
+def test_keys_are_the_same_in_every_process():
+    # The stored program is found by its key: the key must not depend on addresses or on
+    # the string hash seed (a lambda inside the function, a set in a static field).
+    def keys(seed):
+        env = dict(os.environ, PYTHONHASHSEED=str(seed))
+        out = subprocess.run(
+            [sys.executable, "-c", _KEYS, str(seed)],
+            env=env,
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        return out.stdout.split()
+
+    a, b = keys(1), keys(2)
+    assert len(a) == 2 and a == b
