@@ -142,7 +142,7 @@ def _fingerprint() -> str:
 
 
 def _aval_key(x):
-    a = jax.typeof(x)
+    a = jax.typeof(x) if hasattr(jax, "typeof") else jax.core.get_aval(x)  # older jax
     return (tuple(a.shape), str(a.dtype), bool(getattr(a, "weak_type", False)))
 
 
