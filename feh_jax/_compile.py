@@ -224,9 +224,9 @@ def exported(fn):
     programs: dict = {}  # key -> (jitted call of the Exported, output treedef); None: refused
 
     @functools.wraps(fn)
-    def wrapper(*args):
-        if _CACHE_DIR[0] is None or jax.device_count() > 1:
-            return jitted(*args)
+    def wrapper(*args, **kwargs):
+        if kwargs or _CACHE_DIR[0] is None or jax.device_count() > 1:
+            return jitted(*args, **kwargs)  # keyword calls: traced, as by eqx.filter_jit
         keyed = _program_key(fn, args)
         if keyed is None:
             return jitted(*args)
