@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ._compile import bucket, errors_as_nan
+from ._compile import bucket, errors_as_nan, exported
 from ._defaults import entry_table
 from ._fit import SimSettings, simulate_record
 from ._force_table import ForceTable
@@ -69,7 +69,7 @@ def _margins(model, table, U):
     return growth, static
 
 
-_margins_jit = eqx.filter_jit(_margins)
+_margins_jit = exported(_margins)
 
 
 def _open_circuit_reduced(model, modal, J):
@@ -130,7 +130,7 @@ def _rest_counts(model, table, param, p, U):
     return n_unstable, static, J
 
 
-@eqx.filter_jit
+@exported
 def _rest_scan(model, table, param, ps, U):
     """[`_rest_counts`][] at every `ps` in one vmap (module-level with traced `ps` and `U`:
     repeated scans and refinements of one model structure compile once)."""
@@ -276,7 +276,7 @@ def _lane_model(model, names, values):
     return m
 
 
-@eqx.filter_jit
+@exported
 def _run_lanes(model, table, x, names, ts, n, dt, w0, max_steps):
     """All lanes in one vmap; module-level so that repeated sweeps compile once. `ts` is
     padded to a size bucket beyond its `n` real samples (`feh_jax._compile`)."""
