@@ -55,7 +55,14 @@ from ._fit import (
     simulate_record,
 )
 from ._force_table import ForceTable
-from ._loss import LossSettings, make_target, spectral_features, spectral_residuals, stack_targets
+from ._loss import (
+    LossSettings,
+    make_target,
+    noise_weights,
+    spectral_features,
+    spectral_residuals,
+    stack_targets,
+)
 from ._model import Harvester, divergence_beta
 from ._params import model_from_dict, model_to_dict
 from ._progress import Progress
@@ -195,6 +202,7 @@ class _Problem(eqx.Module):
     kinds: tuple = eqx.field(static=True)
     table_reg: tuple = eqx.field(static=True)
     forward: bool = eqx.field(static=True, default=False)
+    weights: jnp.ndarray | None = None  # (R, 3) of `noise_weights`; None: all 1
 
     def scalars(self):
         return [x for x in zip(self.free, self.paths, self.kinds, strict=True) if x[0] != "table"]
@@ -247,7 +255,10 @@ class _Problem(eqx.Module):
             ],
             axis=1,
         ).ravel()
-        r = jax.vmap(lambda f, t: spectral_residuals(f, t, self.settings))(feats, self.targets)
+        wts = jnp.ones((self.U.shape[0], 3)) if self.weights is None else self.weights
+        r = jax.vmap(lambda f, t, wt: spectral_residuals(f, t, self.settings, wt))(
+            feats, self.targets, wts
+        )
         ok = (traj.result == 0) & jnp.all(jnp.isfinite(r), axis=1)
         fail = jnp.full_like(r, jnp.sqrt(PENALTY / r.shape[1]))
         r = jnp.where(ok[:, None], r, fail) / jnp.sqrt(r.shape[0])
@@ -417,7 +428,9 @@ def calibrate(
     settings = LossSettings() if settings is None else settings
     sim = SimSettings() if sim is None else sim
 
-    targets = [make_target(r, settings) for r in campaign.records]
+    # The targets are the features of windows of the simulation's length, so that both
+    # sides carry the same leakage (the adequacy test compares the same windows).
+    targets = [make_target(r, settings, window=sim.window) for r in campaign.records]
     ts, mask = sim.times()
     U = jnp.asarray([r.U for r in campaign.records])
     rho = jnp.asarray(
@@ -460,6 +473,7 @@ def calibrate(
         kinds=tuple(kinds),
         table_reg=tuple(table_reg),
         forward=optimizer == "gauss-newton",
+        weights=jnp.ones((len(targets), 3)),
     )
     for kb in soft:
         m_nobeta, tb = problem.physical(theta, soften=False)
@@ -510,10 +524,21 @@ def calibrate(
             "(solver failure or escape); start closer to the data"
             + ("" if soft else ", or free beta")
         )
+    theta_start = theta
     bar = Progress(max_iter, "calibrate", enabled=progress)
     if optimizer == "gauss-newton":
-        theta, lm = _levenberg_marquardt(problem, theta, max_iter, tol, patience, bar)
-        history, k, message = lm.history[0], lm.iterations, lm.message()
+        # Two stages: equal weights find the basin (with the noise weights, 2e-3 on an
+        # amplitude, a start 30 % off in gamma follows the frequencies into gamma < 0),
+        # then the noise weights move to the weighted least-squares optimum, the one the
+        # adequacy test checks (a few steps; the same compiled evaluation).
+        theta, lm1 = _levenberg_marquardt(problem, theta, max_iter, tol, patience, bar)
+        problem = dataclasses.replace(problem, weights=jnp.asarray(noise_weights(targets)))
+        theta, lm = _levenberg_marquardt(
+            problem, theta, max(max_iter - lm1.iterations, 1), tol, patience, bar
+        )
+        loss0 = float(loss_fn(problem, theta_start))  # in the weights of the result
+        history = [loss0] + lm.history[0]
+        k, message = lm1.iterations + lm.iterations, lm.message()
         Jfr, w_fit, fr_fit = lm.aux[0][0], lm.aux[1][0], lm.aux[2][0]
         best = history[-1]
         converged = lm.converged()

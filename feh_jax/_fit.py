@@ -101,8 +101,8 @@ def simulate_record(
     **Returns:** a [`Trajectory`][]."""
     return simulate(
         model,
-        table,
-        U,
+        U=U,
+        table=table,
         ts=ts,
         w0=w0,
         adaptive=False,

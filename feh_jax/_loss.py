@@ -44,6 +44,7 @@ __all__ = [
     "SpectralTarget",
     "spectral_features",
     "make_target",
+    "noise_weights",
     "spectral_residuals",
     "spectral_loss",
 ]
@@ -78,7 +79,8 @@ class SpectralTarget(eqx.Module):
     **Fields:** `mean_freq` (Hz) of the sharpened spectrum; `amplitude` (m,
     noise-corrected); `offset` (m); `logspec`; `f0` fitted fundamental (Hz); `sigma_f` (Hz)
     and `sigma_a` (m), the Cramer-Rao standard deviations of frequency and amplitude for the
-    record's noise (a sine in white noise).
+    record's noise (a sine in white noise), and `sigma_o` (m) that of the offset; for a target
+    of several windows, each is raised to the scatter of the window mean where larger.
     """
 
     mean_freq: jnp.ndarray
@@ -88,6 +90,7 @@ class SpectralTarget(eqx.Module):
     f0: jnp.ndarray
     sigma_f: jnp.ndarray
     sigma_a: jnp.ndarray
+    sigma_o: jnp.ndarray
 
 
 def _gauss_smoother(freqs, width):
@@ -112,14 +115,18 @@ def spectral_features(t, w, settings: LossSettings, mask=None):
     # Hann window over the selected samples, whatever their position in the array.
     idx = jnp.cumsum(mask) - 1
     hann = mask * 0.5 * (1 - jnp.cos(2 * jnp.pi * (idx + 0.5) / n))
-    mean = jnp.sum(mask * w) / n
+    # Hann-weighted moments: a plain mean over a window that holds a non-integer number
+    # of periods depends on the phase at its start (2e-3 in the amplitude of a 10-s window
+    # at 3.6 Hz); under the Hann weight it falls to 4e-6 (measured).
+    hw = hann / jnp.sum(hann)
+    mean = jnp.sum(hw * w)
     x = (w - mean) * hann
     freqs = settings.freqs()
     ph = 2 * jnp.pi * freqs[:, None] * (t - t[0])[None, :]
     re = jnp.cos(ph) @ x
     im = jnp.sin(ph) @ x
     power = (re**2 + im**2) / jnp.sum(hann) ** 2 * 4.0
-    var = jnp.sum(mask * (w - mean) ** 2) / n
+    var = jnp.sum(hw * (w - mean) ** 2)
     amplitude = jnp.sqrt(2.0 * var + 1e-30)
     sharp = (power / (jnp.max(power) + 1e-300)) ** settings.sharpen + 1e-30
     p = sharp / jnp.sum(sharp)
@@ -136,38 +143,94 @@ def spectral_features(t, w, settings: LossSettings, mask=None):
     }
 
 
-def make_target(record, settings: LossSettings) -> SpectralTarget:
-    """The [`SpectralTarget`][] of a measured [`Record`][] (host-side, once)."""
+def make_target(record, settings: LossSettings, window: float | None = None) -> SpectralTarget:
+    """The [`SpectralTarget`][] of a measured [`Record`][] (host-side, once).
+
+    With `window` (s), the features are those of the estimator a simulation is compared
+    with: [`spectral_features`][] of each non-overlapping window of that length (the
+    geometric mean of the frequencies and amplitudes, the mean of the offsets and log
+    spectra), so the target carries the same leakage as a simulated window; a record
+    shorter than one window is taken whole, as without `window`. The amplitude is corrected
+    for the measurement noise's share of the variance, $A^2 - 2\\sigma_n^2$, with $\\sigma_n^2$
+    from the periodogram's median ([`feh_jax.noise_variance`][], which, unlike the residual
+    of a harmonic fit, leaves the harmonics in, as the simulation has them)."""
+    from ._signatures import noise_variance
+
     t, w = record.steady()
     h = record.harmonic()
-    feats = spectral_features(jnp.asarray(t), jnp.asarray(w), settings)
+    nv = noise_variance(t, w)
+    fs = (len(t) - 1) / (t[-1] - t[0])
+    m = len(t) if window is None else int(round(window * fs))
+    k = len(t) // m if 0 < m <= len(t) else 1
+    m = len(t) // k
+    tw = jnp.asarray(t[: k * m].reshape(k, m))
+    ww = jnp.asarray(w[: k * m].reshape(k, m))
+    feats = jax.vmap(lambda a, b: spectral_features(a, b, settings))(tw, ww)
+    # Remove the noise's share of the variance so the target amplitude is unbiased.
+    a2 = np.asarray(feats["amplitude"]) ** 2
+    amp = np.sqrt(np.maximum(a2 - 2 * nv, 0.25 * a2))
+    f = np.exp(np.mean(np.log(np.asarray(feats["mean_freq"]))))
+    A = np.exp(np.mean(np.log(amp)))
     sig = h["rms_residual_m"]
     n = len(t)
     T = t[-1] - t[0]
     a = max(h["amplitude_m"], 1e-12)
-    # Remove the noise's share of the variance so the target amplitude is unbiased.
-    var = max(np.var(w) - sig**2, 0.25 * np.var(w))
+    # Cramer-Rao bounds, raised to the scatter between windows where there are several:
+    # the window estimators are not efficient (the mean frequency scatters up to 6 times
+    # the bound), and the target is their mean.
+    sd = np.zeros(3)
+    if k >= 2:
+        cols = [np.log(np.asarray(feats["mean_freq"])), np.log(amp), np.asarray(feats["offset"])]
+        sd = np.array([np.std(c, ddof=1) for c in cols]) / np.sqrt(k)
     return SpectralTarget(
-        mean_freq=feats["mean_freq"],
-        amplitude=jnp.asarray(np.sqrt(2 * var)),
-        offset=feats["offset"],
-        logspec=feats["logspec"],
+        mean_freq=jnp.asarray(f),
+        amplitude=jnp.asarray(A),
+        offset=jnp.mean(feats["offset"]),
+        logspec=jnp.mean(feats["logspec"], axis=0),
         f0=jnp.asarray(h["frequency_Hz"]),
-        sigma_f=jnp.asarray(np.sqrt(12.0) * sig / (2 * np.pi * a * np.sqrt(n) * T) + 1e-9),
-        sigma_a=jnp.asarray(sig * np.sqrt(2.0 / n) + 1e-9),
+        sigma_f=jnp.asarray(
+            max(np.sqrt(12.0) * sig / (2 * np.pi * a * np.sqrt(n) * T), f * sd[0]) + 1e-9
+        ),
+        sigma_a=jnp.asarray(max(sig * np.sqrt(2.0 / n), A * sd[1]) + 1e-9),
+        sigma_o=jnp.asarray(max(sig * np.sqrt(1.0 / n), sd[2]) + 1e-9),
     )
 
 
-def spectral_residuals(feats: dict, target: SpectralTarget, settings: LossSettings):
+def noise_weights(targets) -> np.ndarray:
+    """`(R, 3)` weights of the frequency, amplitude and offset residuals of R targets: the
+    inverse of each feature's relative standard deviation ($\\sigma_f/f_0$, $\\sigma_a/A$,
+    $\\sigma_\\mu/A$, Cramer-Rao), divided by that of the best-measured one (so the weights
+    are at most 1 and the loss keeps the scale of a relative error). The weighted sum of
+    squares is then $\\chi^2$ up to one factor, and its minimum the weighted least-squares
+    (maximum-likelihood) fit: with equal weights, the amplitude's scatter (30-400 times the
+    frequency's, relatively) is traded into the frequency at tens of its standard
+    deviations."""
+    s = np.array(
+        [
+            [
+                float(t.sigma_f) / float(t.f0),
+                float(t.sigma_a) / float(t.amplitude),
+                float(t.sigma_o) / float(t.amplitude),
+            ]
+            for t in targets
+        ]
+    )
+    return s.min() / s
+
+
+def spectral_residuals(feats: dict, target: SpectralTarget, settings: LossSettings, weights=None):
     """Weighted residuals of one simulated record against its target; the loss is their
     sum of squares (see the module docstring). Shape `(3 + n_freq,)`, or `(3,)` when the
-    log-spectrum weight is zero."""
+    log-spectrum weight is zero. `weights` (3,) multiply the frequency, amplitude and
+    offset residuals (e.g. a row of [`noise_weights`][]; default 1)."""
     r = [
         jnp.sqrt(settings.w_f) * (feats["mean_freq"] - target.mean_freq) / target.f0,
         jnp.sqrt(settings.w_a) * jnp.log(feats["amplitude"] / target.amplitude),
         jnp.sqrt(settings.w_o) * (feats["offset"] - target.offset) / target.amplitude,
     ]
     r = jnp.stack(r)
+    if weights is not None:
+        r = r * jnp.asarray(weights)
     if settings.w_h > 0:
         rh = jnp.sqrt(settings.w_h / settings.n_freq) * (feats["logspec"] - target.logspec)
         r = jnp.concatenate([r, rh])

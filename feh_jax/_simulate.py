@@ -19,7 +19,53 @@ from ._compile import bucket, errors_as_nan
 from ._force_table import ForceTable
 from ._model import Harvester, observe, vector_field
 
-__all__ = ["Trajectory", "simulate", "initial_state", "sample_times"]
+__all__ = [
+    "Trajectory",
+    "simulate",
+    "initial_state",
+    "sample_times",
+    "RESULT_NAMES",
+    "result_message",
+]
+
+# `Trajectory.result` codes: the index of the solver's outcome in this tuple of public
+# `diffrax.RESULTS` members (0 = success), `len(RESULT_NAMES)` for any other outcome.
+RESULT_NAMES = (
+    "successful",
+    "max_steps_reached",
+    "dt_min_reached",
+    "max_steps_rejected",
+    "singular",
+    "breakdown",
+    "nonlinear_max_steps_reached",
+    "nonlinear_divergence",
+    "internal_error",
+)
+_RESULT_TEXT = {
+    "successful": "the solve succeeded",
+    "max_steps_reached": "the solver reached max_steps before t1 (raise max_steps)",
+    "dt_min_reached": "the step size fell below its minimum (a stiff or escaping solution)",
+    "max_steps_rejected": "too many rejected steps in a row (a stiff or escaping solution)",
+    "singular": "a linear solve met a singular matrix",
+    "breakdown": "a linear solve broke down",
+    "nonlinear_max_steps_reached": "an implicit step's nonlinear solve did not converge",
+    "nonlinear_divergence": "an implicit step's nonlinear solve diverged",
+    "internal_error": "diffrax reported an internal error",
+}
+
+
+def _result_code(result):
+    """The `RESULT_NAMES` index of a `diffrax.RESULTS` value (traceable; public API only)."""
+    hits = [result == getattr(diffrax.RESULTS, name) for name in RESULT_NAMES]
+    return jnp.select(hits, list(range(len(RESULT_NAMES))), default=len(RESULT_NAMES))
+
+
+def result_message(code: int) -> str:
+    """Plain text for a `Trajectory.result` code."""
+    code = int(code)
+    if 0 <= code < len(RESULT_NAMES):
+        return _RESULT_TEXT[RESULT_NAMES[code]]
+    return "the solver failed (an outcome outside RESULT_NAMES)"
 
 
 class Trajectory(eqx.Module):
@@ -27,7 +73,8 @@ class Trajectory(eqx.Module):
 
     **Fields:** `t` (s); `y` state `(T, 2N)`; `out`, a dict of sampled outputs of
     [`feh_jax.observe`][] (`w` tip displacement m, `rotation` rad, `alpha_r` rad, `U_r` m/s,
-    `F_l`, `F_t` N, powers W; with an `electrical` block `V` V and `P_el` W); `result`, the diffrax result code (0 = success);
+    `F_l`, `F_t` N, powers W; with an `electrical` block `V` V and `P_el` W); `result`, the solver's outcome as a code of `RESULT_NAMES` (0 = success; text by
+    [`result_message`][]);
     `fraction_outside_table` (share of samples outside the CFD grid);
     `max_abs_alpha_r` (rad); `U` (m/s).
     """
@@ -108,7 +155,7 @@ def _solve_impl(
         t=ts,
         y=ys,
         out=out,
-        result=sol.result._value,
+        result=_result_code(sol.result),
         fraction_outside_table=jnp.sum(outside.astype(float)) / n,
         max_abs_alpha_r=jnp.max(jnp.where(real, jnp.abs(out["alpha_r"]), 0.0)),
         U=U,
@@ -262,7 +309,7 @@ def _raise_on_failure(tr: Trajectory, model, table, U) -> Trajectory:
     if _concrete(tr.result):
         code = int(np.max(np.asarray(tr.result)))
         if code != 0:
-            err = RuntimeError(f"simulate: {diffrax.RESULTS._index_to_message[code]}")
+            err = RuntimeError(f"simulate: {result_message(code)}")
             _explain_failure(model, table, U, err)
             raise err
         return tr

@@ -143,3 +143,21 @@ def test_calibrate_errors(model, clean):
         fj.calibrate(model, clean, free=("k3",))
     with pytest.raises(ValueError, match="at least one"):
         fj.calibrate(model, clean, free=())
+
+
+def test_right_model_is_explained_and_recovered(model, table):
+    """Issue 8: noisy records of the right model (0.1 mm, two speeds, 40 s each) from a start
+    off in gamma and beta. The fit explains the data (the loss is weighted by the features'
+    noise and its targets are the features of windows of the simulation's length, so its
+    optimum is the one the adequacy test checks), the frequencies meet the records within
+    a few 1e-6, and gamma and beta are found within 3 of their uninflated deviations. Before,
+    the equal weights traded the amplitude's noise into the frequency (4e-4 and 1.3e-3 off,
+    49 and 99 sigma of the window scatter) and inflated the deviations 78 times."""
+    camp = fj.synthetic_campaign(model, table, [0.6, 0.63], T=40.0, noise=1e-4, seed=1)
+    res = fj.calibrate(start(model, 1.3 * GAMMA, 0.9 * BETA), camp, table=table, progress=False)
+    assert res.adequacy["explained"] is True, res.message
+    assert res.uncertainty_inflation < 2.0
+    assert max(r["frequency_error"] for r in res.records) < 3e-5
+    for k, truth in (("gamma", GAMMA), ("beta", BETA)):
+        sigma = res.uncertainty[k] / res.uncertainty_inflation
+        assert abs(res.parameters[k] - truth) < 3 * sigma, (k, res.parameters[k], sigma)

@@ -73,3 +73,23 @@ def test_levenberg_marquardt_on_known_minima():
     # The iteration limit is reported as such, never as convergence.
     short = levenberg_marquardt(evaluate, th0, E, 2, StopRule(rel_gain=0.0, tol=1e-20))
     assert short.stop[0] == "max_iter" and not short.converged(0)
+
+
+def test_result_codes_from_public_diffrax_results(model, table):
+    """`Trajectory.result` is read from public `diffrax.RESULTS` members: a run cut by
+    max_steps reports that outcome (also per lane under vmap), a good one success."""
+    import jax
+    import jax.numpy as jnp
+
+    from feh_jax._simulate import RESULT_NAMES, result_message
+
+    ts = jnp.linspace(0.0, 5.0, 51)
+    run = lambda ms: fj.simulate(model, U=0.63, table=table, ts=ts, max_steps=ms, throw=False)
+    assert RESULT_NAMES[int(run(50).result)] == "max_steps_reached"
+    assert "max_steps" in result_message(int(run(50).result))
+    assert int(run(4096).result) == 0
+    codes = jax.vmap(
+        lambda U: fj.simulate(model, U=U, table=table, ts=ts, max_steps=50, throw=False).result
+    )(jnp.array([0.6, 0.63]))
+    assert [RESULT_NAMES[int(c)] for c in codes] == ["max_steps_reached"] * 2
+    assert result_message(99).startswith("the solver failed")
