@@ -315,7 +315,7 @@ def _physical_jac(prob, x, unravel):
     return jax.jacfwd(phys)(x)
 
 
-def _levenberg_marquardt(problem, theta, max_iter, tol, patience, bar):
+def _levenberg_marquardt(problem, theta, max_iter, rule, bar):
     """Levenberg-Marquardt on the residual vector (the shared solver of `feh_jax._fit`, one
     lane), Jacobians by forward-mode AD.
 
@@ -332,9 +332,6 @@ def _levenberg_marquardt(problem, theta, max_iter, tol, patience, bar):
             (J[None, n:], np.asarray(w)[None], np.asarray(fr)[None]),
         )
 
-    # Gauss-Newton converges fast; two steps without a 2 % gain mean the floor set by the
-    # simulation window is reached.
-    rule = StopRule(rel_gain=2e-2, patience=min(patience, 2), tol=tol)
     res = levenberg_marquardt(
         evaluate,
         np.asarray(flat)[None],
@@ -392,8 +389,10 @@ def calibrate(
     - `optimizer`: `"gauss-newton"` (default: Levenberg-Marquardt on the residuals, with
       forward-mode Jacobians, the second-order option), `"lbfgs"` (optax, zoom line search),
       `"adam"`, or any optax `GradientTransformation`.
-    - `max_iter`, `tol`, `patience`: stop after `max_iter` steps, when the loss falls below
-      `tol`, or when it has not improved by 1e-3 (relative) for `patience` steps.
+    - `max_iter`, `tol`, `patience`: stop after `max_iter` steps (not converged), when the
+      loss falls below `tol` or (Gauss-Newton) the Gauss-Newton step is below 1e-6 in every
+      coordinate (converged, see [`feh_jax._fit.StopRule`][]), or when it has not improved
+      by 2e-2 (Gauss-Newton) or 1e-3 (optax) for `patience` steps (a stall: not converged).
     - `table_reg`: `(smooth, ridge)` weights of the correction-field regulariser.
     - `uncertainty`: compute the Gauss-Newton covariance of the scalar parameters.
     - `progress`: show a progress bar on stderr.
@@ -531,10 +530,15 @@ def calibrate(
         # amplitude, a start 30 % off in gamma follows the frequencies into gamma < 0),
         # then the noise weights move to the weighted least-squares optimum, the one the
         # adequacy test checks (a few steps; the same compiled evaluation).
-        theta, lm1 = _levenberg_marquardt(problem, theta, max_iter, tol, patience, bar)
+        # The basin needs no tight criterion; the reported stage is converged when its
+        # Gauss-Newton step is below 1e-6 of the O(1) coordinates (far below their
+        # uncertainty), and `patience` steps without a 2 % gain are a stall, not convergence.
+        basin = StopRule(rel_gain=2e-2, patience=2, tol=tol, rtol=1e-3, atol=1e-3)
+        theta, lm1 = _levenberg_marquardt(problem, theta, max_iter, basin, bar)
         problem = dataclasses.replace(problem, weights=jnp.asarray(noise_weights(targets)))
+        rule = StopRule(rel_gain=2e-2, patience=patience, tol=tol)
         theta, lm = _levenberg_marquardt(
-            problem, theta, max(max_iter - lm1.iterations, 1), tol, patience, bar
+            problem, theta, max(max_iter - lm1.iterations, 1), rule, bar
         )
         loss0 = float(loss_fn(problem, theta_start))  # in the weights of the result
         history = [loss0] + lm.history[0]
@@ -583,10 +587,8 @@ def calibrate(
                 converged, message = True, f"loss below tol = {tol:g}"
                 break
             if stall >= patience:
-                converged, message = (
-                    True,
-                    f"no relative improvement above 1e-3 for {patience} steps",
-                )
+                # A stall is not a met criterion (first-order steps stall short of a minimum).
+                message = f"not converged: no relative improvement above 1e-3 for {patience} steps"
                 break
         theta = best_theta
         fwd = dataclasses.replace(problem, forward=True)

@@ -20,10 +20,12 @@ of a calibration) with one batched evaluation per iteration: per lane, a damped
 Gauss-Newton step $(J^TJ + \\lambda\\,\\mathrm{diag}(J^TJ))\\,\\delta = -J^Tr$ in the lane's
 free coordinates (a per-lane selection matrix $E$, so the parameter vector keeps one
 shape), accepted when $\\chi^2$ falls ($\\lambda \\to \\lambda/3$), else $\\lambda \\to 4\\lambda$.
-Each lane stops for a reason it reports as a code (`STOP`): stalled (the gain stayed
-below the rule's threshold `patience` times), below `tol`, a vanishing step, damping
-beyond `lam_max` (no step reduces $\\chi^2$: a local minimum), no gradient (a failed
-simulation's flat penalty), or the iteration limit. The solver is a host loop around one
+Each lane stops for a reason it reports as a code (`STOP`). It has converged when the
+undamped Gauss-Newton step meets the Cauchy criterion of `StopRule` (`atol + rtol |x|`
+per coordinate) or chi2 is below `tol`; a stall (the gain stayed below the rule's
+threshold `patience` times), damping beyond `lam_max` (no step reduces $\\chi^2$), no
+gradient (a failed simulation's flat penalty) and the iteration limit stop it as not
+converged. The solver is a host loop around one
 compiled evaluation: optimistix's `LevenbergMarquardt` would put the loop, and so the
 simulation, inside a compiled `while_loop` per lane, which is not measured here.
 
@@ -152,14 +154,15 @@ def gauss_newton_cov(J, D, chi2=None, dof=None):
 
 
 # Why a lane stopped, by code. Only the codes of `CONVERGED` mean that the stopping
-# criterion was met: damping beyond lam_max (no step reduces chi2), a flat penalty and the
-# iteration limit are failures to converge, whatever the point reached.
+# criterion was met: chi2 below `tol`, or the Cauchy criterion on the Gauss-Newton step
+# ("step"). A stall (the gain stayed small), damping beyond lam_max (no step reduces chi2),
+# a flat penalty and the iteration limit are failures to converge, whatever the point.
 STOP = ("stalled", "tol", "step", "local_minimum", "no_gradient", "max_iter", "running")
-CONVERGED = ("stalled", "tol", "step")
+CONVERGED = ("tol", "step")
 STOP_MESSAGES = {
-    "stalled": "converged (the gain stayed below the stopping threshold)",
+    "stalled": "not converged: the gain stalled before the Gauss-Newton step met rtol/atol",
     "tol": "converged (chi2 below tol)",
-    "step": "converged (the step vanished)",
+    "step": "converged (the Gauss-Newton step is below atol + rtol |x|)",
     "local_minimum": "not converged: no step reduces the loss (damping beyond its limit)",
     "no_gradient": "not converged: no gradient (a failed simulation's flat penalty)",
     "max_iter": "not converged: max_iter reached",
@@ -169,10 +172,18 @@ STOP_MESSAGES = {
 
 @dataclasses.dataclass(frozen=True)
 class StopRule:
-    """When a lane stops: an accepted step whose gain is below both `rel_gain` x chi2 and
-    `abs_gain` counts as a stall, and `patience` stalls in a row stop the lane (a rejected
-    step with the damping above `lam_stall` counts too); chi2 below `tol`; damping above
-    `lam_max`; a step below `min_step` in every coordinate."""
+    """When a lane stops.
+
+    **Converged** (optimistix-style Cauchy termination, on the step the local linear
+    model predicts): at an accepted point, the undamped Gauss-Newton step
+    $\\delta = -(J^TJ)^+J^Tr$ is below `atol + rtol |x|` in every free coordinate (the
+    coordinates are O(1) charts, see the module docstring), so the minimum lies within
+    that distance; or chi2 is below `tol`.
+
+    **Not converged:** an accepted step whose gain is below both `rel_gain` x chi2 and
+    `abs_gain` counts as a stall (a rejected step with the damping above `lam_stall` too),
+    and `patience` stalls in a row stop the lane; damping above `lam_max`; a failed
+    simulation's flat penalty; the iteration limit."""
 
     rel_gain: float = 1e-3
     abs_gain: float = 0.0
@@ -180,7 +191,17 @@ class StopRule:
     tol: float = 0.0
     lam_stall: float = 1e3
     lam_max: float = 1e4
-    min_step: float = 1e-10
+    rtol: float = 1e-6
+    atol: float = 1e-6
+
+
+def _gauss_newton_met(J, r, x, rule: StopRule) -> bool:
+    """The Cauchy criterion of `StopRule` at one lane's point: `J` (n, p), `r` (n,), `x`
+    (p,) the lane's free coordinates."""
+    if not np.any(J):
+        return False
+    delta = np.linalg.lstsq(J, -r, rcond=None)[0]
+    return bool(np.all(np.abs(delta) <= rule.atol + rule.rtol * np.abs(x)))
 
 
 @dataclasses.dataclass
@@ -232,11 +253,15 @@ def levenberg_marquardt(evaluate, theta, E, max_iter: int, rule: StopRule, on_it
     lam = np.full(K, 1e-3)
     stall = np.zeros(K, int)
     stop = ["running"] * K
+    # The lane's free coordinates (least-squares through its selection matrix).
+    free = lambda k: np.linalg.lstsq(E[k], theta[k], rcond=None)[0] if np.any(E[k]) else 0.0
     for k in range(K):
         if not np.any(E[k]) or not np.any(J[k]):
             stop[k] = "no_gradient"
         elif chi[k] < rule.tol:
             stop[k] = "tol"
+        elif _gauss_newton_met(J[k], r[k], free(k), rule):
+            stop[k] = "step"
     history = [[float(c)] for c in chi]
     it = 0
     for it in range(1, max_iter + 1):
@@ -264,10 +289,10 @@ def levenberg_marquardt(evaluate, theta, E, max_iter: int, rule: StopRule, on_it
                 stall[k] = stall[k] + 1 if gain < max(rule.rel_gain * chi[k], rule.abs_gain) else 0
                 if chi[k] < rule.tol:
                     stop[k] = "tol"
+                elif _gauss_newton_met(J[k], r[k], free(k), rule):
+                    stop[k] = "step"
                 elif stall[k] >= rule.patience:
                     stop[k] = "stalled"
-                elif np.max(np.abs(steps[k])) < rule.min_step:
-                    stop[k] = "step"
             else:
                 lam[k] *= 4.0
                 stall[k] += lam[k] > rule.lam_stall

@@ -62,16 +62,18 @@ def test_levenberg_marquardt_on_known_minima():
         r, J, aux = _rosenbrock(th)
         return r, np.einsum("knp,kpq->knq", J, E), aux
 
-    res = levenberg_marquardt(evaluate, th0, E, 200, StopRule(rel_gain=0.0, tol=1e-20))
+    tight = StopRule(rel_gain=0.0, tol=1e-20, rtol=1e-12, atol=1e-12)
+    res = levenberg_marquardt(evaluate, th0, E, 200, tight)
     assert np.allclose(res.theta[:2], 1.0, atol=1e-6)
-    assert res.stop[0] in ("tol", "step", "stalled") and res.converged(0)
+    assert res.stop[0] in ("tol", "step") and res.converged(0)
+    assert res.stop[1] in ("tol", "step") and res.converged(1)
     assert res.theta[2] == pytest.approx([0.5, 0.25], abs=1e-9)
     assert res.chi2[2] == pytest.approx(0.25)
     assert res.stop[3] == "no_gradient" and np.all(res.theta[3] == th0[3])
     assert np.all(np.diff(res.history[0]) < 0)  # only improving steps are accepted
     assert np.allclose(res.aux[0], res.theta)  # aux is kept at the accepted points
     # The iteration limit is reported as such, never as convergence.
-    short = levenberg_marquardt(evaluate, th0, E, 2, StopRule(rel_gain=0.0, tol=1e-20))
+    short = levenberg_marquardt(evaluate, th0, E, 2, tight)
     assert short.stop[0] == "max_iter" and not short.converged(0)
 
 
@@ -93,3 +95,30 @@ def test_result_codes_from_public_diffrax_results(model, table):
     )(jnp.array([0.6, 0.63]))
     assert [RESULT_NAMES[int(c)] for c in codes] == ["max_steps_reached"] * 2
     assert result_message(99).startswith("the solver failed")
+
+
+def test_converged_means_the_criterion_was_met():
+    """A straight-line fit with noise (chi2 stays > 0; the least-squares solution, closed
+    form) meets the Gauss-Newton step criterion: converged. A stall (every gain below 90 %
+    counts) and the iteration limit stop Rosenbrock short of (1, 1): not converged."""
+    x = np.linspace(0.0, 1.0, 21)
+    y = 2.0 * x + 0.5 + 0.1 * np.random.default_rng(0).standard_normal(x.size)
+    X = np.stack([x, np.ones_like(x)], axis=1)
+
+    def line(th):
+        return th @ X.T - y, np.broadcast_to(X, (th.shape[0], *X.shape)), ()
+
+    res = levenberg_marquardt(line, np.zeros((1, 2)), np.eye(2)[None], 50, StopRule())
+    assert res.stop[0] == "step" and res.converged(0) and res.message(0).startswith("converged")
+    # Within the criterion atol + rtol |x| of the closed-form solution.
+    assert res.theta[0] == pytest.approx(np.linalg.lstsq(X, y, rcond=None)[0], abs=3e-6)
+    assert res.chi2[0] > 0.05
+
+    E = np.eye(2)[None]
+    th0 = np.array([[-1.2, 1.0]])
+    stall = levenberg_marquardt(_rosenbrock, th0, E, 200, StopRule(rel_gain=0.9, patience=1))
+    assert stall.stop[0] == "stalled" and not stall.converged(0)
+    assert stall.message(0).startswith("not converged")
+    assert np.max(np.abs(stall.theta[0] - 1.0)) > 1e-3  # short of the minimum
+    cut = levenberg_marquardt(_rosenbrock, th0, E, 3, StopRule())
+    assert cut.stop[0] == "max_iter" and not cut.converged(0)
