@@ -22,12 +22,19 @@ parameter's owner class declares it (its [`Coefficient`][]; see `feh_jax._fit`):
   $\\Delta C_D$, $\\Delta C_L$ on the $(U, \\alpha)$ grid (lift corrections vanish at
   $\\alpha = 0$, by symmetry), with a regulariser on their second differences and size.
 
+**Weights.** The Gauss-Newton fit runs in two stages: equal weights find the basin, then
+the frequency, amplitude and offset residuals of each record are weighted by the inverse
+of their standard deviations ([`feh_jax._loss.noise_weights`][]), so that the optimum is
+the weighted least-squares one that the adequacy test checks. The targets are the
+features of windows of the simulation's length (`make_target(..., window=sim.window)`).
+
 **Failure.** A simulation that fails (solver status, or a non-finite loss) gives a finite
 penalty with a zero gradient, so a line search backs off; it never produces NaN.
 
 **Uncertainty.** At the optimum, the Gauss-Newton approximation of the covariance,
 $(J^TJ)^{-1}$, with $J$ the Jacobian of the per-record frequency and amplitude residuals
-divided by their Cramer-Rao standard deviations for the record's noise.
+divided by their Cramer-Rao standard deviations for the record's noise (raised to the
+scatter of the window mean where larger).
 """
 
 from __future__ import annotations

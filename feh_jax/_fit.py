@@ -25,9 +25,15 @@ undamped Gauss-Newton step meets the Cauchy criterion of `StopRule` (`atol + rto
 per coordinate) or chi2 is below `tol`; a stall (the gain stayed below the rule's
 threshold `patience` times), damping beyond `lam_max` (no step reduces $\\chi^2$), no
 gradient (a failed simulation's flat penalty) and the iteration limit stop it as not
-converged. The solver is a host loop around one
-compiled evaluation: optimistix's `LevenbergMarquardt` would put the loop, and so the
-simulation, inside a compiled `while_loop` per lane, which is not measured here.
+converged. The solver is a host loop around one compiled evaluation. It stays in-house on a
+measurement (`benchmarks/lm_solvers.py`, both in one run): on the calibration of the
+embedded record (gamma, beta, the same equal-weight residuals and coordinates, rtol = atol
+= 1e-6), `optx.least_squares` with `optx.LevenbergMarquardt` and `jac="fwd"` reaches the
+same point (gamma, beta equal to 2e-8) in 13 steps against 9, and takes 1.8 times as long
+warm (1.53 s against 0.87 s), each step's simulation dominating. Only on cheap residuals
+(64 vmapped Rosenbrock lanes with masks) does its compiled `while_loop` win, 9 times warm
+(3 ms against 28 ms), the host loop's per-iteration overhead; the fits here are
+simulation-bound.
 
 **Uncertainty.** The Gauss-Newton covariance $(J^TJ)^{-1}$ in the free coordinates of the
 whitened residuals, optionally inflated by the reduced $\\chi^2$ when the fit is worse than

@@ -16,9 +16,11 @@ $$\\mathcal L = w_f\\Big(\\frac{\\bar f_s-\\bar f_m}{f_m}\\Big)^2
   peak's width, and it is smooth (the signed mean difference has no kink at zero, unlike
   $W_1$ itself). Sharpening ($q = 2$) keeps the measurement's noise floor and the harmonics
   from pulling the mean: a 0.2 mm noise floor under an 8.9 mm line weighs 1e-6.
-- **Amplitude.** $A = \\sqrt{2\\,\\mathrm{var}(w)}$ (phase-invariant); the measured one is
-  corrected for the noise variance left by a harmonic fit, so noise does not bias it.
-- **Offset** $\\mu$, the mean; and an optional **log spectrum** $\\ell$, Gaussian-smoothed
+- **Amplitude.** $A = \\sqrt{2\\,\\mathrm{var}(w)}$ with the Hann-weighted variance
+  (phase-invariant, also within a window that holds a non-integer number of periods); the
+  measured one is corrected for the noise variance of the periodogram, so noise does not
+  bias it.
+- **Offset** $\\mu$, the Hann-weighted mean; and an optional **log spectrum** $\\ell$, Gaussian-smoothed
   (width 0.3 Hz), which sees harmonics and extra lines (off by default, $w_h = 0$).
 
 $X(f)$ is the Hann-windowed discrete-time Fourier transform at the grid's frequencies. Every
