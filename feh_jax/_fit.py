@@ -29,11 +29,12 @@ converged. The solver is a host loop around one compiled evaluation. It stays in
 measurement (`benchmarks/lm_solvers.py`, both in one run): on the calibration of the
 embedded record (gamma, beta, the same equal-weight residuals and coordinates, rtol = atol
 = 1e-6), `optx.least_squares` with `optx.LevenbergMarquardt` and `jac="fwd"` reaches the
-same point (gamma, beta equal to 2e-8) in 13 steps against 9, and takes 1.8 times as long
-warm (1.53 s against 0.87 s), each step's simulation dominating. Only on cheap residuals
-(64 vmapped Rosenbrock lanes with masks) does its compiled `while_loop` win, 9 times warm
-(3 ms against 28 ms), the host loop's per-iteration overhead; the fits here are
-simulation-bound.
+same point (gamma, beta equal to 3e-7) in 12-13 steps against 9-10, and its warm time was
+0.91 and 1.77 times the in-house one in two runs on the shared machine: not faster, within
+the noise. Only on cheap residuals (64 vmapped Rosenbrock lanes with masks) does its
+compiled `while_loop` win, 9-15 times warm, the host loop's per-iteration overhead; the
+fits here are simulation-bound. Moving to it would also need the per-lane stop codes
+(stall, local minimum, flat penalty) and the host-side Jacobians that diagnosis reads.
 
 **Uncertainty.** The Gauss-Newton covariance $(J^TJ)^{-1}$ in the free coordinates of the
 whitened residuals, optionally inflated by the reduced $\\chi^2$ when the fit is worse than

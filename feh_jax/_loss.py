@@ -163,8 +163,8 @@ def make_target(record, settings: LossSettings, window: float | None = None) -> 
     nv = noise_variance(t, w)
     fs = (len(t) - 1) / (t[-1] - t[0])
     m = len(t) if window is None else int(round(window * fs))
-    k = len(t) // m if 0 < m <= len(t) else 1
-    m = len(t) // k
+    m = m if 0 < m <= len(t) else len(t)
+    k = len(t) // m
     tw = jnp.asarray(t[: k * m].reshape(k, m))
     ww = jnp.asarray(w[: k * m].reshape(k, m))
     feats = jax.vmap(lambda a, b: spectral_features(a, b, settings))(tw, ww)
