@@ -151,8 +151,9 @@ def test_right_model_is_explained_and_recovered(model, table):
     noise and its targets are the features of windows of the simulation's length, so its
     optimum is the one the adequacy test checks), the frequencies meet the records within
     a few 1e-6, and gamma and beta are found within 3 of their uninflated deviations. Before,
-    the equal weights traded the amplitude's noise into the frequency (4e-4 and 1.3e-3 off,
-    49 and 99 sigma of the window scatter) and inflated the deviations 78 times."""
+    the equal weights traded the amplitude's noise into the frequency (on 30-s records of the same
+    speeds: 4e-4 and 1.3e-3 off, 49 and 99 sigma of the window scatter) and inflated the
+    deviations 78 times."""
     camp = fj.synthetic_campaign(model, table, [0.6, 0.63], T=40.0, noise=1e-4, seed=1)
     res = fj.calibrate(start(model, 1.3 * GAMMA, 0.9 * BETA), camp, table=table, progress=False)
     assert res.adequacy["explained"] is True, res.message
