@@ -22,12 +22,19 @@ parameter's owner class declares it (its [`Coefficient`][]; see `feh_jax._fit`):
   $\\Delta C_D$, $\\Delta C_L$ on the $(U, \\alpha)$ grid (lift corrections vanish at
   $\\alpha = 0$, by symmetry), with a regulariser on their second differences and size.
 
+**Weights.** The Gauss-Newton fit runs in two stages: equal weights find the basin, then
+the frequency, amplitude and offset residuals of each record are weighted by the inverse
+of their standard deviations ([`feh_jax._loss.noise_weights`][]), so that the optimum is
+the weighted least-squares one that the adequacy test checks. The targets are the
+features of windows of the simulation's length (`make_target(..., window=sim.window)`).
+
 **Failure.** A simulation that fails (solver status, or a non-finite loss) gives a finite
 penalty with a zero gradient, so a line search backs off; it never produces NaN.
 
 **Uncertainty.** At the optimum, the Gauss-Newton approximation of the covariance,
 $(J^TJ)^{-1}$, with $J$ the Jacobian of the per-record frequency and amplitude residuals
-divided by their Cramer-Rao standard deviations for the record's noise.
+divided by their Cramer-Rao standard deviations for the record's noise (raised to the
+scatter of the window mean where larger).
 """
 
 from __future__ import annotations
@@ -56,7 +63,14 @@ from ._fit import (
     simulate_record,
 )
 from ._force_table import ForceTable
-from ._loss import LossSettings, make_target, spectral_features, spectral_residuals, stack_targets
+from ._loss import (
+    LossSettings,
+    make_target,
+    noise_weights,
+    spectral_features,
+    spectral_residuals,
+    stack_targets,
+)
 from ._model import Harvester, divergence_beta
 from ._params import model_from_dict, model_to_dict
 from ._progress import Progress
@@ -196,6 +210,7 @@ class _Problem(eqx.Module):
     kinds: tuple = eqx.field(static=True)
     table_reg: tuple = eqx.field(static=True)
     forward: bool = eqx.field(static=True, default=False)
+    weights: jnp.ndarray | None = None  # (R, 3) of `noise_weights`; None: all 1
 
     def scalars(self):
         return [x for x in zip(self.free, self.paths, self.kinds, strict=True) if x[0] != "table"]
@@ -248,7 +263,10 @@ class _Problem(eqx.Module):
             ],
             axis=1,
         ).ravel()
-        r = jax.vmap(lambda f, t: spectral_residuals(f, t, self.settings))(feats, self.targets)
+        wts = jnp.ones((self.U.shape[0], 3)) if self.weights is None else self.weights
+        r = jax.vmap(lambda f, t, wt: spectral_residuals(f, t, self.settings, wt))(
+            feats, self.targets, wts
+        )
         ok = (traj.result == 0) & jnp.all(jnp.isfinite(r), axis=1)
         fail = jnp.full_like(r, jnp.sqrt(PENALTY / r.shape[1]))
         r = jnp.where(ok[:, None], r, fail) / jnp.sqrt(r.shape[0])
@@ -308,7 +326,7 @@ def _physical_jac(prob, x, unravel):
     return jax.jacfwd(phys)(x)
 
 
-def _levenberg_marquardt(problem, theta, max_iter, tol, patience, bar):
+def _levenberg_marquardt(problem, theta, max_iter, rule, bar):
     """Levenberg-Marquardt on the residual vector (the shared solver of `feh_jax._fit`, one
     lane), Jacobians by forward-mode AD.
 
@@ -325,9 +343,6 @@ def _levenberg_marquardt(problem, theta, max_iter, tol, patience, bar):
             (J[None, n:], np.asarray(w)[None], np.asarray(fr)[None]),
         )
 
-    # Gauss-Newton converges fast; two steps without a 2 % gain mean the floor set by the
-    # simulation window is reached.
-    rule = StopRule(rel_gain=2e-2, patience=min(patience, 2), tol=tol)
     res = levenberg_marquardt(
         evaluate,
         np.asarray(flat)[None],
@@ -385,8 +400,10 @@ def calibrate(
     - `optimizer`: `"gauss-newton"` (default: Levenberg-Marquardt on the residuals, with
       forward-mode Jacobians, the second-order option), `"lbfgs"` (optax, zoom line search),
       `"adam"`, or any optax `GradientTransformation`.
-    - `max_iter`, `tol`, `patience`: stop after `max_iter` steps, when the loss falls below
-      `tol`, or when it has not improved by 1e-3 (relative) for `patience` steps.
+    - `max_iter`, `tol`, `patience`: stop after `max_iter` steps (not converged), when the
+      loss falls below `tol` or (Gauss-Newton) the Gauss-Newton step is below 1e-6 in every
+      coordinate (converged, see [`feh_jax._fit.StopRule`][]), or when it has not improved
+      by 2e-2 (Gauss-Newton) or 1e-3 (optax) for `patience` steps (a stall: not converged).
     - `table_reg`: `(smooth, ridge)` weights of the correction-field regulariser.
     - `uncertainty`: compute the Gauss-Newton covariance of the scalar parameters.
     - `progress`: show a progress bar on stderr.
@@ -421,7 +438,9 @@ def calibrate(
     settings = LossSettings() if settings is None else settings
     sim = SimSettings() if sim is None else sim
 
-    targets = [make_target(r, settings) for r in campaign.records]
+    # The targets are the features of windows of the simulation's length, so that both
+    # sides carry the same leakage (the adequacy test compares the same windows).
+    targets = [make_target(r, settings, window=sim.window) for r in campaign.records]
     ts, mask = sim.times()
     U = jnp.asarray([r.U for r in campaign.records])
     rho = jnp.asarray(
@@ -464,6 +483,7 @@ def calibrate(
         kinds=tuple(kinds),
         table_reg=tuple(table_reg),
         forward=optimizer == "gauss-newton",
+        weights=jnp.ones((len(targets), 3)),
     )
     for kb in soft:
         m_nobeta, tb = problem.physical(theta, soften=False)
@@ -514,10 +534,26 @@ def calibrate(
             "(solver failure or escape); start closer to the data"
             + ("" if soft else ", or free beta")
         )
+    theta_start = theta
     bar = Progress(max_iter, "calibrate", enabled=progress)
     if optimizer == "gauss-newton":
-        theta, lm = _levenberg_marquardt(problem, theta, max_iter, tol, patience, bar)
-        history, k, message = lm.history[0], lm.iterations, lm.message()
+        # Two stages: equal weights find the basin (with the noise weights, 2e-3 on an
+        # amplitude, a start 30 % off in gamma follows the frequencies into gamma < 0),
+        # then the noise weights move to the weighted least-squares optimum, the one the
+        # adequacy test checks (a few steps; the same compiled evaluation).
+        # The basin needs no tight criterion; the reported stage is converged when its
+        # Gauss-Newton step is below 1e-6 of the O(1) coordinates (far below their
+        # uncertainty), and `patience` steps without a 2 % gain are a stall, not convergence.
+        basin = StopRule(rel_gain=2e-2, patience=2, tol=tol, rtol=1e-3, atol=1e-3)
+        theta, lm1 = _levenberg_marquardt(problem, theta, max_iter, basin, bar)
+        problem = dataclasses.replace(problem, weights=jnp.asarray(noise_weights(targets)))
+        rule = StopRule(rel_gain=2e-2, patience=patience, tol=tol)
+        theta, lm = _levenberg_marquardt(
+            problem, theta, max(max_iter - lm1.iterations, 1), rule, bar
+        )
+        loss0 = float(loss_fn(problem, theta_start))  # in the weights of the result
+        history = [loss0] + lm.history[0]
+        k, message = lm1.iterations + lm.iterations, lm.message()
         Jfr, w_fit, fr_fit = lm.aux[0][0], lm.aux[1][0], lm.aux[2][0]
         best = history[-1]
         converged = lm.converged()
@@ -562,10 +598,8 @@ def calibrate(
                 converged, message = True, f"loss below tol = {tol:g}"
                 break
             if stall >= patience:
-                converged, message = (
-                    True,
-                    f"no relative improvement above 1e-3 for {patience} steps",
-                )
+                # A stall is not a met criterion (first-order steps stall short of a minimum).
+                message = f"not converged: no relative improvement above 1e-3 for {patience} steps"
                 break
         theta = best_theta
         fwd = dataclasses.replace(problem, forward=True)
