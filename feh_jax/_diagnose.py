@@ -32,9 +32,12 @@ coefficients; a candidate is a choice of free coordinates. So all candidates of 
 are recalibrated together, in one compiled, `vmap`ped forward-mode Levenberg-Marquardt
 step over candidates and records, and every round reuses the same compiled graph.
 
-**Stages.** `_prepare_data` (the records' signature and scatter, a `_Data`), `_starts`
-(a `_Starts`), then the rounds, the swap check and the backward check in `diagnose`,
-each Levenberg-Marquardt batch solved by the shared solver of `feh_jax._fit`.
+**Stages.** `diagnose` is a driver over six stages, each a function of typed records:
+`_prepare_data` (the records' signature and scatter: a `_Data`), `_starts` (a `_Starts`),
+`_round` and `_name` (one round of candidates: a `_Round` of `_Score`s, and the `_Step`
+named, if any), `_swap_check`, `_backward_check`, and `_report` (the [`Diagnosis`][]).
+Every fit is a `_Fit`, one lane of a batched solve of `_Solver` by the shared
+Levenberg-Marquardt solver of `feh_jax._fit`.
 
 **Starts from the data.** Coefficients start at zero (the effect absent), except where
 the fit is not convex there: `St` of `vortex_shedding` starts from the extra spectral line
@@ -214,40 +217,6 @@ def _values(prob, theta, E, active):
 _STOP = StopRule(rel_gain=1e-3, abs_gain=0.5, patience=2)
 
 
-def _lm(prob, theta, E, active, max_iter, bar, base_iter=0):
-    """Levenberg-Marquardt on every candidate at once (one compiled call per iteration).
-
-    **Returns:** `(theta, chi2, r, J, w, iterations, r_start)`, `r_start` the residuals at
-    the start."""
-
-    def ev(th):
-        r, J, w = _evaluate(prob, jnp.asarray(th), E, active)
-        return r, J, (w,)
-
-    res = levenberg_marquardt(
-        ev,
-        theta,
-        E,
-        max_iter,
-        _STOP,
-        lambda it, chi: bar.update(base_iter + it, chi2=float(np.min(chi))),
-    )
-    return res.theta, res.chi2, res.r, res.J, res.aux[0], res.iterations, res.r_start
-
-
-def _active(paths, free):
-    """The (P,) mask of the coordinates of `free`."""
-    return np.array([k in free for k in paths])
-
-
-def _selection(paths, free):
-    """The (P, p) matrix selecting the coordinates of `free` (zero-padded to p later)."""
-    E = np.zeros((len(paths), len(free)))
-    for j, k in enumerate(free):
-        E[paths.index(k), j] = 1.0
-    return E
-
-
 @dataclasses.dataclass
 class Diagnosis:
     """What [`diagnose`][] found. Saves to JSON (`diagnosis.json`).
@@ -376,10 +345,326 @@ def diagnose(
     **Raises:** `ValueError` for an unknown candidate or free key, or records too short;
     `TypeError` for arguments of the wrong type.
     """
-    from ._defaults import default_table
-
     t_start = time.perf_counter()
     log = log or (lambda s: None)
+    setup = _setup(model, campaign, table, free, candidates, settings, loss_settings)
+    data = _prepare_data(setup.campaign, setup.settings, setup.lset)
+    ctx = _context(setup, data, _starts(setup, data, log), progress)
+    rounds, steps = [], []
+    free, theta, remaining = setup.free, np.zeros(len(setup.paths)), ctx.starts.candidates
+    for index in range(setup.settings.max_effects + 1):
+        rnd = _round(ctx, index, free, theta, remaining, log)
+        rounds.append(rnd)
+        current = rnd.current
+        step = _name(ctx, rnd, log)
+        if step is None:
+            break
+        steps.append(step)
+        current = step.fit
+        free, theta = step.fit.free, step.fit.theta
+        # An indistinguishable partner is the same term here: adding it later cannot help.
+        remaining = tuple(
+            c for c in remaining if c != step.effect and c not in step.indistinguishable_from
+        )
+        if len(steps) >= setup.settings.max_effects or not remaining:
+            break
+    steps, current = _swap_check(ctx, steps, current, log)
+    steps, current = _backward_check(ctx, steps, current, log)
+    ctx.solver.close()
+    return _report(ctx, rounds, steps, current, t_start)
+
+
+# ---------------------------------------------------------------- the records of the stages
+
+
+@dataclasses.dataclass(frozen=True)
+class _Setup:
+    """The checked arguments of `diagnose`. `full` is `model` carrying every candidate
+    effect as well (at its start values); `free` the paths recalibrated with every
+    candidate; `candidates` the candidates' names; `paths` the columns of the parameter
+    vector (the VI mass, `free`, and every coefficient of every effect), `cand_paths` the
+    candidates' among them."""
+
+    model: Harvester
+    full: Harvester
+    campaign: Campaign
+    table: ForceTable
+    free: tuple
+    candidates: tuple
+    paths: tuple
+    cand_paths: frozenset
+    settings: DiagnoseSettings
+    lset: LossSettings
+
+    def keys(self, name) -> tuple:
+        """The params.json paths of the coefficients of effect `name`."""
+        return tuple(f"effects.{name}.{k}" for k in self.full.effect(name).coefficients)
+
+    @property
+    def quiet(self) -> Harvester:
+        """`full` with every candidate absent (zero coefficients)."""
+        m = self.full
+        for p in sorted(self.cand_paths):
+            m = m.set(p, 0.0)
+        return m
+
+
+@dataclasses.dataclass(frozen=True)
+class _Fit:
+    """One fitted lane: the free paths `free`, coordinates `theta` (P,), `chi2`, whitened
+    residuals `r` and their Jacobian `J` (n, p) in the p free coordinates, the simulated
+    windows `w`, the physical values `values` (P,) of every column and their Jacobian `D`
+    (P, p), the residuals `r_start` at the start, and the solver's `stop` code."""
+
+    free: tuple
+    theta: np.ndarray
+    chi2: float
+    r: np.ndarray
+    J: np.ndarray
+    w: np.ndarray
+    values: np.ndarray
+    D: np.ndarray
+    r_start: np.ndarray
+    stop: str
+
+
+@dataclasses.dataclass(frozen=True)
+class _Score:
+    """A candidate of a round, fitted from its best start (`fit`): `score` = -dBIC against
+    the round's current model, its `coefficients` with their uninflated deviations
+    `uncertainty` and z-scores `z` (of those that can vanish), and the gates."""
+
+    effect: str
+    fit: _Fit
+    score: float
+    coefficients: dict
+    uncertainty: dict
+    z: dict
+    admissible: bool
+    significant: bool
+    plausible: bool
+
+    @property
+    def nameable(self) -> bool:
+        return self.admissible and self.significant and self.plausible
+
+    def to_dict(self) -> dict:
+        return {
+            "effect": self.effect,
+            "chi2": self.fit.chi2,
+            "score": self.score,
+            "coefficients": self.coefficients,
+            "admissible": self.admissible,
+            "uncertainty": self.uncertainty,
+            "z": self.z,
+            "significant": self.significant,
+            "plausible": self.plausible,
+            "nameable": self.nameable,
+        }
+
+
+@dataclasses.dataclass(frozen=True)
+class _Round:
+    """One round: the recalibrated current model `current`, the candidates' `scores`, and
+    the best candidate refused (`best_not_named`, with its reason), if any."""
+
+    index: int
+    current: _Fit
+    scores: tuple
+    best_not_named: dict | None
+
+    def to_dict(self) -> dict:
+        d = {
+            "round": self.index,
+            "chi2_current": self.current.chi2,
+            "k_current": len(self.current.free),
+            "scores": [s.to_dict() for s in self.scores],
+        }
+        if self.best_not_named is not None:
+            d["best_not_named"] = self.best_not_named
+        return d
+
+
+@dataclasses.dataclass(frozen=True)
+class _Step:
+    """A named effect: the fits `before` and `fit` (with it), its score and coefficients,
+    the gaps and the per-feature evidence; the candidates it cannot be told from
+    (`indistinguishable_from`, with the `discriminating_measurement`), and the nameable
+    `alternatives` ((name, theta), ...) that the swap check tries in its place. The checks
+    fill `swap_check`, `replaced`, `backward_delta_bic` and `removed`."""
+
+    effect: str
+    before: _Fit
+    fit: _Fit
+    score: float
+    coefficients: dict
+    uncertainty: dict
+    evidence: dict
+    indistinguishable_from: tuple
+    inadmissible: tuple
+    not_nameable: tuple
+    alternatives: tuple
+    gap_before: dict
+    gap_after: dict
+    discriminating_measurement: dict | None = None
+    swap_check: tuple = ()
+    replaced: dict | None = None
+    backward_delta_bic: float | None = None
+    removed: bool = False
+
+    def to_dict(self) -> dict:
+        """The step of `diagnosis.json` (without the final coefficients)."""
+        d = {
+            "effect": self.effect,
+            "coefficients": self.coefficients,
+            "uncertainty": self.uncertainty,
+            "loss_before": self.before.chi2,
+            "loss_after": self.fit.chi2,
+            "score": self.score,
+            "evidence": self.evidence,
+            "indistinguishable_from": list(self.indistinguishable_from),
+            "inadmissible": list(self.inadmissible),
+            "not_nameable": list(self.not_nameable),
+            "gap_before": self.gap_before,
+            "gap_after": self.gap_after,
+        }
+        if self.discriminating_measurement is not None:
+            d["discriminating_measurement"] = self.discriminating_measurement
+        if self.swap_check:
+            d["swap_check"] = {alt: {"chi2": c, "delta_bic": b} for alt, c, b in self.swap_check}
+        if self.replaced is not None:
+            d["replaced"] = self.replaced
+        if self.backward_delta_bic is not None:
+            d["backward_delta_bic"] = self.backward_delta_bic
+        if self.removed:
+            d["removed"] = True
+        return d
+
+
+class _Solver:
+    """The batched Levenberg-Marquardt solves of a diagnosis. Lanes are padded to a fixed
+    batch of `k` lanes and `p_max` free coordinates, so that every solve of every stage
+    reuses one compiled graph; the iterations feed one progress bar."""
+
+    def __init__(self, prob, k, p_max, max_iter, bar):
+        self.prob, self.k, self.p_max, self.max_iter, self.bar = prob, k, p_max, max_iter, bar
+        self.iterations = 0
+
+    def batch(self, sets):
+        """`(E, active)`: per lane, the (P, p_max) selection of its free coordinates and
+        the (P,) mask of them."""
+        paths = self.prob.paths
+        E = np.zeros((len(sets), len(paths), self.p_max))
+        act = np.zeros((len(sets), len(paths)), bool)
+        for k, fr in enumerate(sets):
+            for j, p in enumerate(fr):
+                E[k, paths.index(p), j] = 1.0
+            act[k] = [p in fr for p in paths]
+        return jnp.asarray(E), jnp.asarray(act)
+
+    def active(self, free):
+        return self.batch([free])[1][0]
+
+    def solve(self, lanes) -> list:
+        """Fit `lanes`, a sequence of `(free paths, start theta)`; **returns** a `_Fit` each."""
+        fits = []
+        for c0 in range(0, len(lanes), self.k):
+            chunk = list(lanes[c0 : c0 + self.k])
+            pad = self.k - len(chunk)
+            E, act = self.batch([fr for fr, _ in chunk] + [()] * pad)
+            th0 = np.stack([th for _, th in chunk] + [chunk[0][1]] * pad)
+
+            def ev(th, E=E, act=act):
+                r, J, w = _evaluate(self.prob, jnp.asarray(th), E, act)
+                return r, J, (w,)
+
+            base = self.iterations
+            res = levenberg_marquardt(
+                ev,
+                th0,
+                E,
+                self.max_iter,
+                _STOP,
+                lambda it, chi, b=base: self.bar.update(b + it, chi2=float(np.min(chi))),
+            )
+            self.iterations += res.iterations
+            vals, D = (np.asarray(a) for a in _values(self.prob, jnp.asarray(res.theta), E, act))
+            for i, (fr, _) in enumerate(chunk):
+                p = len(fr)
+                fits.append(
+                    _Fit(
+                        free=tuple(fr),
+                        theta=res.theta[i].copy(),
+                        chi2=float(res.chi2[i]),
+                        r=res.r[i],
+                        J=res.J[i][:, :p],
+                        w=res.aux[0][i],
+                        values=vals[i],
+                        D=D[i][:, :p],
+                        r_start=res.r_start[i],
+                        stop=res.stop[i],
+                    )
+                )
+        return fits
+
+    def close(self):
+        self.bar.close("done")
+
+
+@dataclasses.dataclass(frozen=True)
+class _Context:
+    """What the stages after the starts read: the `setup`, the `data`, the `starts`, the
+    compiled problem `prob` and its `solver`."""
+
+    setup: _Setup
+    data: _Data
+    starts: _Starts
+    prob: _Problem
+    solver: _Solver
+
+    def coefficients(self, row, name) -> dict:
+        """The coefficients of effect `name`, by bare name, from a (P,) row."""
+        paths = self.setup.paths
+        return {p.rsplit(".", 1)[1]: float(row[paths.index(p)]) for p in self.setup.keys(name)}
+
+    def uncertainty(self, fit) -> np.ndarray:
+        """The (P,) deviations of a fit, inflated by its reduced chi^2 when above 1."""
+        return gauss_newton_cov(fit.J, fit.D, fit.chi2, self.data.n_res - fit.J.shape[1])[1]
+
+    def penalty(self, name) -> float:
+        """The BIC's price of the coefficients of effect `name`."""
+        return len(self.setup.keys(name)) * np.log(self.data.n_res)
+
+    def rank(self, name) -> int:
+        """The library's order (user effects after it): the first of a tie is preferred."""
+        cands = self.setup.candidates
+        return CANDIDATES.index(name) if name in CANDIDATES else len(CANDIDATES) + cands.index(name)
+
+    def gap(self, fit) -> dict:
+        return _gap(
+            fit.chi2, fit.r, self.prob, _model_signature(fit.r, self.prob), self.data.n_feat
+        )
+
+    def discriminate(self, names, fits, log) -> dict:
+        """Which speed tells the models of `fits` (named `names`) apart."""
+        return _discriminate(
+            self.prob,
+            list(names),
+            [f.theta for f in fits],
+            [self.solver.active(f.free) for f in fits],
+            self.data.sigma,
+            self.data.a_ref,
+            log,
+        )
+
+
+# ---------------------------------------------------------------- the stages
+
+
+def _setup(model, campaign, table, free, candidates, settings, loss_settings) -> _Setup:
+    """Check the arguments; build the model that carries every candidate."""
+    from ._defaults import default_table
+
     if not isinstance(model, Harvester):
         raise TypeError(f"model must be a Harvester, got {type(model).__name__}")
     if table is not None and not isinstance(table, ForceTable):
@@ -394,9 +679,7 @@ def diagnose(
     if free is None:
         free = [f"effects.{e.name}.{k}" for e in model.effects for k in e.coefficients]
     free = resolve_free(model, list(free))
-    own = set(model.effect_names)
-    cand_effects = _candidate_effects(own, candidates)
-    candidates = [e.name for e in cand_effects]
+    cand_effects = _candidate_effects(set(model.effect_names), candidates)
     unknown = set(settings.features or ()) - set(FEATURES) - {"lines"}
     if unknown:
         raise ValueError(f"unknown features {sorted(unknown)}; known: {list(FEATURES) + ['lines']}")
@@ -405,386 +688,320 @@ def diagnose(
     for e in cand_effects:
         full = full.with_effect(e)
 
-    def keys_of(name):
-        """The params.json paths of the coefficients of effect `name`."""
-        return [f"effects.{name}.{k}" for k in full.effect(name).coefficients]
+    def keys(e):
+        return [f"effects.{e.name}.{k}" for k in e.coefficients]
 
-    # The columns of the parameter vector: the VI mass, the free parameters, and every
-    # coefficient of every effect (the model's and the candidates').
-    cand_paths = {p for c in candidates for p in keys_of(c)}
-    paths = list(
-        dict.fromkeys(["vi.m", *free, *(p for e in full.effects for p in keys_of(e.name))])
-    )
-    col = {p: i for i, p in enumerate(paths)}
-    quiet = full  # every candidate absent
-    for p in cand_paths:
-        quiet = quiet.set(p, 0.0)
-
-    # ---------------------------------------------------------------- the data
-    data = _prepare_data(campaign, settings, lset)
-    recs, f0, a_ref, lines, found = data.records, data.f0, data.a_ref, data.lines, data.found
-    target, sigma, valid, weight = data.target, data.sigma, data.valid, data.weight
-    n_feat, n_res, fs_rec = data.n_feat, data.n_res, data.fs_rec
-
-    fs = settings.fs or float(max(50.0, fs_rec.max()))
-    dt = settings.dt or float(min(1e-2, 1.0 / (12.0 * f0.max())))
-    sim = SimSettings(dt=dt, transient=settings.transient, window=settings.window, fs=fs)
-    ts, mask = (np.asarray(a) for a in sim.times())
-    rho = np.array([float(model.fluid.rho_f) if r.rho_f is None else r.rho_f for r in recs])
-    U = np.array([r.U for r in recs])
-
-    # ---------------------------------------------------------------- starts
-    st0 = _starts(full, quiet, paths, candidates, data, U, table, log)
-    v0, kinds, scale, u0, bdiv0 = st0.v0, st0.kinds, st0.scale, st0.u0, st0.bdiv0
-    starts, shedding_support, candidates = st0.starts, st0.shedding, st0.candidates
-    U_div = float(np.max(U))
-    prob = _Problem(
-        model=full,
+    paths = tuple(dict.fromkeys(["vi.m", *free, *(p for e in full.effects for p in keys(e))]))
+    return _Setup(
+        model=model,
+        full=full,
+        campaign=campaign,
         table=table,
-        U=jnp.asarray(U),
+        free=tuple(free),
+        candidates=tuple(e.name for e in cand_effects),
+        paths=paths,
+        cand_paths=frozenset(p for e in cand_effects for p in keys(e)),
+        settings=settings,
+        lset=lset,
+    )
+
+
+def _context(setup, data, starts, progress) -> _Context:
+    """The compiled problem and its solver, from the setup, the data and the starts."""
+    settings = setup.settings
+    fs = settings.fs or float(max(50.0, data.fs_rec.max()))
+    dt = settings.dt or float(min(1e-2, 1.0 / (12.0 * data.f0.max())))
+    sim = SimSettings(dt=dt, transient=settings.transient, window=settings.window, fs=fs)
+    ts, mask = sim.times()
+    rho = [float(setup.model.fluid.rho_f) if r.rho_f is None else r.rho_f for r in data.records]
+    prob = _Problem(
+        model=setup.full,
+        table=setup.table,
+        U=jnp.asarray(data.U),
         rho_f=jnp.asarray(rho),
-        w0=jnp.asarray(a_ref),
-        a_ref=jnp.asarray(a_ref),
-        lines=jnp.asarray(lines),
-        target=jnp.asarray(target),
-        weight=jnp.asarray(weight),
+        w0=jnp.asarray(data.a_ref),
+        a_ref=jnp.asarray(data.a_ref),
+        lines=jnp.asarray(data.lines),
+        target=jnp.asarray(data.target),
+        weight=jnp.asarray(data.weight),
         ts=jnp.asarray(ts),
         mask=jnp.asarray(mask),
-        v0=jnp.asarray(v0),
-        scale=jnp.asarray(scale),
-        off=jnp.asarray([p in cand_paths for p in paths]),
-        u0=jnp.asarray(u0),
-        U_div=jnp.asarray(U_div),
-        settings=lset,
+        v0=jnp.asarray(starts.v0),
+        scale=jnp.asarray(starts.scale),
+        off=jnp.asarray([p in setup.cand_paths for p in setup.paths]),
+        u0=jnp.asarray(starts.u0),
+        U_div=jnp.asarray(float(np.max(data.U))),
+        settings=setup.lset,
         sim=sim,
-        paths=tuple(paths),
-        kinds=tuple(kinds),
+        paths=setup.paths,
+        kinds=tuple(starts.kinds),
     )
-    # Fixed width of the free block, so that every round reuses one compiled graph.
-    p_max = len(free) + settings.max_effects * max([len(keys_of(c)) for c in candidates] or [1])
-
-    def batch(sets):
-        E = np.zeros((len(sets), len(paths), p_max))
-        act = np.zeros((len(sets), len(paths)), bool)
-        for k, fr in enumerate(sets):
-            E[k, :, : len(fr)] = _selection(paths, fr)
-            act[k] = _active(paths, fr)
-        return jnp.asarray(E), jnp.asarray(act)
-
-    def start_theta(theta, over):
-        th = theta.copy()
-        for p, v in over.items():
-            i = col[p]
-            if kinds[i] == "softening":
-                th[i] = np.log(max(1.0 - v / bdiv0, 1e-6)) - u0
-            elif kinds[i] == "log":
-                th[i] = np.log(v / v0[i])
-            else:
-                th[i] = (v - v0[i]) / scale[i]
-        return th
-
-    def coefficients(vals, name):
-        """The fitted coefficients of effect `name`, by bare name, from a values row."""
-        return {p.rsplit(".", 1)[1]: float(vals[col[p]]) for p in keys_of(name)}
-
-    def uncertainty(J, D, chi):
-        return gauss_newton_cov(J, D, chi, n_res - J.shape[1])[1]
-
-    # ---------------------------------------------------------------- rounds
-    theta = np.zeros(len(paths))
-    named, steps, rounds = [], [], []
-    remaining = list(candidates)
+    # A fixed batch (every candidate's every start, and the current model) and a fixed width
+    # of the free block: one compiled graph serves every round and check.
+    n_keys = max([len(setup.keys(c)) for c in starts.candidates] or [1])
+    p_max = len(setup.free) + settings.max_effects * n_keys
+    k = 1 + sum(len(starts.starts[c]) for c in starts.candidates)
     bar = Progress(settings.max_iter * (settings.max_effects + 1), "diagnose", enabled=progress)
-    it_total = 0
-    gap_initial = disagreement = spectra_initial = None
-    k_batch = 1 + sum(len(starts[c]) for c in remaining)
-    order = {
-        c: CANDIDATES.index(c) if c in CANDIDATES else len(CANDIDATES) + i
-        for i, c in enumerate(candidates)
-    }
-    for rnd in range(settings.max_effects + 1):
-        # Lane 0 recalibrates the current model; then one lane per candidate and start.
-        lanes = [(None, list(free), {})] + [
-            (c, list(free) + keys_of(c), st) for c in remaining for st in starts[c]
-        ]
-        # Padded to a fixed batch with idle lanes: one compiled graph serves every round.
-        sets = [ln[1] for ln in lanes] + [[]] * (k_batch - len(lanes))
-        E, act = batch(sets)
-        th0 = np.stack(
-            [start_theta(theta, ln[2]) for ln in lanes] + [theta] * (k_batch - len(lanes))
-        )
-        th, chi, r, J, w, its, r_start = _lm(prob, th0, E, act, settings.max_iter, bar, it_total)
-        it_total += its
-        vals, D = (np.asarray(a) for a in _values(prob, jnp.asarray(th), E, act))
-        if rnd == 0:
-            r_raw = r_start[0]
-            raw = _gap(float(r_raw @ r_raw), r_raw, prob, _model_signature(r_raw, prob), n_feat)
-            sig0 = _model_signature(r[0], prob)
-            gap_initial = _gap(chi[0], r[0], prob, sig0, n_feat)
-            gap_initial["before_calibration"] = {
-                "chi2": raw["chi2"],
-                "frequency_error": raw["frequency_error"],
-                "amplitude_error": raw["amplitude_error"],
-            }
-            disagreement = _locate(prob, sig0, target, sigma, valid, U, found, f0, a_ref)
-            spectra_initial = w[0]
-        p0 = len(sets[0])
-        cur = (chi[0], r[0], w[0], th[0], J[0][:, :p0], D[0][:, :p0])
-        scores, lane_of = [], {}
-        for c in remaining:
-            idx = [i for i, ln in enumerate(lanes) if ln[0] == c]
-            c_i = min(idx, key=lambda i: chi[i])  # the best of its starts
-            lane_of[c] = c_i
-            coefs = coefficients(vals[c_i], c)
-            p_c = len(sets[c_i])
-            # Uninflated: the BIC, against which the gate acts, uses the same chi2.
-            sd_c = coefficients(gauss_newton_cov(J[c_i][:, :p_c], D[c_i][:, :p_c])[1], c)
-            zc = {
-                k: abs(v) / sd_c[k] if sd_c[k] > 0 else float("inf")
-                for k, v in coefs.items()
-                if full.info(f"effects.{c}.{k}").transform != "log"  # log: never zero
-            }
-            scores.append(
-                {
-                    "effect": c,
-                    "chi2": float(chi[c_i]),
-                    "score": float(chi[0] - chi[c_i] - len(keys_of(c)) * np.log(n_res)),
-                    "coefficients": coefs,
-                    # A negative damping, mass or drag coefficient is not that effect.
-                    "admissible": all(
-                        full.info(p).admissible(float(vals[c_i, col[p]])) for p in keys_of(c)
-                    ),
-                    "uncertainty": sd_c,
-                    "z": zc,
-                    "significant": all(v > settings.n_sigma for v in zc.values()),
-                    # Within the bounds its class declares (e.g. added mass below a few VI masses).
-                    "plausible": all(
-                        full.info(p).plausible(float(vals[c_i, col[p]])) for p in keys_of(c)
-                    ),
-                }
-            )
-            scores[-1]["nameable"] = (
-                scores[-1]["admissible"] and scores[-1]["significant"] and scores[-1]["plausible"]
-            )
-        rounds.append(
-            {"round": rnd, "chi2_current": float(chi[0]), "k_current": len(free), "scores": scores}
-        )
-        sig = [s for s in scores if s["score"] > settings.threshold]
-        named_ok = [s for s in sig if s["nameable"]]
-        if scores:
-            top = max(scores, key=lambda s: s["score"])
-            if not top["nameable"]:
-                rounds[-1]["best_not_named"] = _not_named(top, settings)
-                log(f"round {rnd}: {rounds[-1]['best_not_named']['reason']}")
-        if not named_ok:
-            break
-        best = max(sig, key=lambda s: s["score"])
-        tied = [s for s in sig if best["score"] - s["score"] < settings.threshold]
-        if not any(s["nameable"] for s in tied):
-            # The best explanations need an unphysical, insignificant or implausible
-            # coefficient: name the best nameable one.
-            best = max(named_ok, key=lambda s: s["score"])
-            tied = [s for s in sig if abs(best["score"] - s["score"]) < settings.threshold]
-        tied.sort(key=lambda s: (not s["nameable"], order[s["effect"]]))
-        pick = tied[0]
-        c_i = lane_of[pick["effect"]]
-        p_used = len(sets[c_i])
-        unc = coefficients(
-            uncertainty(J[c_i][:, :p_used], D[c_i][:, :p_used], chi[c_i]), pick["effect"]
-        )
-        g_before = _gap(chi[0], r[0], prob, _model_signature(r[0], prob), n_feat)
-        g_after = _gap(chi[c_i], r[c_i], prob, _model_signature(r[c_i], prob), n_feat)
-        evidence = {
-            nm: {
-                "chi2_before": g_before["chi2_by_feature"][nm],
-                "chi2_after": g_after["chi2_by_feature"][nm],
-            }
-            for nm in g_before["chi2_by_feature"]
-        }
-        lead = max(
-            evidence, key=lambda nm: evidence[nm]["chi2_before"] - evidence[nm]["chi2_after"]
-        )
-        others = [s["effect"] for s in tied[1:]]
-        step = {
-            "effect": pick["effect"],
-            "coefficients": pick["coefficients"],
-            "uncertainty": unc,
-            "loss_before": float(chi[0]),
-            "loss_after": float(chi[c_i]),
-            "score": pick["score"],
-            "evidence": {
-                "signature": type(full.effect(pick["effect"])).signature,
-                "largest_reduction": lead,
-                "chi2_by_feature": evidence,
-            },
-            "indistinguishable_from": others,
-            "inadmissible": [s["effect"] for s in tied if not s["admissible"]],
-            "not_nameable": [s["effect"] for s in tied if not s["nameable"]],
-            # Admissible candidates that closed at least half as much of the gap: checked
-            # again at the end, in place of this effect, with everything else refitted.
-            "_alternatives": [
-                (s["effect"], th[lane_of[s["effect"]]].copy())
-                for s in scores
-                if s["nameable"]
-                and s["effect"] != pick["effect"]
-                and s["effect"] not in others
-                and chi[0] - s["chi2"] >= 0.5 * (chi[0] - chi[c_i])
-            ],
-            "gap_before": g_before,
-            "gap_after": g_after,
-        }
-        if others:
-            step["discriminating_measurement"] = _discriminate(
-                prob,
-                [s["effect"] for s in tied],
-                [th[lane_of[s["effect"]]] for s in tied],
-                [act[lane_of[s["effect"]]] for s in tied],
-                sigma,
-                a_ref,
-                log,
-            )
-        steps.append(step)
-        named.append(pick["effect"])
-        log(
-            f"round {rnd}: named {pick['effect']} (score {pick['score']:.1f}, chi2 "
-            f"{chi[0]:.4g} -> {chi[c_i]:.4g})"
-            + (f"; indistinguishable from {others}" if others else "")
-        )
-        free = list(free) + keys_of(pick["effect"])
-        theta = th[c_i]
-        # An indistinguishable partner is the same term here: adding it later cannot help.
-        remaining = [c for c in remaining if c != pick["effect"] and c not in others]
-        cur = (chi[c_i], r[c_i], w[c_i], th[c_i], J[c_i][:, :p_used], D[c_i][:, :p_used])
-        if len(named) >= settings.max_effects or not remaining:
-            break
-    # ---------------------------------------------------------------- swap check
-    # An effect named early may have an equally good substitute once the later effects are
-    # in: refit the final model with each named effect replaced by its alternatives.
-    chi_f, th_f = cur[0], cur[3]
-    swaps = []
-    for st in steps:
-        for alt, th_alt in st.pop("_alternatives"):
-            if alt in named:
-                continue
-            # Start where the alternative was fitted, the effects named later still absent:
-            # the path the workflow would have taken had it named the alternative.
-            fr = [k for k in free if k not in keys_of(st["effect"])] + keys_of(alt)
-            swaps.append((st, alt, fr, th_alt))
-    best_swap = None
-    for c0 in range(0, len(swaps), k_batch):
-        chunk = swaps[c0 : c0 + k_batch]
-        sets = [sw[2] for sw in chunk] + [[]] * (k_batch - len(chunk))
-        E, act = batch(sets)
-        th0 = np.stack([sw[3] for sw in chunk] + [th_f] * (k_batch - len(chunk)))
-        th, chi, r, J, w, its, r_start = _lm(prob, th0, E, act, settings.max_iter, bar, it_total)
-        it_total += its
-        vals_s, D_s = (np.asarray(a) for a in _values(prob, jnp.asarray(th), E, act))
-        for i, (st, alt, _fr, _) in enumerate(chunk):
-            d_bic = (
-                chi[i] - chi_f + (len(keys_of(alt)) - len(keys_of(st["effect"]))) * np.log(n_res)
-            )
-            st.setdefault("swap_check", {})[alt] = {
-                "chi2": float(chi[i]),
-                "delta_bic": float(d_bic),
-            }
-            if d_bic < 0 and (best_swap is None or d_bic < best_swap[0]):
-                p_used = len(sets[i])
-                lane = (chi[i], r[i], w[i], th[i], J[i][:, :p_used], D_s[i][:, :p_used])
-                best_swap = (float(d_bic), st, alt, list(sets[i]), lane, vals_s[i])
-            if d_bic < settings.threshold:
-                st["indistinguishable_from"].append(alt)
-                log(f"swap check: {alt} explains the data as well as {st['effect']}")
-                st["discriminating_measurement"] = _discriminate(
-                    prob,
-                    [st["effect"], alt],
-                    [th_f, th[i]],
-                    [jnp.asarray(_active(paths, free)), act[i]],
-                    sigma,
-                    a_ref,
-                    log,
-                )
-    if best_swap is not None:
-        # The alternative explains the data better than the effect named earlier (the order
-        # of the rounds favoured the latter): put it in its place.
-        d_bic, st, alt, fr, lane, vals_alt = best_swap
-        old_name = st["effect"]
-        log(f"swap check: {alt} replaces {old_name} (BIC lower by {-d_bic:.1f})")
-        named[named.index(old_name)] = alt
-        st["replaced"] = {"effect": old_name, "delta_bic": d_bic}
-        st["effect"] = alt
-        st["coefficients"] = coefficients(vals_alt, alt)
-        st["evidence"]["signature"] = type(full.effect(alt)).signature
-        st["indistinguishable_from"] = [c for c in st["indistinguishable_from"] if c != alt]
-        st.pop("discriminating_measurement", None)
-        if -d_bic < settings.threshold:
-            st["indistinguishable_from"].append(old_name)
-            act_new, act_old = (jnp.asarray(_active(paths, x)) for x in (fr, free))
-            st["discriminating_measurement"] = _discriminate(
-                prob, [alt, old_name], [lane[3], th_f], [act_new, act_old], sigma, a_ref, log
-            )
-        free = fr
-        cur = lane
-    # ---------------------------------------------------------------- backward check
-    # An effect named early can become unnecessary once later ones are in (it absorbed part
-    # of their signature): refit without each named effect, drop it if the BIC allows.
-    if named:
-        chi_f, th_f = cur[0], cur[3]
-        outs = []
-        for nm in named:
-            th_o = th_f.copy()
-            for k in keys_of(nm):
-                th_o[col[k]] = 0.0  # the start value (the effect is off when not free)
-            outs.append((nm, [k for k in free if k not in keys_of(nm)], th_o))
-        sets = [o[1] for o in outs] + [[]] * (k_batch - len(outs))
-        E, act = batch(sets)
-        th0 = np.stack([o[2] for o in outs] + [th_f] * (k_batch - len(outs)))
-        th, chi, r, J, w, its, r_start = _lm(prob, th0, E, act, settings.max_iter, bar, it_total)
-        _, D_b = (np.asarray(a) for a in _values(prob, jnp.asarray(th), E, act))
-        d_bic = [chi[i] - chi_f - len(keys_of(o[0])) * np.log(n_res) for i, o in enumerate(outs)]
-        i = int(np.argmin(d_bic))
-        for st, db in zip(
-            (next(s for s in steps if s["effect"] == o[0]) for o in outs), d_bic, strict=True
-        ):
-            st["backward_delta_bic"] = float(db)
-        if d_bic[i] < settings.threshold:
-            nm = outs[i][0]
-            log(f"backward check: {nm} is not needed once the others are in (dBIC {d_bic[i]:.1f})")
-            st = next(s for s in steps if s["effect"] == nm)
-            st["removed"] = True
-            named.remove(nm)
-            steps = [s for s in steps if s is not st] + [st]
-            free = outs[i][1]
-            p_used = len(free)
-            cur = (chi[i], r[i], w[i], th[i], J[i][:, :p_used], D_b[i][:, :p_used])
-    bar.close("done")
+    return _Context(setup, data, starts, prob, _Solver(prob, k, p_max, settings.max_iter, bar))
 
-    chi_f, r_f, w_f, th_f, J_f, D_f = cur
-    gap_final = _gap(chi_f, r_f, prob, _model_signature(r_f, prob), n_feat)
-    unc_f = uncertainty(J_f, D_f, chi_f) if J_f.shape[1] else [0.0] * len(paths)
-    E_f, act_f = batch([free] * k_batch)
-    vals_f = np.asarray(_values(prob, jnp.asarray(np.tile(th_f, (k_batch, 1))), E_f, act_f)[0])[0]
-    fitted = full
-    for i, p in enumerate(paths):
-        fitted = fitted.set(p, float(vals_f[i]))
-    for c in candidates:
+
+def _round(ctx, index, free, theta, remaining, log) -> _Round:
+    """Stage 3, one round: recalibrate the current model (lane 0) and, beside it, the model
+    with each remaining candidate from each of its starts, all in one batched solve; score
+    each candidate by its best start."""
+    lanes, owner = [(tuple(free), theta.copy())], [None]
+    for c in remaining:
+        for over in ctx.starts.starts[c]:
+            lanes.append((tuple(free) + ctx.setup.keys(c), ctx.starts.theta(theta, over)))
+            owner.append(c)
+    fits = ctx.solver.solve(lanes)
+    current = fits[0]
+    scores = []
+    for c in remaining:
+        best = min((f for f, o in zip(fits, owner, strict=True) if o == c), key=lambda f: f.chi2)
+        scores.append(_score(ctx, current, c, best))
+    refused = None
+    if scores:
+        top = max(scores, key=lambda s: s.score)
+        if not top.nameable:
+            refused = _not_named(top.to_dict(), ctx.setup.settings)
+            log(f"round {index}: {refused['reason']}")
+    return _Round(index, current, tuple(scores), refused)
+
+
+def _score(ctx, current, name, fit) -> _Score:
+    """A candidate's score (-dBIC against `current`) and its gates."""
+    full, paths = ctx.setup.full, ctx.setup.paths
+    coefs = ctx.coefficients(fit.values, name)
+    # Uninflated: the BIC, against which the gate acts, uses the same chi2.
+    sd = ctx.coefficients(gauss_newton_cov(fit.J, fit.D)[1], name)
+    z = {
+        k: abs(v) / sd[k] if sd[k] > 0 else float("inf")
+        for k, v in coefs.items()
+        if full.info(f"effects.{name}.{k}").transform != "log"  # log: never zero
+    }
+    vals = {p: float(fit.values[paths.index(p)]) for p in ctx.setup.keys(name)}
+    return _Score(
+        effect=name,
+        fit=fit,
+        score=float(current.chi2 - fit.chi2 - ctx.penalty(name)),
+        coefficients=coefs,
+        uncertainty=sd,
+        z=z,
+        # A negative damping, mass or drag coefficient is not that effect.
+        admissible=all(full.info(p).admissible(v) for p, v in vals.items()),
+        significant=all(v > ctx.setup.settings.n_sigma for v in z.values()),
+        # Within the bounds its class declares (e.g. added mass below a few VI masses).
+        plausible=all(full.info(p).plausible(v) for p, v in vals.items()),
+    )
+
+
+def _name(ctx, rnd, log) -> _Step | None:
+    """Stage 3, the decision: the candidate named in this round, or None. The best of the
+    significant candidates; within `threshold` of it they are tied, and the first nameable
+    one in the library's order is named."""
+    thr = ctx.setup.settings.threshold
+    sig = [s for s in rnd.scores if s.score > thr]
+    nameable = [s for s in sig if s.nameable]
+    if not nameable:
+        return None
+    best = max(sig, key=lambda s: s.score)
+    tied = [s for s in sig if best.score - s.score < thr]
+    if not any(s.nameable for s in tied):
+        # The best explanations need an unphysical, insignificant or implausible
+        # coefficient: name the best nameable one.
+        best = max(nameable, key=lambda s: s.score)
+        tied = [s for s in sig if abs(best.score - s.score) < thr]
+    tied.sort(key=lambda s: (not s.nameable, ctx.rank(s.effect)))
+    pick, cur = tied[0], rnd.current
+    g_before, g_after = ctx.gap(cur), ctx.gap(pick.fit)
+    evidence = {
+        nm: {"chi2_before": g_before["chi2_by_feature"][nm], "chi2_after": v}
+        for nm, v in g_after["chi2_by_feature"].items()
+    }
+    lead = max(evidence, key=lambda nm: evidence[nm]["chi2_before"] - evidence[nm]["chi2_after"])
+    others = tuple(s.effect for s in tied[1:])
+    step = _Step(
+        effect=pick.effect,
+        before=cur,
+        fit=pick.fit,
+        score=pick.score,
+        coefficients=pick.coefficients,
+        uncertainty=ctx.coefficients(ctx.uncertainty(pick.fit), pick.effect),
+        evidence={
+            "signature": type(ctx.setup.full.effect(pick.effect)).signature,
+            "largest_reduction": lead,
+            "chi2_by_feature": evidence,
+        },
+        indistinguishable_from=others,
+        inadmissible=tuple(s.effect for s in tied if not s.admissible),
+        not_nameable=tuple(s.effect for s in tied if not s.nameable),
+        # Nameable candidates that closed at least half as much of the gap: checked again
+        # at the end, in place of this effect, with everything else refitted.
+        alternatives=tuple(
+            (s.effect, s.fit.theta)
+            for s in rnd.scores
+            if s.nameable
+            and s.effect != pick.effect
+            and s.effect not in others
+            and cur.chi2 - s.fit.chi2 >= 0.5 * (cur.chi2 - pick.fit.chi2)
+        ),
+        gap_before=g_before,
+        gap_after=g_after,
+        discriminating_measurement=(
+            ctx.discriminate([s.effect for s in tied], [s.fit for s in tied], log)
+            if others
+            else None
+        ),
+    )
+    log(
+        f"round {rnd.index}: named {pick.effect} (score {pick.score:.1f}, chi2 "
+        f"{cur.chi2:.4g} -> {pick.fit.chi2:.4g})"
+        + (f"; indistinguishable from {list(others)}" if others else "")
+    )
+    return step
+
+
+def _swap_check(ctx, steps, current, log):
+    """Stage 4: an effect named early may have an equally good substitute once the later
+    effects are in. Refit the final model with each named effect replaced by each of its
+    alternatives; one that lowers the BIC replaces it (the order of the rounds favoured the
+    effect named first); one within `threshold` is reported as indistinguishable.
+
+    **Returns:** `(steps, current)`, updated."""
+    thr = ctx.setup.settings.threshold
+    named = [s.effect for s in steps]
+    keys = ctx.setup.keys
+    swaps = [
+        # Start where the alternative was fitted, the effects named later still absent:
+        # the path the workflow would have taken had it named the alternative.
+        (j, alt, tuple(k for k in current.free if k not in keys(st.effect)) + keys(alt), th)
+        for j, st in enumerate(steps)
+        for alt, th in st.alternatives
+        if alt not in named
+    ]
+    fits = ctx.solver.solve([(fr, th) for _, _, fr, th in swaps])
+    steps = list(steps)
+    best = None
+    for (j, alt, _, _), fit in zip(swaps, fits, strict=True):
+        st = steps[j]
+        d_bic = float(fit.chi2 - current.chi2 + ctx.penalty(alt) - ctx.penalty(st.effect))
+        st = dataclasses.replace(st, swap_check=st.swap_check + ((alt, fit.chi2, d_bic),))
+        if d_bic < 0 and (best is None or d_bic < best[0]):
+            best = (d_bic, j, alt, fit)
+        if d_bic < thr:
+            log(f"swap check: {alt} explains the data as well as {st.effect}")
+            st = dataclasses.replace(
+                st,
+                indistinguishable_from=st.indistinguishable_from + (alt,),
+                discriminating_measurement=ctx.discriminate([st.effect, alt], [current, fit], log),
+            )
+        steps[j] = st
+    if best is None:
+        return steps, current
+    d_bic, j, alt, fit = best
+    st, old = steps[j], steps[j].effect
+    log(f"swap check: {alt} replaces {old} (BIC lower by {-d_bic:.1f})")
+    tie = -d_bic < thr
+    steps[j] = dataclasses.replace(
+        st,
+        effect=alt,
+        coefficients=ctx.coefficients(fit.values, alt),
+        evidence=dict(st.evidence, signature=type(ctx.setup.full.effect(alt)).signature),
+        indistinguishable_from=tuple(c for c in st.indistinguishable_from if c != alt)
+        + ((old,) if tie else ()),
+        replaced={"effect": old, "delta_bic": d_bic},
+        discriminating_measurement=(
+            ctx.discriminate([alt, old], [fit, current], log) if tie else None
+        ),
+    )
+    return steps, fit
+
+
+def _backward_check(ctx, steps, current, log):
+    """Stage 5: an effect named early can become unnecessary once later ones are in (it
+    absorbed part of their signature). Refit without each named effect, and drop the one
+    whose removal raises the BIC least, if by less than `threshold`.
+
+    **Returns:** `(steps, current)`; a dropped step is last, marked `removed`."""
+    if not steps:
+        return steps, current
+    paths, keys = ctx.setup.paths, ctx.setup.keys
+    lanes = []
+    for st in steps:
+        th = current.theta.copy()
+        for k in keys(st.effect):
+            th[paths.index(k)] = 0.0  # the start value (the effect is off when not free)
+        lanes.append((tuple(k for k in current.free if k not in keys(st.effect)), th))
+    fits = ctx.solver.solve(lanes)
+    d_bic = [
+        float(f.chi2 - current.chi2 - ctx.penalty(st.effect))
+        for st, f in zip(steps, fits, strict=True)
+    ]
+    steps = [
+        dataclasses.replace(st, backward_delta_bic=db) for st, db in zip(steps, d_bic, strict=True)
+    ]
+    i = int(np.argmin(d_bic))
+    if d_bic[i] >= ctx.setup.settings.threshold:
+        return steps, current
+    log(
+        f"backward check: {steps[i].effect} is not needed once the others are in "
+        f"(dBIC {d_bic[i]:.1f})"
+    )
+    dropped = dataclasses.replace(steps[i], removed=True)
+    return [s for j, s in enumerate(steps) if j != i] + [dropped], fits[i]
+
+
+def _report(ctx, rounds, steps, final, t_start) -> Diagnosis:
+    """Stage 6: the final model, its gaps and adequacy, the verdict and the record."""
+    setup, data, prob = ctx.setup, ctx.data, ctx.prob
+    first = rounds[0].current
+    raw = _gap(
+        float(first.r_start @ first.r_start),
+        first.r_start,
+        prob,
+        _model_signature(first.r_start, prob),
+        data.n_feat,
+    )
+    gap_initial = ctx.gap(first)
+    gap_initial["before_calibration"] = {
+        k: raw[k] for k in ("chi2", "frequency_error", "amplitude_error")
+    }
+    sig0 = _model_signature(first.r, prob)
+    disagreement = _locate(
+        prob, sig0, data.target, data.sigma, data.valid, data.U, data.found, data.f0, data.a_ref
+    )
+    gap_final = ctx.gap(final)
+    unc_f = ctx.uncertainty(final) if final.J.shape[1] else [0.0] * len(setup.paths)
+    fitted = setup.full
+    for i, p in enumerate(setup.paths):
+        fitted = fitted.set(p, float(final.values[i]))
+    kept = [s for s in steps if not s.removed]
+    named = [s.effect for s in kept]
+    for c in setup.candidates:
         if c not in named:
             fitted = fitted.without_effect(c)
-    final_model = fitted
     # The named effects' coefficients refitted together at the end, with their deviations.
-    removed = [s for s in steps if s.get("removed")]
-    steps = [s for s in steps if not s.get("removed")]
-    for st in steps:
-        st["coefficients_final"] = coefficients(vals_f, st["effect"])
-        st["uncertainty_final"] = coefficients(unc_f, st["effect"])
-    names = list(FEATURES) + [f"line_{j}" for j in range(n_feat - len(FEATURES))]
-    z_f = np.asarray(r_f).reshape(len(recs), n_feat)
-    ii, jj = np.nonzero(valid)
-    unexpl = adequacy(z_f[ii, jj], [names[j] for j in jj], [recs[i].name for i in ii], len(free))
-    if not unexpl.explained and any(u["feature"].startswith("line") for u in unexpl.unexplained):
-        pat = line_pattern(found, U)
+    step_dicts = [
+        dict(
+            s.to_dict(),
+            coefficients_final=ctx.coefficients(final.values, s.effect),
+            uncertainty_final=ctx.coefficients(unc_f, s.effect),
+        )
+        for s in kept
+    ]
+    removed = [s.to_dict() for s in steps if s.removed]
+    round_dicts = [r.to_dict() for r in rounds]
+    names = list(FEATURES) + [f"line_{j}" for j in range(data.n_feat - len(FEATURES))]
+    recs = data.records
+    z_f = np.asarray(final.r).reshape(len(recs), data.n_feat)
+    ii, jj = np.nonzero(data.valid)
+    fit = adequacy(z_f[ii, jj], [names[j] for j in jj], [recs[i].name for i in ii], len(final.free))
+    if not fit.explained and any(u["feature"].startswith("line") for u in fit.unexplained):
+        pat = line_pattern(data.found, data.U)
         if pat:
-            unexpl = dataclasses.replace(unexpl, patterns=(pat,))
-    verdict = _verdict(named, steps, rounds, gap_initial, gap_final, settings, unexpl)
+            fit = dataclasses.replace(fit, patterns=(pat,))
+    verdict = _verdict(named, step_dicts, round_dicts, gap_initial, gap_final, setup.settings, fit)
     if removed:
         verdict += (
             " Dropped by the backward check: "
@@ -794,34 +1011,36 @@ def diagnose(
             )
             + "."
         )
+    starts = ctx.starts
+    ts, mask = (np.asarray(a) for a in (prob.ts, prob.mask))
     return Diagnosis(
-        adequacy=unexpl.to_dict(),
-        steps=steps,
+        adequacy=fit.to_dict(),
+        steps=step_dicts,
         named_effects=named,
         gap_initial=gap_initial,
         gap_final=gap_final,
         verdict=verdict,
         disagreement=disagreement,
-        candidates=rounds,
+        candidates=round_dicts,
         removed=removed,
         criterion=(
-            f"BIC = chi2 + k ln n with n = {n_res} residuals; a candidate is named when it "
-            f"lowers the BIC by more than {settings.threshold:g}"
+            f"BIC = chi2 + k ln n with n = {data.n_res} residuals; a candidate is named when it "
+            f"lowers the BIC by more than {setup.settings.threshold:g}"
         ),
-        params=model_to_dict(final_model),
-        lines=[[dict(ln, U=float(U[i])) for ln in found[i]] for i in range(len(recs))],
+        params=model_to_dict(fitted),
+        lines=[[dict(ln, U=float(data.U[i])) for ln in data.found[i]] for i in range(len(recs))],
         wall_time_s=time.perf_counter() - t_start,
         starts={
-            c: (shedding_support if c == "vortex_shedding" else v)
-            for c, v in starts.items()
+            c: (starts.shedding if c == "vortex_shedding" else v)
+            for c, v in starts.starts.items()
             if v != [{}]
         },
         spectra={
             "t": ts[mask > 0],
-            "initial": np.asarray(spectra_initial)[:, mask > 0],
-            "final": np.asarray(w_f)[:, mask > 0],
+            "initial": np.asarray(first.w)[:, mask > 0],
+            "final": np.asarray(final.w)[:, mask > 0],
             "records": [r.steady() for r in recs],
-            "U": U,
+            "U": data.U,
         },
     )
 
@@ -835,7 +1054,7 @@ class _Data:
     f0/2 with weight 0) and `found` the lines as found; `target` (R, F) the signature and
     `sigma` its scatter over windows, shrunk half-way to the pooled one; `valid` (R, F) the
     features that enter chi^2 and `weight` = valid / sigma; `n_feat`, `n_res` (the number of
-    residuals); `fs_rec` (Hz) the records' sampling rates."""
+    residuals); `fs_rec` (Hz) the records' sampling rates; `U` (m/s) their flow speeds."""
 
     records: tuple
     f0: np.ndarray
@@ -849,6 +1068,7 @@ class _Data:
     n_feat: int
     n_res: int
     fs_rec: np.ndarray
+    U: np.ndarray
 
 
 def _prepare_data(campaign, settings, lset) -> _Data:
@@ -914,30 +1134,46 @@ def _prepare_data(campaign, settings, lset) -> _Data:
         n_feat=n_feat,
         n_res=n_res,
         fs_rec=fs_rec,
+        U=np.array([r.U for r in recs]),
     )
 
 
 @dataclasses.dataclass(frozen=True)
 class _Starts:
     """Where every fit starts (stage 2): `v0` (P,) the start values of the parameter
-    columns, their charts `kinds` and scales `scale`; `u0`, `bdiv0` the softening chart's
-    offset and beta_div at the start; `starts` {candidate: [{path: value}, ...]} the starts
-    tried per candidate ({} means the column values); `shedding` the lines' support of the
-    shedding starts; `candidates` (vortex_shedding dropped without any extra line)."""
+    columns `paths`, their charts `kinds` and scales `scale`; `u0`, `bdiv0` the softening
+    chart's offset and beta_div at the start; `starts` {candidate: [{path: value}, ...]} the
+    starts tried per candidate ({} means the column values); `shedding` the lines' support
+    of the shedding starts; `candidates` (vortex_shedding dropped without any extra line)."""
 
+    paths: tuple
     v0: np.ndarray
-    kinds: list
+    kinds: tuple
     scale: np.ndarray
     u0: float
     bdiv0: float
     starts: dict
     shedding: list
-    candidates: list
+    candidates: tuple
+
+    def theta(self, theta, over) -> np.ndarray:
+        """`theta` with the coordinates of the values `over` {path: value}."""
+        th = theta.copy()
+        for p, v in over.items():
+            i = self.paths.index(p)
+            if self.kinds[i] == "softening":
+                th[i] = np.log(max(1.0 - v / self.bdiv0, 1e-6)) - self.u0
+            elif self.kinds[i] == "log":
+                th[i] = np.log(v / self.v0[i])
+            else:
+                th[i] = (v - self.v0[i]) / self.scale[i]
+        return th
 
 
-def _starts(full, quiet, paths, candidates, data, U, table, log) -> _Starts:
+def _starts(setup, data, log) -> _Starts:
     """Stage 2: the starts, from the model's values and, for vortex shedding, the data."""
-    candidates = list(candidates)
+    full, quiet, paths, U = setup.full, setup.quiet, setup.paths, data.U
+    candidates = list(setup.candidates)
     v0 = np.array([float(full.get(p)) for p in paths])
     starts = {c: [{}] for c in candidates}  # per candidate, the starts to try {path: value}
     shedding_support = []
@@ -956,18 +1192,17 @@ def _starts(full, quiet, paths, candidates, data, U, table, log) -> _Starts:
                 "vortex_shedding: starts from the extra lines, St = "
                 + ", ".join(f"{x['St']:.4g}" for x in sh)
             )
-    kinds = [chart_kind(full, p, v0[i]) for i, p in enumerate(paths)]
+    kinds = tuple(chart_kind(full, p, v0[i]) for i, p in enumerate(paths))
     scale = np.array([full.info(p).typical(v0[i]) for i, p in enumerate(paths)])
-    U_div = float(np.max(U))
     ib = next((i for i, k in enumerate(kinds) if k == "softening"), None)
     u0, bdiv0 = 0.0, np.inf
     if ib is not None:
-        bdiv0 = float(divergence_beta(quiet, table, U_div))
+        bdiv0 = float(divergence_beta(quiet, setup.table, float(np.max(U))))
         if v0[ib] >= bdiv0:
             log(f"start beta {v0[ib]:.4g} is beyond divergence ({bdiv0:.4g}); using 0.99 beta_div")
             v0[ib] = 0.99 * bdiv0
         u0 = np.log(1.0 - v0[ib] / bdiv0)
-    return _Starts(v0, kinds, scale, u0, bdiv0, starts, shedding_support, candidates)
+    return _Starts(paths, v0, kinds, scale, u0, bdiv0, starts, shedding_support, tuple(candidates))
 
 
 def _candidate_effects(own, candidates):
