@@ -72,7 +72,7 @@ from ._loss import LossSettings
 from ._model import Harvester, divergence_beta
 from ._params import model_to_dict
 from ._progress import Progress
-from ._signatures import FEATURES, extra_lines, record_signature, signature
+from ._signatures import FEATURES, extra_lines, noise_scatter, record_signature, signature
 
 __all__ = ["DiagnoseSettings", "Diagnosis", "diagnose", "CANDIDATES"]
 
@@ -97,7 +97,8 @@ class DiagnoseSettings:
     per round; `max_lines` extra spectral lines tracked per record; `features` the
     signature features that enter chi^2 (of `FEATURES` and `"lines"`), or None (default):
     every feature that the records carry, the harmonics `h2`, `h3` only when one is
-    detectable (its mean over windows above `detect` standard errors) in at least one record:
+    detectable (its mean over windows above `detect` standard errors, from the scatter over
+    windows but never below the noise's own, `noise_scatter`) in at least one record:
     a record reconstructed from a fitted sine has no harmonics to match. Features named
     explicitly enter as asked (aliased harmonics still never do). `n_sigma`: a candidate is
     named only when each coefficient that can vanish is more than `n_sigma` Gauss-Newton
@@ -1119,6 +1120,12 @@ def _prepare_data(campaign, settings, lset) -> _Data:
         )
     )
     sigma = np.sqrt(0.5 * std**2 + 0.5 * pooled[None, :] ** 2) + 1e-9
+    # Shrunk toward records of less noise (per power of the fundamental), a power ratio's
+    # sigma would fall below what the noise alone gives it in this record.
+    floor = np.array(
+        [noise_scatter(r, lines[i], a_ref[i], settings.window, lset) for i, r in enumerate(recs)]
+    )
+    sigma = np.maximum(sigma, floor)
     weight = np.where(valid, 1.0 / sigma, 0.0)
     n_res = int(valid.sum())
     return _Data(

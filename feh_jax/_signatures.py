@@ -23,7 +23,10 @@ in the record (the frequencies $k\\bar f$ move with $\\bar f$).
 window length; the signature of the record is the mean over its windows, and the standard
 deviation over windows (pooled over the records) is the scale against which a model's
 mismatch is judged. It holds the camera noise and the leakage of a finite window, both of
-which a simulated window of the same length also has.
+which a simulated window of the same length also has. For the power ratios it is never
+taken below the scatter that the noise alone gives them, known from the noise variance
+([`noise_scatter`][]): over a few windows the measured scatter of a ratio near zero (an
+exponential, not a Gaussian) is often far below its true value.
 
 **Extra lines** are peaks of the record's amplitude spectrum that are not near a multiple of
 the fundamental (or its alias about a multiple of the sampling rate), with a power above the noise floor at a false-alarm probability of 1 % over
@@ -40,7 +43,14 @@ import numpy as np
 from ._loss import LossSettings, spectral_features
 from ._spectra import amplitude_spectrum
 
-__all__ = ["FEATURES", "signature", "record_signature", "extra_lines", "noise_variance"]
+__all__ = [
+    "FEATURES",
+    "signature",
+    "record_signature",
+    "noise_scatter",
+    "extra_lines",
+    "noise_variance",
+]
 
 FEATURES = ("log_frequency", "log_amplitude", "offset", "h2", "h3")
 # Tiny additive terms keep log and abs differentiable at zero.
@@ -91,7 +101,8 @@ def extra_lines(t, w, f0, max_lines=2, false_alarm=0.01, guard=0.08, f_max=None)
     multiple of `f0` (and around 0) that is excluded; `f_max` band edge (Hz, default 0.45 of
     the sampling rate).
 
-    **Returns:** a list of `{frequency_Hz, amplitude_m}`, strongest first.
+    **Returns:** a list of `{frequency_Hz, amplitude_m}`, strongest first; the frequency and
+    amplitude are those of the maximum of the windowed spectrum between the bins.
     """
     t, w = np.asarray(t, float), np.asarray(w, float)
     fs = (len(t) - 1) / (t[-1] - t[0])
@@ -112,7 +123,24 @@ def extra_lines(t, w, f0, max_lines=2, false_alarm=0.01, guard=0.08, f_max=None)
         if 0 < i < len(amp) - 1 and amp[i] >= amp[i - 1] and amp[i] >= amp[i + 1]
     ]
     peaks.sort(key=lambda i: -amp[i])
-    return [{"frequency_Hz": float(f[i]), "amplitude_m": float(amp[i])} for i in peaks[:max_lines]]
+    return [_refine_line(t, w, f[i], f[1] - f[0]) for i in peaks[:max_lines]]
+
+
+def _refine_line(t, w, f_bin, df, n_grid=41):
+    """The line near the FFT bin `f_bin` (Hz), at the maximum of the Hann-windowed DTFT
+    within one bin `df` of it: a line between bins is read a fraction of a bin off by the FFT,
+    enough to start St of vortex shedding outside its narrow basin."""
+    h = np.hanning(len(w))
+    x = (w - w.mean()) * h
+    fg = f_bin + np.linspace(-df, df, n_grid)
+    X = np.abs(np.exp(-2j * np.pi * fg[:, None] * (t - t[0])[None, :]) @ x)
+    k = int(np.clip(np.argmax(X), 1, n_grid - 2))
+    # Parabola through the three grid points around the maximum (of |X|^2).
+    a, b, c = X[k - 1] ** 2, X[k] ** 2, X[k + 1] ** 2
+    d = 0.5 * (a - c) / (a - 2 * b + c) if (a - 2 * b + c) < 0 else 0.0
+    f_pk = fg[k] + d * (fg[1] - fg[0])
+    amp = 2.0 * np.abs(np.exp(-2j * np.pi * f_pk * (t - t[0])) @ x) / h.sum()
+    return {"frequency_Hz": float(f_pk), "amplitude_m": float(amp)}
 
 
 def noise_variance(t, w):
@@ -144,17 +172,56 @@ def _windows(t, w, length):
     return t[: k * n].reshape(k, n), w[: k * n].reshape(k, n)
 
 
-def record_signature(record, lines, a_ref, window, settings: LossSettings | None = None):
-    """Mean and standard deviation of a record's [`signature`][] over windows of `window` s,
-    with the noise variance of [`noise_variance`][].
-
-    **Returns:** `(mean, std, n_windows)`; arrays of shape `(5 + L,)`.
-    """
+def _window_signatures(record, lines, a_ref, window, settings):
+    """The signature of every window of `window` s of a record, with and without the noise
+    correction: `(corrected, raw)`, arrays `(n_windows, 5 + L)`."""
     t, w = record.steady()
     tw, ww = _windows(t, w, window)
     nv = noise_variance(t, w)
-    sig = jax.vmap(lambda a, b: signature(a, b, jnp.asarray(lines), a_ref, settings, noise_var=nv))(
-        jnp.asarray(tw), jnp.asarray(ww)
-    )
-    sig = np.asarray(sig)
-    return sig.mean(axis=0), sig.std(axis=0, ddof=1), sig.shape[0]
+    lines = jnp.asarray(lines)
+
+    def one(a, b):
+        return (
+            signature(a, b, lines, a_ref, settings, noise_var=nv),
+            signature(a, b, lines, a_ref, settings),
+        )
+
+    sig, raw = jax.vmap(one)(jnp.asarray(tw), jnp.asarray(ww))
+    return np.asarray(sig), np.asarray(raw)
+
+
+def noise_scatter(record, lines, a_ref, window, settings: LossSettings | None = None):
+    r"""The standard deviation that the measurement noise alone gives each power ratio
+    (`h2`, `h3`, `line_j`) of one window of `window` s, where the record holds no line;
+    0 for the other features.
+
+    At a frequency where the record holds a line $S$, the windowed transform is
+    $X = S + Z$ with $Z$ circular complex Gaussian, $E|Z|^2 = N$, so
+    $$\mathrm{Var}\,|X|^2 = N^2 + 2|S|^2N \ge N^2,$$
+    and over the fundamental's power $p_1$ the ratio scatters by at least $q = N/p_1$
+    (exactly so without a line: $|Z|^2$ is exponential), whatever the leakage adds. $q$ is
+    known from the noise variance of the whole record ([`noise_variance`][]); the scatter
+    over a few windows is not: of three windows, one in ten gives a standard deviation below
+    a third of the true one. (The $2|S|^2N$ term is left to the measured scatter: estimated
+    from a ratio near zero, it would be biased high.)
+
+    **Returns:** an array of shape `(5 + L,)`, dimensionless.
+    """
+    return _noise_floor(*_window_signatures(record, lines, a_ref, window, settings))
+
+
+def _noise_floor(sig, raw):
+    q = raw[:, 3:] - sig[:, 3:]  # N / p1, the same for every power ratio of a window
+    return np.concatenate([np.zeros(3), np.sqrt(np.mean(q**2, axis=0))])
+
+
+def record_signature(record, lines, a_ref, window, settings: LossSettings | None = None):
+    """Mean and standard deviation of a record's [`signature`][] over windows of `window` s,
+    with the noise variance of [`noise_variance`][]. The standard deviation of a power ratio
+    is never below the part that the noise alone gives it ([`noise_scatter`][]).
+
+    **Returns:** `(mean, std, n_windows)`; arrays of shape `(5 + L,)`.
+    """
+    sig, raw = _window_signatures(record, lines, a_ref, window, settings)
+    std = np.maximum(sig.std(axis=0, ddof=1), _noise_floor(sig, raw))
+    return sig.mean(axis=0), std, sig.shape[0]

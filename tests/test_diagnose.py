@@ -73,6 +73,7 @@ def test_added_mass_against_fluid_beam_position(table, vi_only, effect, coef, no
     ((k, v),) = coef.items()
     assert within(d.steps[0], k, v)
     assert closed(d)
+    assert d.adequacy["explained"], d.adequacy
 
 
 @pytest.mark.parametrize("k3,noise,seed", [(1.5e6, 3e-4, 2)])
@@ -88,6 +89,9 @@ def test_cubic_stiffness(model, table, k3, noise, seed):
     for other in step["indistinguishable_from"]:
         assert other == "quadratic_damping"
         assert step["discriminating_measurement"]["separation_sigma"] > 3
+    # h2 entered chi2 at 8 sigma (chi2 101 on 12 dof) while the records do not carry it: its
+    # sigma came from the scatter of 3 windows, a fifteenth of what the noise alone gives.
+    assert d.adequacy["explained"], d.adequacy
 
 
 def test_lift_offset(model, table):
@@ -101,17 +105,22 @@ def test_lift_offset(model, table):
 
 def test_vortex_shedding_starts_St_from_the_line(model, table):
     """The extra lines (the shedding line St U / D and its combination tones with the limit
-    cycle) start St and F_v; the effect is named first, significantly, and the gap shrinks."""
+    cycle) start St and F_v; the effect is named alone, significantly, St within 1 %, and the
+    data are explained. The basin of St is narrow (at St 0.2 % off, the frequency of the record
+    at 0.63 m/s is 27 sigma off, at 1.5 % off 500 sigma, with local minima between): from the
+    FFT bins of the lines, St started 0.2 % off and stopped at 0.2954 (chi2 316 on 16 dof),
+    with a spurious cubic stiffness named second."""
     d = run(model, model.with_effect(fj.VortexShedding(F_v=1e-2, St=0.3)), table, seed=5)
-    assert d.named_effects[0] == "vortex_shedding"
+    assert d.named_effects == ["vortex_shedding"]
     assert d.disagreement["records_with_extra_lines"] >= 2
     # A start from the lines, reading them as the shedding line or its combination tones.
     assert any(abs(x["St"] / 0.3 - 1) < 0.01 for x in d.starts["vortex_shedding"])
     step = d.steps[0]
-    assert abs(step["coefficients_final"]["St"] / 0.3 - 1) < 0.05
+    assert abs(step["coefficients_final"]["St"] / 0.3 - 1) < 0.01
     # Significant by the workflow's own criterion (the BIC drop), and the gap shrinks.
     assert step["score"] > FAST.threshold
     assert step["loss_after"] < step["loss_before"]
+    assert d.adequacy["explained"], d.adequacy
 
 
 def test_null_case_names_nothing(model, table, tmp_path):
@@ -136,6 +145,7 @@ def test_two_effects(model, table):
         assert s["loss_after"] < s["loss_before"]
         assert all(np.isfinite(v) and v > 0 for v in s["uncertainty_final"].values())
     assert closed(d)
+    assert d.adequacy["explained"], d.adequacy
 
 
 def test_bad_input(model, table):

@@ -63,6 +63,19 @@ def test_extra_lines_finds_a_line_and_no_false_ones():
     assert lines[0]["amplitude_m"] == pytest.approx(0.5e-3, rel=0.15)
 
 
+def test_extra_lines_are_read_between_the_bins():
+    """A line half-way between two FFT bins is read at the maximum of the windowed spectrum:
+    within a few mHz (the FFT bin alone is 1/(2T) off) and its amplitude within a few % (the
+    bin alone loses 15 % to the Hann window's scalloping)."""
+    rng = np.random.default_rng(2)
+    df = 1.0 / (t[-1] - t[0] + 1.0 / FS)
+    f1 = (round(11.8 / df) + 0.5) * df
+    w = 8e-3 * np.sin(2 * np.pi * 3.6 * t) + 0.5e-3 * np.sin(2 * np.pi * f1 * t + 1.0)
+    lines = fj.extra_lines(t, w + 2e-4 * rng.standard_normal(len(t)), 3.6)
+    assert lines[0]["frequency_Hz"] == pytest.approx(f1, abs=0.05 * df)
+    assert lines[0]["amplitude_m"] == pytest.approx(0.5e-3, rel=0.05)
+
+
 def test_shedding_starts_read_combination_tones(model):
     """Lines at the tones |f_v - k f_0| only (no line at f_v itself) still give St."""
     St, D = 0.3, float(model.vi.D)
@@ -88,3 +101,35 @@ def test_signature_gradient_against_finite_differences():
     fd = (f(3.6 + h) - f(3.6 - h)) / (2 * h)
     assert np.all(np.isfinite(np.asarray(g)))
     np.testing.assert_allclose(np.asarray(g), np.asarray(fd), rtol=1e-4, atol=1e-6)
+
+
+def test_noise_scatter_of_the_power_ratios_is_the_scatter_of_noisy_windows():
+    """The noise's share of the scatter of the power ratios, from the noise variance alone,
+    against their scatter over many noisy windows. Where the record holds nothing (h2, h3:
+    a ratio near zero, exponential in the power) z = (ratio - mean) / noise_scatter has unit
+    variance; at a line, 1 + 2|S|^2/N (Var|S + Z|^2 = N^2 + 2|S|^2 N), so the floor is a lower
+    bound there. A 3-window estimate gives neither: it was a fifteenth of the floor in a
+    proof case, where a harmonic that the records do not carry counted at 8 sigma."""
+    from feh_jax._signatures import noise_scatter
+
+    sig, n_win, T_win = 3e-4, 3, 6.0
+    tt = np.arange(int(n_win * T_win * FS) + 1) / FS
+    clean = 3.5e-3 * np.sin(2 * np.pi * 8.7 * tt) + 2e-4 * np.sin(2 * np.pi * 11.0 * tt + 0.4)
+    lines = jnp.asarray([11.0])
+    n = int(round(T_win * FS))
+    one = jax.jit(
+        jax.vmap(lambda w: fj.signature(jnp.asarray(tt[:n]), w, lines, 3.5e-3, noise_var=sig**2))
+    )
+    windows, floors = [], []
+    for seed in range(60):
+        w = clean + sig * np.random.default_rng(seed).standard_normal(len(tt))
+        floors.append(noise_scatter(fj.Record(t=tt, w=w, U=0.6), lines, 3.5e-3, T_win)[3:])
+        windows.append(np.asarray(one(jnp.asarray(w[: n_win * n].reshape(n_win, n))))[:, 3:])
+    windows, q = np.concatenate(windows), np.mean(floors, axis=0)
+    z = (windows - windows.mean(axis=0)) / q
+    # 180 windows: the variance of z is known to about 20 % (the ratios are exponential).
+    expected = np.array([1.0, 1.0, 1.0 + 2.0 * windows[:, 2].mean() / q[2]])
+    assert expected[2] > 10
+    assert np.var(z, axis=0) == pytest.approx(expected, rel=0.3)
+    # h2 and h3 are pure noise: the noise-corrected ratios are unbiased.
+    assert np.all(np.abs(windows.mean(axis=0)[:2]) < 3 * q[:2] / np.sqrt(180))
