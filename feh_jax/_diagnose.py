@@ -72,7 +72,7 @@ from ._loss import LossSettings
 from ._model import Harvester, divergence_beta
 from ._params import model_to_dict
 from ._progress import Progress
-from ._signatures import FEATURES, extra_lines, noise_scatter, record_signature, signature
+from ._signatures import FEATURES, _record_stats, extra_lines, signature
 
 __all__ = ["DiagnoseSettings", "Diagnosis", "diagnose", "CANDIDATES"]
 
@@ -349,8 +349,9 @@ def diagnose(
     t_start = time.perf_counter()
     log = log or (lambda s: None)
     setup = _setup(model, campaign, table, free, candidates, settings, loss_settings)
-    data = _prepare_data(setup.campaign, setup.settings, setup.lset)
+    data = _prepare_data(setup.campaign, setup.settings, setup.lset)  # the signature to match
     ctx = _context(setup, data, _starts(setup, data, log), progress)
+    # Rounds: recalibrate the current model, score every candidate, name the best, add it.
     rounds, steps = [], []
     free, theta, remaining = setup.free, np.zeros(len(setup.paths)), ctx.starts.candidates
     for index in range(setup.settings.max_effects + 1):
@@ -369,6 +370,7 @@ def diagnose(
         )
         if len(steps) >= setup.settings.max_effects or not remaining:
             break
+    # Check the result: swap in the strong alternatives, then drop what is not needed.
     steps, current = _swap_check(ctx, steps, current, log)
     steps, current = _backward_check(ctx, steps, current, log)
     ctx.solver.close()
@@ -1088,13 +1090,10 @@ def _prepare_data(campaign, settings, lset) -> _Data:
         for j, ln in enumerate(ls):
             lines[i, j], line_ok[i, j] = ln["frequency_Hz"], True
     lines = np.where(line_ok, lines, 0.5 * f0[:, None])  # an unused slot: weight 0 below
-    means, stds, n_win = [], [], []
-    for i, r in enumerate(recs):
-        mu, sd, nw = record_signature(r, lines[i], a_ref[i], settings.window, lset)
-        means.append(mu)
-        stds.append(sd)
-        n_win.append(nw)
-    target, std = np.array(means), np.array(stds)
+    stats = [
+        _record_stats(r, lines[i], a_ref[i], settings.window, lset) for i, r in enumerate(recs)
+    ]
+    target, std, n_win, floor = (np.array(x) for x in zip(*stats, strict=True))
     n_feat = target.shape[1]
     fs_rec = np.array([r.fs for r in recs])
     valid = np.ones_like(target, bool)
@@ -1122,9 +1121,6 @@ def _prepare_data(campaign, settings, lset) -> _Data:
     sigma = np.sqrt(0.5 * std**2 + 0.5 * pooled[None, :] ** 2) + 1e-9
     # Shrunk toward records of less noise (per power of the fundamental), a power ratio's
     # sigma would fall below what the noise alone gives it in this record.
-    floor = np.array(
-        [noise_scatter(r, lines[i], a_ref[i], settings.window, lset) for i, r in enumerate(recs)]
-    )
     sigma = np.maximum(sigma, floor)
     weight = np.where(valid, 1.0 / sigma, 0.0)
     n_res = int(valid.sum())

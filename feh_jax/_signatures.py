@@ -222,6 +222,12 @@ def record_signature(record, lines, a_ref, window, settings: LossSettings | None
 
     **Returns:** `(mean, std, n_windows)`; arrays of shape `(5 + L,)`.
     """
+    return _record_stats(record, lines, a_ref, window, settings)[:3]
+
+
+def _record_stats(record, lines, a_ref, window, settings):
+    """`(mean, std, n_windows, noise_scatter)` of [`record_signature`][] and
+    [`noise_scatter`][] from one pass over the windows."""
     sig, raw = _window_signatures(record, lines, a_ref, window, settings)
-    std = np.maximum(sig.std(axis=0, ddof=1), _noise_floor(sig, raw))
-    return sig.mean(axis=0), std, sig.shape[0]
+    floor = _noise_floor(sig, raw)
+    return sig.mean(axis=0), np.maximum(sig.std(axis=0, ddof=1), floor), sig.shape[0], floor
