@@ -111,6 +111,7 @@ from ._piezo import plane_stress_constants as plane_stress_constants
 from ._piezo import unimorph_section as unimorph_section
 from ._power import power_balance as power_balance
 from ._signatures import extra_lines as extra_lines
+from ._signatures import noise_scatter as noise_scatter
 from ._signatures import signature as signature
 from ._simulate import Trajectory as Trajectory
 from ._simulate import initial_state as initial_state
