@@ -751,12 +751,28 @@ def _context(setup, data, starts, progress) -> _Context:
 def _round(ctx, index, free, theta, remaining, log) -> _Round:
     """Stage 3, one round: recalibrate the current model (lane 0) and, beside it, the model
     with each remaining candidate from each of its starts, all in one batched solve; score
-    each candidate by its best start."""
+    each candidate by its best start. A start that holds coefficients (`_Starts.hold`: the
+    shedding frequency read off a spectral line) first fits the others with those held, in
+    one batched solve before, so that the joint fit begins inside their narrow basin."""
     lanes, owner = [(tuple(free), theta.copy())], [None]
     for c in remaining:
         for over in ctx.starts.starts[c]:
             lanes.append((tuple(free) + ctx.setup.keys(c), ctx.starts.theta(theta, over)))
             owner.append(c)
+    held = [
+        i
+        for i, c in enumerate(owner)
+        if c is not None and set(ctx.starts.hold.get(c, ())) & set(lanes[i][0])
+    ]
+    if held:
+        pre = ctx.solver.solve(
+            [
+                (tuple(p for p in lanes[i][0] if p not in ctx.starts.hold[owner[i]]), lanes[i][1])
+                for i in held
+            ]
+        )
+        for i, f in zip(held, pre, strict=True):
+            lanes[i] = (lanes[i][0], f.theta.copy())
     fits = ctx.solver.solve(lanes)
     current = fits[0]
     scores = []
@@ -1147,7 +1163,8 @@ class _Starts:
     columns `paths`, their charts `kinds` and scales `scale`; `u0`, `bdiv0` the softening
     chart's offset and beta_div at the start; `starts` {candidate: [{path: value}, ...]} the
     starts tried per candidate ({} means the column values); `shedding` the lines' support
-    of the shedding starts; `candidates` (vortex_shedding dropped without any extra line)."""
+    of the shedding starts; `candidates` (vortex_shedding dropped without any extra line);
+    `hold` {candidate: paths} held in a first fit (see [`_round`][])."""
 
     paths: tuple
     v0: np.ndarray
@@ -1158,6 +1175,7 @@ class _Starts:
     starts: dict
     shedding: list
     candidates: tuple
+    hold: dict = dataclasses.field(default_factory=dict)
 
     def theta(self, theta, over) -> np.ndarray:
         """`theta` with the coordinates of the values `over` {path: value}."""
@@ -1205,7 +1223,13 @@ def _starts(setup, data, log) -> _Starts:
             log(f"start beta {v0[ib]:.4g} is beyond divergence ({bdiv0:.4g}); using 0.99 beta_div")
             v0[ib] = 0.99 * bdiv0
         u0 = np.log(1.0 - v0[ib] / bdiv0)
-    return _Starts(paths, v0, kinds, scale, u0, bdiv0, starts, shedding_support, tuple(candidates))
+    # The shedding frequency from a line is accurate to ~1 mHz, and its basin is that narrow:
+    # chi2 rises 60-fold 0.2 % away (measured on the hidden-shedding proof case), so a joint
+    # first step with F_v still off can leave it. St is held while F_v fits first.
+    hold = {"vortex_shedding": ("effects.vortex_shedding.St",)} if shedding_support else {}
+    return _Starts(
+        paths, v0, kinds, scale, u0, bdiv0, starts, shedding_support, tuple(candidates), hold
+    )
 
 
 def _candidate_effects(own, candidates):
