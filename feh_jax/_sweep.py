@@ -326,9 +326,10 @@ def _lane_warnings(model, table, names, values, traj, static):
     return out
 
 
-@eqx.filter_jit
+@exported
 def _orbit_lanes(model, table, x, names, y0s, Ts, n_steps):
-    """The periodic orbit of every lane in one vmap (module-level: compiled once)."""
+    """The periodic orbit of every lane in one vmap (module-level: compiled once, and stored
+    for the next process, `feh_jax._compile.exported`)."""
     from ._orbit import _differentiable, _harvester_orbit_impl, half_peak_to_peak
 
     # Forward mode only (no gradients through a sweep): the plain stage loop traces faster.
