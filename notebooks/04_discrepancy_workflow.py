@@ -138,8 +138,9 @@ assert r0b["fluid_beam_position"]["score"] - r0b["added_mass"]["score"] > 10
 # Suppose the flume's pump shakes the rig at a fixed 5 Hz. No effect of the library does
 # that: vortex shedding also puts a line into the spectrum, but at St U / D, which moves with
 # the speed. The records below are generated with such a forcing, at three speeds. The
-# library alone cannot explain them, and the report says so, and where: an extra line at the
-# same frequency in every record. The user then writes the effect the report points to as a
+# library alone cannot explain them: its closest term, vortex shedding, is named, and the
+# report says that the data are still not explained, and where (the lines it cannot place).
+# The user then writes the effect the report points to as a
 # subclass of `fj.AbstractEffect` (a name, its coefficients, float fields and a `force`;
 # metadata is optional) and passes an instance among the candidates; its field values are
 # the starts, read off the report's line.
@@ -163,7 +164,9 @@ hidden = paper.with_effect(PumpVibration(F_p=3e-3, f_p=5.0))
 flume = fj.synthetic_campaign(hidden, table, (0.567, 0.60, 0.63), T=20.0 if FAST else 30.0,
                               fs=60.0, noise=2e-4, seed=5)
 lines = fj.DiagnoseSettings(transient=2.0, window=6.0, max_effects=1) if FAST else fj.DiagnoseSettings()
-lib = ("vortex_shedding", "cubic_stiffness") if FAST else fj.CANDIDATES
+# FAST (the tests) tries the closest library terms only; the full run tries every one.
+lib = (("vortex_shedding", "cubic_stiffness") if FAST
+       else tuple(c for c in fj.CANDIDATES if c not in paper.effect_names))
 d_lib = fj.diagnose(paper, flume, table, settings=lines, candidates=lib, progress=False)
 print("library only:", d_lib.verdict)
 print()
