@@ -1,7 +1,6 @@
 """Before/after timing of the open-model refactor (issue 9), measured in one run.
 
-Runs the same child script twice, in fresh processes: once against a reference tree (by
-default /work/main, the code before the refactor) and once against this tree, and reports
+Runs the same child script twice, in fresh processes: once against a reference tree (a checkout of the code before the refactor, e.g. `git worktree add ../ref f7f18cb`) and once against this tree, and reports
 medians and their ratio. The child does
 
 1. the calibration of gamma and beta on the reconstructed record from (1.5 gamma, 0.5 beta),
@@ -9,7 +8,7 @@ medians and their ratio. The child does
 2. one small diagnosis: 3 records (20 s, 60 frames/s, 0.2 mm noise) with a hidden lift
    offset, two candidates, one effect at most.
 
-    python benchmarks/open_model.py [--reference /work/main] [--repeats 3] [--out FILE]
+    python benchmarks/open_model.py --reference TREE [--repeats 3] [--out FILE]
 """
 
 from __future__ import annotations
@@ -61,7 +60,11 @@ def run(tree, repeats):
     env = dict(os.environ, PYTHONPATH=tree, JAX_ENABLE_X64="1")
     env.pop("JAX_COMPILATION_CACHE_DIR", None)  # both cold, no shared cache
     p = subprocess.run(
-        [sys.executable, "-c", CHILD, str(repeats)], env=env, capture_output=True, text=True
+        [sys.executable, "-c", CHILD, str(repeats)],
+        env=env,
+        capture_output=True,
+        text=True,
+        cwd=tree,  # `python -c` puts the working folder first on sys.path
     )
     if p.returncode:
         raise RuntimeError(f"{tree}: {p.stderr[-3000:]}")
@@ -71,7 +74,7 @@ def run(tree, repeats):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--reference", default="/work/main")
+    ap.add_argument("--reference", required=True)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", default="benchmarks/open_model.json")
     a = ap.parse_args()
