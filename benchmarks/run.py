@@ -286,9 +286,7 @@ def main():
     for n in sizes:
         u = np.linspace(0.57, 0.64, n)
         fj.sweep(model, u, table, t1=30.0, critical=False)
-        scaling[n] = median_time(
-            lambda u=u: fj.sweep(model, u, table, t1=30.0, critical=False), 1
-        )
+        scaling[n] = median_time(lambda u=u: fj.sweep(model, u, table, t1=30.0, critical=False), 1)
     res["sweep_scaling_s"] = scaling
 
     # -------------------------------------------------- gradient cost
