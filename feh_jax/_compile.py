@@ -82,6 +82,10 @@ def enable_compilation_cache(path=None) -> Path | None:
     # eager ops of a CLI call took seconds of a warm start (benchmarks/README.md).
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    # A size limit turns on JAX's file lock around cache reads and writes (filelock). Without
+    # it an entry is written in place, and a second process (a test worker, a notebook
+    # kernel) can read it half-written: an XLA abort, seen once in a two-worker suite run.
+    jax.config.update("jax_compilation_cache_max_size", 4 * 2**30)
     if "EQX_ON_ERROR" not in os.environ:
         _set_equinox_on_error("nan")
     _CACHE_DIR[0] = path
