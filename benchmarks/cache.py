@@ -95,6 +95,8 @@ def main(argv=None):
         os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
     )
     env.pop("FEH_JAX_NO_CACHE", None)
+    # The stored (jax.export) programs are opt-in; this benchmark measures them.
+    env["FEH_JAX_STORE_PROGRAMS"] = "1"
     results = {}
     for name, cmd in commands.items():
         first, second = [], []

@@ -61,7 +61,8 @@ def sweep_vs_scipy(model, table, lanes=128, scipy_runs=3):
             ],
             check=True,
             capture_output=True,
-            env=dict(os.environ, FEH_JAX_CACHE_DIR=cache),
+            # The stored (jax.export) programs are opt-in; the figures were measured with them.
+            env=dict(os.environ, FEH_JAX_CACHE_DIR=cache, FEH_JAX_STORE_PROGRAMS="1"),
         )
         return time.perf_counter() - t
 

@@ -44,6 +44,12 @@ __all__ = ["enable_compilation_cache", "bucket", "errors_as_nan", "exported"]
 
 # Whether the persistent cache is on, and where (None: off).
 _CACHE_DIR: list = [None]
+# Stored (jax.export) programs: opt-in. In fresh-clone suite runs on this machine, a worker
+# crashed in XLA twice (an abort, then a segmentation fault) while JAX's persistent cache
+# loaded the executable of a stored calibration program; not yet understood, so they are off
+# unless asked for (`enable_compilation_cache(store_programs=True)`, or
+# FEH_JAX_STORE_PROGRAMS=1).
+_STORE: list = [False]
 
 
 def bucket(n: int, minimum: int = 64) -> int:
@@ -62,13 +68,18 @@ def cache_dir() -> Path:
     return Path(base).expanduser() / "feh_jax"
 
 
-def enable_compilation_cache(path=None) -> Path | None:
+def enable_compilation_cache(path=None, *, store_programs: bool | None = None) -> Path | None:
     """Turn on JAX's persistent compilation cache for this process, in `path` (default
     [`cache_dir`][]: `~/.cache/feh_jax`), and keep equinox's runtime checks out of the
     compiled programs so that they can be cached (`EQX_ON_ERROR=nan` unless the environment
     sets `EQX_ON_ERROR`; feh_jax validates values in Python instead).
 
     `FEH_JAX_NO_CACHE=1` in the environment turns it off (returns None).
+
+    `store_programs` (default: `FEH_JAX_STORE_PROGRAMS=1` in the environment) also stores
+    the main programs with `jax.export` ([`exported`][]), so that a later process skips
+    tracing them too. It is experimental and off by default: a test worker crashed twice in
+    XLA while loading such a program's executable from the cache (README, compilation).
 
     **Returns:** the cache folder, or None when turned off.
     """
@@ -89,6 +100,9 @@ def enable_compilation_cache(path=None) -> Path | None:
     if "EQX_ON_ERROR" not in os.environ:
         _set_equinox_on_error("nan")
     _CACHE_DIR[0] = path
+    if store_programs is None:
+        store_programs = os.environ.get("FEH_JAX_STORE_PROGRAMS", "").strip() not in ("", "0")
+    _STORE[0] = bool(store_programs)
     return path
 
 
@@ -229,7 +243,7 @@ def exported(fn):
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        if kwargs or _CACHE_DIR[0] is None or jax.device_count() > 1:
+        if kwargs or _CACHE_DIR[0] is None or not _STORE[0] or jax.device_count() > 1:
             return jitted(*args, **kwargs)  # keyword calls: traced, as by eqx.filter_jit
         keyed = _program_key(fn, args)
         if keyed is None:

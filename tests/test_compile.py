@@ -31,6 +31,15 @@ class _Traces:
 _TRACES = _Traces()
 
 
+@pytest.fixture(autouse=True)
+def _store_programs():
+    """The stored programs are opt-in (`feh_jax._compile._STORE`); these tests turn them on."""
+    old = fj._compile._STORE[0]
+    fj._compile._STORE[0] = True
+    yield
+    fj._compile._STORE[0] = old
+
+
 @exported
 def _toy(x, n):
     return {"y": jnp.sin(x) * n, "n": jnp.asarray(n)}
