@@ -52,7 +52,7 @@ import optax
 
 from ._adequacy import adequacy
 from ._compile import exported
-from ._data import Campaign, Record
+from ._data import Campaign, Record, as_campaign
 from ._fit import (
     SimSettings,
     StopRule,
@@ -410,18 +410,12 @@ def calibrate(
 
     **Returns:** a [`CalibrationResult`][].
     """
-    from ._defaults import default_table
+    from ._defaults import model_table
 
     t_start = time.perf_counter()
     log = log or (lambda s: None)
-    if not isinstance(model, Harvester):
-        raise TypeError(f"model must be a Harvester, got {type(model).__name__}")
-    if table is not None and not isinstance(table, ForceTable):
-        raise TypeError(f"table must be a ForceTable, got {type(table).__name__}")
-    if isinstance(campaign, Record):
-        campaign = Campaign(name=campaign.name, records=(campaign,))
-    if not isinstance(campaign, Campaign):
-        raise TypeError(f"campaign must be a Campaign or a Record, got {type(campaign).__name__}")
+    table = model_table("calibrate", model, table)
+    campaign = as_campaign("calibrate", campaign)
     free = (free,) if isinstance(free, str) else tuple(free)
     if not free:
         raise ValueError("free must name at least one parameter")
@@ -434,7 +428,6 @@ def calibrate(
             strict=True,
         )
     )
-    table = default_table() if table is None else table
     settings = LossSettings() if settings is None else settings
     sim = SimSettings() if sim is None else sim
 

@@ -88,6 +88,19 @@ class Campaign:
         return len(self.records)
 
 
+def as_campaign(where: str, campaign) -> Campaign:
+    """`campaign` as a [`Campaign`][] (one [`Record`][] becomes a campaign of one).
+
+    **Raises:** `TypeError` for anything else."""
+    if isinstance(campaign, Record):
+        return Campaign(name=campaign.name, records=(campaign,))
+    if not isinstance(campaign, Campaign):
+        raise TypeError(
+            f"{where}: campaign must be a Campaign or a Record, got {type(campaign).__name__}"
+        )
+    return campaign
+
+
 def _speed(where, U):
     """U as a float (m/s), or a clear error for a missing, non-numeric or non-positive one."""
     if U is None:

@@ -131,21 +131,30 @@ def _embedded_table() -> ForceTable:
 
 def entry_table(where: str, model, U, table) -> ForceTable:
     """The force table of an entry point called as `where(model, U, table)`: `table`, or
-    the embedded one when it is None.
+    the embedded one when it is None (see [`model_table`][]).
 
-    **Raises:** `TypeError` when `model` is not a [`Harvester`][], when a [`ForceTable`][]
-    is passed as `U` (the argument order before 0.3 was `(model, table, U)`), or when
-    `table` is neither None nor a [`ForceTable`][].
+    **Raises:** `TypeError` when a [`ForceTable`][] is passed as `U` (the argument order
+    before 0.2 was `(model, table, U)`), or as [`model_table`][] does.
     """
-    from ._model import Harvester
-
-    if not isinstance(model, Harvester):
-        raise TypeError(f"{where}: model must be a Harvester, got {type(model).__name__}")
     if isinstance(U, ForceTable):
         raise TypeError(
             f"{where}(model, U, table): a ForceTable was passed as U; the speed comes "
             "before the table (versions before 0.2 took (model, table, U))"
         )
+    return model_table(where, model, table)
+
+
+def model_table(where: str, model, table) -> ForceTable:
+    """The force table of an entry point `where` that takes a `model` and a `table`:
+    `table`, or the embedded one when it is None.
+
+    **Raises:** `TypeError` when `model` is not a [`Harvester`][], or when `table` is
+    neither None nor a [`ForceTable`][].
+    """
+    from ._model import Harvester
+
+    if not isinstance(model, Harvester):
+        raise TypeError(f"{where}: model must be a Harvester, got {type(model).__name__}")
     if table is None:
         return _embedded_table()
     if not isinstance(table, ForceTable):

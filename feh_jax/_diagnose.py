@@ -56,7 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._adequacy import adequacy, line_pattern
-from ._data import Campaign, Record
+from ._data import Campaign, Record, as_campaign
 from ._effects import EFFECTS, AbstractEffect
 from ._fit import (
     SimSettings,
@@ -666,19 +666,12 @@ class _Context:
 
 def _setup(model, campaign, table, free, candidates, settings, loss_settings) -> _Setup:
     """Check the arguments; build the model that carries every candidate."""
-    from ._defaults import default_table
+    from ._defaults import model_table
 
-    if not isinstance(model, Harvester):
-        raise TypeError(f"model must be a Harvester, got {type(model).__name__}")
-    if table is not None and not isinstance(table, ForceTable):
-        raise TypeError(f"table must be a ForceTable, got {type(table).__name__}")
+    table = model_table("diagnose", model, table)
     settings = DiagnoseSettings() if settings is None else settings
     lset = LossSettings() if loss_settings is None else loss_settings
-    table = default_table() if table is None else table
-    if isinstance(campaign, Record):
-        campaign = Campaign(name=campaign.name, records=(campaign,))
-    if not isinstance(campaign, Campaign):
-        raise TypeError(f"campaign must be a Campaign or a Record, got {type(campaign).__name__}")
+    campaign = as_campaign("diagnose", campaign)
     if free is None:
         free = [f"effects.{e.name}.{k}" for e in model.effects for k in e.coefficients]
     free = resolve_free(model, list(free))

@@ -163,18 +163,18 @@ def make_target(record, settings: LossSettings, window: float | None = None) -> 
     for the measurement noise's share of the variance, $A^2 - 2\\sigma_n^2$, with $\\sigma_n^2$
     from the periodogram's median ([`feh_jax.noise_variance`][], which, unlike the residual
     of a harmonic fit, leaves the harmonics in, as the simulation has them)."""
-    from ._signatures import noise_variance
+    from ._signatures import _windows, noise_variance
 
     t, w = record.steady()
     h = record.harmonic()
     nv = noise_variance(t, w)
     fs = (len(t) - 1) / (t[-1] - t[0])
-    m = len(t) if window is None else int(round(window * fs))
-    m = m if 0 < m <= len(t) else len(t)
-    k = len(t) // m
-    tw = jnp.asarray(t[: k * m].reshape(k, m))
-    ww = jnp.asarray(w[: k * m].reshape(k, m))
-    feats = _window_features(tw, ww, settings)
+    if window is not None and 0 < int(round(window * fs)) <= len(t):
+        tw, ww = _windows(t, w, window, minimum=1)
+    else:
+        tw, ww = t[None], w[None]
+    k = tw.shape[0]
+    feats = _window_features(jnp.asarray(tw), jnp.asarray(ww), settings)
     # Remove the noise's share of the variance so the target amplitude is unbiased.
     a2 = np.asarray(feats["amplitude"]) ** 2
     amp = np.sqrt(np.maximum(a2 - 2 * nv, 0.25 * a2))

@@ -159,14 +159,19 @@ def noise_variance(t, w):
     return float(np.median(X2) / np.log(2.0) / np.sum(h**2))
 
 
-def _windows(t, w, length):
-    """Non-overlapping windows of `length` (s): `(t_win, w_win)` arrays `(n_win, n)`."""
+_COUNT = {1: "one", 2: "two"}
+
+
+def _windows(t, w, length, minimum=2):
+    """Non-overlapping windows of `length` (s): `(t_win, w_win)` arrays `(n_win, n)`, at
+    least `minimum` of them."""
     fs = (len(t) - 1) / (t[-1] - t[0])
     n = int(round(length * fs))
     k = len(t) // n
-    if k < 2:
+    if k < minimum:
         raise ValueError(
-            f"a record of {t[-1] - t[0]:.3g} s holds fewer than two windows of {length:g} s; "
+            f"a record of {t[-1] - t[0]:.3g} s holds fewer than {_COUNT.get(minimum, minimum)} windows of "
+            f"{length:g} s; "
             "the scatter of its signature cannot be measured (record longer, or shorten the "
             "simulation window)"
         )
