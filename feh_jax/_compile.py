@@ -34,6 +34,7 @@ import functools
 import hashlib
 import os
 import pickle
+import time
 import warnings
 from pathlib import Path
 
@@ -97,6 +98,7 @@ def enable_compilation_cache(path=None, *, store_programs: bool | None = None) -
     # it an entry is written in place, and a second process (a test worker, a notebook
     # kernel) can read it half-written: an XLA abort, seen once in a two-worker suite run.
     jax.config.update("jax_compilation_cache_max_size", 4 * 2**30)
+    _repair_access_times(path)
     if "EQX_ON_ERROR" not in os.environ:
         _set_equinox_on_error("nan")
     _CACHE_DIR[0] = path
@@ -104,6 +106,30 @@ def enable_compilation_cache(path=None, *, store_programs: bool | None = None) -
         store_programs = os.environ.get("FEH_JAX_STORE_PROGRAMS", "").strip() not in ("", "0")
     _STORE[0] = bool(store_programs)
     return path
+
+
+def _repair_access_times(path: Path) -> int:
+    """Give every cache entry its access-time file; returns how many were missing.
+
+    With a size limit, JAX's cache (0.10.2, `lru_cache._evict_if_needed`) reads the access
+    time of *every* entry before each write, and one entry without it (written by a process
+    without a size limit: an older feh_jax, another tool sharing the folder) makes every
+    later write fail with a warning, so the cache silently stops filling. Found here: a
+    second `feh-jax sweep` recompiled its 10-s lane program because of one such entry."""
+    try:
+        names = set(os.listdir(path))
+    except OSError:
+        return 0
+    stamp = time.time_ns().to_bytes(8, "little")
+    missing = 0
+    for name in names:
+        if name.endswith("-cache") and name[: -len("-cache")] + "-atime" not in names:
+            try:
+                (path / (name[: -len("-cache")] + "-atime")).write_bytes(stamp)
+                missing += 1
+            except OSError:  # a read-only cache: JAX's own reads still work
+                break
+    return missing
 
 
 def _set_equinox_on_error(value: str) -> str | None:

@@ -141,3 +141,26 @@ def test_keys_are_the_same_in_every_process():
 
     a, b = keys(1), keys(2)
     assert len(a) == 2 and a == b
+
+
+_FILL = """
+import sys, warnings
+import jax, jax.numpy as jnp
+import feh_jax as fj
+warnings.simplefilter("error")  # JAX reports a failed cache write as a warning
+fj.enable_compilation_cache(sys.argv[1])
+print(float(jax.jit(lambda x: jnp.sin(x) * 3.0)(jnp.asarray(0.25))))
+"""
+
+
+def test_cache_fills_beside_an_entry_without_access_time(tmp_path):
+    # An entry written by a process without a size limit has no "-atime" file; JAX 0.10.2
+    # then fails every later write (it reads every entry's access time before writing). The
+    # switch gives such entries one, so the cache keeps filling.
+    (tmp_path / "jit_legacy-0123-cache").write_bytes(b"not an executable")
+    env = {k: v for k, v in os.environ.items() if k != "FEH_JAX_NO_CACHE"}
+    subprocess.run([sys.executable, "-c", _FILL, str(tmp_path)], env=env, check=True)
+    entries = {p.name for p in tmp_path.glob("*-cache")} - {"jit_legacy-0123-cache"}
+    assert entries, "nothing was written to the cache"
+    assert all((tmp_path / (e[: -len("cache")] + "atime")).exists() for e in entries)
+    assert (tmp_path / "jit_legacy-0123-atime").exists()
