@@ -223,7 +223,8 @@ def _static_key(x):
     if callable(x) and _is_global(x):
         # A module's own function is the same object in every process (its code is keyed by
         # the library versions and feh_jax's source); a local one may close over values.
-        return ("function", x.__module__, x.__qualname__)
+        # A user's function is not in feh_jax's source hash: its code is keyed too.
+        return ("function", x.__module__, x.__qualname__, _code_key(x) if _is_users(x) else "")
     raise _Unkeyable(x)
 
 
@@ -235,11 +236,65 @@ def _code_key(fn) -> str:
 
 
 def _code_bytes(code) -> bytes:
-    # Nested code objects (lambdas) print with their address: their bytes instead.
-    parts = [code.co_code]
+    # Nested code objects (lambdas) print with their address: their bytes instead. The
+    # names: `jnp.sin` and `jnp.cos` differ only there.
+    parts = [code.co_code, repr(code.co_names).encode()]
     for c in code.co_consts:
         parts.append(_code_bytes(c) if hasattr(c, "co_code") else repr(c).encode())
     return b"|".join(parts)
+
+
+# Modules whose code is covered by the fingerprint's versions or feh_jax's source hash.
+_LIBRARIES = (
+    "feh_jax", "equinox", "diffrax", "jax", "jaxlib", "optax", "lineax", "optimistix",
+    "interpax", "numpy", "builtins",
+)  # fmt: skip
+
+
+def _user_code_key(args) -> str:
+    """A hash of the code of every class in `args` defined outside the libraries (an effect a
+    user wrote): its name and fields print in the treedef, its methods do not, and an edit
+    of them must not load the program traced from the old code."""
+    import equinox as eqx
+
+    seen: dict = {}
+
+    def visit(x):
+        if isinstance(x, list | tuple):
+            for v in x:
+                visit(v)
+        elif isinstance(x, dict):
+            for v in x.values():
+                visit(v)
+        elif isinstance(x, eqx.Module):
+            for cls in type(x).__mro__:
+                if not issubclass(cls, eqx.Module) or cls in seen or not _is_users(cls):
+                    continue
+                seen[cls] = _class_code(cls)
+            for f in dataclasses.fields(x):
+                visit(getattr(x, f.name, None))
+
+    visit(args)
+    if not seen:
+        return ""
+    h = hashlib.sha256()
+    for cls in sorted(seen, key=lambda c: f"{c.__module__}.{c.__qualname__}"):
+        h.update(f"{cls.__module__}.{cls.__qualname__}".encode() + seen[cls])
+    return "|user:" + h.hexdigest()[:16]
+
+
+def _is_users(obj) -> bool:
+    return (getattr(obj, "__module__", "") or "").split(".")[0] not in _LIBRARIES
+
+
+def _class_code(cls) -> bytes:
+    parts = []
+    for name, v in sorted(vars(cls).items()):
+        for f in (v, *(getattr(v, a, None) for a in ("fget", "__func__", "method"))):
+            code = getattr(f, "__code__", None)
+            if code is not None:
+                parts.append(name.encode() + b"=" + _code_bytes(code))
+    return b";".join(parts)
 
 
 def _is_global(f) -> bool:
@@ -304,7 +359,7 @@ def _program_key(fn, args):
         st_key = [_static_key(x) for x in st_leaves]
     except _Unkeyable:
         return None
-    structure = str(dyn_tree) + str(st_tree)
+    structure = str(dyn_tree) + str(st_tree) + _user_code_key(args)
     # The static fields print in the treedefs: a summarised array ("...") or an object
     # printed by address could stand for different values under one key.
     if "..." in structure or " at 0x" in structure:

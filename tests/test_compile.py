@@ -96,7 +96,7 @@ def test_transformations_and_callbacks_fall_back():
 def test_static_keys():
     assert _static_key(0.1) != _static_key(float(np.nextafter(0.1, 1.0)))
     assert _static_key(1) != _static_key(1.0) != _static_key(True)
-    assert _static_key(np.sin) == ("function", "numpy", "sin")
+    assert _static_key(np.sin) == ("function", "numpy", "sin", "")
     p = functools.partial(np.add, 1.0)
     assert _static_key(p) != _static_key(functools.partial(np.add, 2.0))
     with pytest.raises(_Unkeyable):
@@ -164,3 +164,38 @@ def test_cache_fills_beside_an_entry_without_access_time(tmp_path):
     assert entries, "nothing was written to the cache"
     assert all((tmp_path / (e[: -len("cache")] + "atime")).exists() for e in entries)
     assert (tmp_path / "jit_legacy-0123-atime").exists()
+
+
+_USER = """
+import equinox as eqx
+import jax.numpy as jnp
+
+
+class Pump(eqx.Module):
+    F: float
+
+    def __call__(self, t):
+        return self.F * jnp.{f}(t)
+
+
+def drive(t):
+    return jnp.{f}(t)
+"""
+
+
+def test_user_code_is_keyed(monkeypatch):
+    # A class or function a user wrote is not in feh_jax's source hash: an edit of its body
+    # under the same name must key another program, never load the old one.
+    import types
+
+    from feh_jax._compile import _user_code_key
+
+    keys = []
+    for f in ("sin", "cos", "cos"):
+        mod = types.ModuleType("user_effects")
+        exec(_USER.format(f=f), mod.__dict__)
+        monkeypatch.setitem(sys.modules, "user_effects", mod)
+        keys.append((_user_code_key((fj.default_model(), [mod.Pump(1.0)])), _static_key(mod.drive)))
+    assert keys[0][0] != keys[1][0] and keys[0][1] != keys[1][1]
+    assert keys[1] == keys[2]  # the same code, the same key
+    assert _user_code_key((fj.default_model(), fj.default_table())) == ""  # the library's own
