@@ -48,7 +48,6 @@ import jax
 import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from ._adequacy import adequacy
 from ._compile import exported
@@ -355,6 +354,9 @@ def _levenberg_marquardt(problem, theta, max_iter, rule, bar):
 
 
 def _make_optimizer(optimizer, learning_rate):
+    # optax only for the first-order options: its import is 0.1-0.2 s of every CLI call.
+    import optax
+
     if isinstance(optimizer, optax.GradientTransformation):
         return optimizer, False
     if optimizer == "adam":
@@ -551,6 +553,8 @@ def calibrate(
         best = history[-1]
         converged = lm.converged()
     else:
+        import optax
+
         opt, is_lbfgs = _make_optimizer(optimizer, learning_rate)
 
         @eqx.filter_jit

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 
-import matplotlib.pyplot as plt
 import numpy as np
 
 from ._spectra import amplitude_spectrum, dominant_harmonic, steady_part
@@ -29,13 +28,34 @@ __all__ = [
 _OUTSIDE = {"loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "fontsize": 8, "frameon": False}
 
 
+def _subplots(path, *args, **kw):
+    """`plt.subplots(*args, **kw)` where the figure is for the screen (`path` None: inline
+    in Jupyter, or a window); a figure without pyplot where it only goes to a file.
+
+    pyplot's import is about a third of a second, which a `feh-jax` command writing one
+    figure need not pay, and a figure outside pyplot is not left open in its registry."""
+    if path is None:
+        import matplotlib.pyplot as plt
+
+        return plt.subplots(*args, **kw)
+    from matplotlib.figure import Figure
+
+    grid = ("sharex", "sharey", "squeeze", "width_ratios", "height_ratios", "subplot_kw")
+    sub = {k: kw.pop(k) for k in (*grid, "gridspec_kw") if k in kw}
+    fig = Figure(**kw)  # the rest are the figure's, as in plt.subplots
+    return fig, fig.subplots(*args, **sub)
+
+
 def _save(fig, path):
     if path is not None:
         folder = os.path.dirname(os.fspath(path))
         if folder:
             os.makedirs(folder, exist_ok=True)
         fig.savefig(path, dpi=120, bbox_inches="tight")
-        plt.close(fig)
+        if getattr(fig.canvas, "manager", None) is not None:  # a pyplot figure: release it
+            import matplotlib.pyplot as plt
+
+            plt.close(fig)
     return fig
 
 
@@ -70,8 +90,13 @@ def fig4_record(t, w, path=None, label="reconstructed record (not measured)", wi
     a0 = min(max(tc - 0.5 * window_s, t[0]), t[-1] - window_s)
     a1 = a0 + window_s
 
-    fig, (top, bot) = plt.subplots(
-        2, 1, figsize=(9, 5.2), gridspec_kw={"height_ratios": [1, 1.6]}, constrained_layout=True
+    fig, (top, bot) = _subplots(
+        path,
+        2,
+        1,
+        figsize=(9, 5.2),
+        gridspec_kw={"height_ratios": [1, 1.6]},
+        constrained_layout=True,
     )
     # Bins of about two periods: the band shows how steady the amplitude is.
     tm, lo, hi = _envelope(t, w, bins=max(int((t[-1] - t[0]) * f0 / 2), 10))
@@ -110,7 +135,7 @@ def fig5_comparison(
     mod_label="model",
 ):
     """Fig. 5: (a) time histories and (b) amplitude spectra, record against model."""
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 3.8))
+    fig, (a, b) = _subplots(path, 1, 2, figsize=(11, 3.8))
     tr, wr = steady_part(t_rec, w_rec, discard)
     tm, wm = steady_part(t_mod, w_mod, discard)
     hr, hm = dominant_harmonic(tr, wr), dominant_harmonic(tm, wm)
@@ -164,7 +189,8 @@ def fig7_power(traj, balance, path=None, periods=3):
     # The beta term exchanges tens of mW each period and averages to ~0; the terms the paper
     # compares are a few mW: each gets its own panel and scale.
     has_beta = "P_fluid_beam_position" in out
-    fig, axs = plt.subplots(
+    fig, axs = _subplots(
+        path,
         2 if has_beta else 1,
         1,
         figsize=(9, 5.4 if has_beta else 3.6),
@@ -223,7 +249,7 @@ def calibration_figures(campaign, result, table, out_dir, discard=0.5):
         )
         paths.append(p)
     if len(result.history) > 1:
-        fig, ax = plt.subplots(figsize=(5, 3.2))
+        fig, ax = _subplots(out_dir, figsize=(5, 3.2))
         ax.semilogy(result.history, "k.-")
         ax.set_xlabel("iteration")
         ax.set_ylabel("loss")
@@ -235,7 +261,7 @@ def calibration_figures(campaign, result, table, out_dir, discard=0.5):
 def sweep_figure(res, path=None):
     """Amplitude, frequency and mean power against U, with each lane's status."""
     U = np.asarray(res.U)
-    fig, axs = plt.subplots(1, 3, figsize=(13, 3.6))
+    fig, axs = _subplots(path, 1, 3, figsize=(13, 3.6))
     ok = np.array([s == "ok" for s in res.status])
     for ax, y, lab in zip(
         axs,
@@ -295,7 +321,7 @@ def diagnosis_figures(diag, out_dir):
         ("2nd harmonic / 1st", "h2_data", "h2_model", None),
         ("3rd harmonic / 1st", "h3_data", "h3_model", None),
     ]
-    fig, axs = plt.subplots(1, 5, figsize=(17, 3.4))
+    fig, axs = _subplots(out_dir, 1, 5, figsize=(17, 3.4))
     for ax, (lab, kd, km, kf) in zip(axs, panels, strict=True):
         sc = 1e3 if "(mm)" in lab else 1.0
         d = np.array([p[kd] for p in per]) * sc
@@ -315,7 +341,7 @@ def diagnosis_figures(diag, out_dir):
     sp = diag.spectra
     if sp:
         n = len(sp["records"])
-        fig, axs = plt.subplots(n, 1, figsize=(8, 2.4 * n), squeeze=False)
+        fig, axs = _subplots(out_dir, n, 1, figsize=(8, 2.4 * n), squeeze=False)
         for i, ax in enumerate(axs[:, 0]):
             t, w = sp["records"][i]
             f, a = amplitude_spectrum(t, w)
@@ -332,7 +358,7 @@ def diagnosis_figures(diag, out_dir):
         axs[0, 0].legend(fontsize=7)
         paths.append(_save(fig, os.path.join(out_dir, "spectra.png")))
 
-    fig, ax = plt.subplots(figsize=(5, 3.2))
+    fig, ax = _subplots(out_dir, figsize=(5, 3.2))
     chis = [diag.gap_initial["chi2"]] + [s["loss_after"] for s in diag.steps]
     labels = ["start"] + [s["effect"] for s in diag.steps]
     ax.semilogy(range(len(chis)), chis, "ko-")
@@ -345,7 +371,7 @@ def diagnosis_figures(diag, out_dir):
 
 def power_map_figure(pm, path=None):
     """P_el(U, R) as a map over speed and load, with the optimal load R_opt(U) on it."""
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    fig, (ax, ax2) = _subplots(path, 1, 2, figsize=(11, 4))
     U, R = pm["U"], pm["R"]
     P = np.asarray(pm["P_el_W"], float) * 1e3
     if len(U) > 1:
@@ -377,7 +403,7 @@ def power_map_figure(pm, path=None):
 def design_figure(result, path=None):
     """The optimiser's history and the local grid check around the optimum."""
     free = list(result.parameters)
-    fig, axes = plt.subplots(1, 1 + len(free), figsize=(4.2 * (1 + len(free)), 3.6))
+    fig, axes = _subplots(path, 1, 1 + len(free), figsize=(4.2 * (1 + len(free)), 3.6))
     axes = np.atleast_1d(axes)
     P = [np.mean(h["P_el_W"]) * 1e3 for h in result.history]
     axes[0].plot(P, "k.-")
@@ -412,7 +438,7 @@ def bifurcation_diagram(branch, path=None, ax=None, xlabel=None):
     unstable dashed, the rest position at zero amplitude, markers at the bifurcations."""
     fig = None
     if ax is None:
-        fig, ax = plt.subplots(figsize=(6.4, 4.2))
+        fig, ax = _subplots(path, figsize=(6.4, 4.2))
     p, a, st = np.asarray(branch.p), np.asarray(branch.amplitude) * 1e3, np.asarray(branch.stable)
     start = 0
     for i in range(1, len(p) + 1):
