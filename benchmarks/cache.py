@@ -94,9 +94,9 @@ def main(argv=None):
     env = dict(
         os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
     )
+    # The CLI's defaults: the cache and its stored (jax.export) programs on.
     env.pop("FEH_JAX_NO_CACHE", None)
-    # The stored (jax.export) programs are opt-in; this benchmark measures them.
-    env["FEH_JAX_STORE_PROGRAMS"] = "1"
+    env.pop("FEH_JAX_STORE_PROGRAMS", None)
     results = {}
     for name, cmd in commands.items():
         first, second = [], []

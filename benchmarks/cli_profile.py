@@ -103,3 +103,9 @@ def run(out, argv):
 
 if __name__ == "__main__":
     run(sys.argv[1], sys.argv[2:])
+    # Then leave as the `feh-jax` console script does (feh_jax.cli.run): at once, without
+    # the interpreter's teardown of JAX, unless FEH_JAX_FAST_EXIT=0.
+    from feh_jax import cli
+
+    if cli._fast_exit():
+        cli.exit_now(0)

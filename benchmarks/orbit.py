@@ -61,8 +61,11 @@ def sweep_vs_scipy(model, table, lanes=128, scipy_runs=3):
             ],
             check=True,
             capture_output=True,
-            # The stored (jax.export) programs are opt-in; the figures were measured with them.
-            env=dict(os.environ, FEH_JAX_CACHE_DIR=cache, FEH_JAX_STORE_PROGRAMS="1"),
+            # The CLI's defaults (the stored programs on), whatever this shell sets.
+            env={
+                **{k: v for k, v in os.environ.items() if k != "FEH_JAX_STORE_PROGRAMS"},
+                "FEH_JAX_CACHE_DIR": cache,
+            },
         )
         return time.perf_counter() - t
 

@@ -63,14 +63,19 @@ def _add_warnings(path, msgs, **more):
 def main():
     """feh_jax: cantilever flow energy harvesters with C-shaped vibration inducers.
 
-    Compiled programs are kept in ~/.cache/feh_jax (JAX's persistent cache), so a second
-    call skips compilation; FEH_JAX_NO_CACHE=1 turns that off, FEH_JAX_CACHE_DIR moves it.
+    Compiled programs are kept in ~/.cache/feh_jax (JAX's persistent cache), and the main
+    ones also stored traced (jax.export), so a second call skips tracing and compilation;
+    FEH_JAX_NO_CACHE=1 turns both off, FEH_JAX_STORE_PROGRAMS=0 the stored programs only,
+    FEH_JAX_CACHE_DIR moves the folder.
     """
     # Files only, no window: the CLI picks the backend for itself (the library never does).
     os.environ.setdefault("MPLBACKEND", "Agg")
     from ._compile import enable_compilation_cache
 
-    enable_compilation_cache()
+    # Stored programs on by default here, opt-in in the library: a CLI call is one short
+    # process, while the crashes seen (README, compilation) were in long-lived test workers.
+    store = os.environ.get("FEH_JAX_STORE_PROGRAMS", "1").strip() not in ("", "0")
+    enable_compilation_cache(store_programs=store)
 
 
 @main.command()
@@ -623,5 +628,44 @@ def optimize(params, table, U, free, steps, t1, out, no_figures):
     )
 
 
+def run():
+    """The `feh-jax` console script: `main`, then the process ends at once.
+
+    A normal interpreter exit spends 0.7-0.8 s here tearing down JAX (its compiled programs
+    and buffers, module by module), a sixth of a warm `feh-jax sweep` and more than its
+    compilation-cache loads (benchmarks/README.md). Every output is a closed file by then,
+    so the process flushes its streams and logging and leaves with `os._exit`;
+    FEH_JAX_FAST_EXIT=0 keeps the normal exit. `main` itself (click's testing runner, other
+    Python code) is unaffected, and an unexpected exception still ends the normal way."""
+    if not _fast_exit():
+        sys.exit(main())
+    code = 0
+    try:
+        main()
+    except SystemExit as e:  # click ends every command this way
+        code = e.code
+    if code is not None and not isinstance(code, int):
+        print(code, file=sys.stderr)
+        code = 1
+    exit_now(code or 0)
+
+
+def _fast_exit() -> bool:
+    return os.environ.get("FEH_JAX_FAST_EXIT", "1").strip() not in ("", "0")
+
+
+def exit_now(code: int = 0):
+    """End the process now (`os._exit`) after flushing logging and the standard streams."""
+    import logging
+
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except Exception:  # a closed pipe: nothing left to say
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    run()

@@ -13,6 +13,11 @@ import feh_jax as fj  # noqa: E402
 # kernels and the CLI subprocesses (they inherit FEH_JAX_CACHE_DIR): a program compiled by
 # one of them is loaded by the others. FEH_JAX_NO_CACHE=1 turns it off.
 os.environ.setdefault("FEH_JAX_CACHE_DIR", str(fj.cache_dir()))
+# The CLI stores traced programs by default, the library on request (README, compilation);
+# a test worker is a long-lived process like a notebook kernel, so it keeps the library's
+# default even where a test runs the CLI in-process. test_compile turns the store on for its
+# own tests, and test_cli checks the CLI's default in a subprocess.
+os.environ.setdefault("FEH_JAX_STORE_PROGRAMS", "0")
 fj.enable_compilation_cache()
 
 
