@@ -51,6 +51,12 @@ __all__ = [
 
 BIFURCATION_TYPES = ("hopf", "fold", "period_doubling", "torus", "divergence")
 
+# The trivial Floquet multiplier is exactly 1; further than this from it, the monodromy
+# matrix of the fixed-step shooting map is too coarse to tell stability (measured on the
+# Parkinson-Smith harvester at 64 steps per period: 1.81 at U = 0.703 m/s, where a spurious
+# -7.1 became a "period doubling"; 4e-4 at 128 steps).
+TRIVIAL_TOL = 1e-2
+
 
 @dataclasses.dataclass
 class Branch:
@@ -60,7 +66,10 @@ class Branch:
     `(n, d)` states at phase 0; `amplitude` half peak to peak of the observable; `multipliers`
     `(n, d)` (complex); `stable` (bool); `bifurcations` a list of dicts `{type, p,
     amplitude, index}` (`index`: the point after which it lies); `param` the parameter's
-    name; `status` why the continuation stopped.
+    name; `status` why the continuation stopped; `trivial_error` `(n,)` how far the
+    multiplier nearest 1 lies from it (exactly 1 for the exact orbit: the error of the
+    monodromy matrix), and `warnings` where it exceeds [`TRIVIAL_TOL`][] (there the stability
+    and the crossings beside the point are not reliable: each crossing carries `reliable`).
     """
 
     s: np.ndarray
@@ -73,6 +82,8 @@ class Branch:
     bifurcations: list
     param: str = "p"
     status: str = ""
+    trivial_error: np.ndarray | None = None
+    warnings: list = dataclasses.field(default_factory=list)
 
     @property
     def frequency(self):
@@ -89,10 +100,19 @@ class Branch:
             "frequency_Hz": [float(x) for x in self.frequency],
             "stable": [bool(x) for x in self.stable],
             "bifurcations": [
-                {"type": b["type"], pk: float(b["p"]), amplitude_key: float(b["amplitude"])}
+                {
+                    "type": b["type"],
+                    pk: float(b["p"]),
+                    amplitude_key: float(b["amplitude"]),
+                    "reliable": bool(b.get("reliable", True)),
+                }
                 for b in self.bifurcations
             ],
             "status": self.status,
+            "trivial_multiplier_error": (
+                None if self.trivial_error is None else [float(x) for x in self.trivial_error]
+            ),
+            "warnings": list(self.warnings),
         }
 
     def save_json(self, path, **kw):
@@ -289,6 +309,13 @@ def continuation(
     x, ok, _, t, amp, mu = first
     if not bool(ok):
         return _empty(param, "no orbit at the start")
+    if normal_form:
+        # Newton may land on the orbit's other crossing of the section (the state at phase 0
+        # then points the other way from the rest state): growth is away from the rest state
+        # as found, not as predicted.
+        away = np.r_[np.asarray(x)[:d] - np.asarray(y0) / ys, 0.0, 0.0]
+        if float(np.asarray(t) @ away) < 0:
+            t = -t
     pts, tans, data = [np.asarray(x)], [np.asarray(t)], [(float(amp), np.asarray(mu))]
     status = "max_points"
     h = float(ds)
@@ -388,6 +415,8 @@ def _assemble(prob, pts, tans, data, param, status, tol):
     mu = np.array([np.asarray(m) for _, m in data])
     nout = np.array([np.sum(np.abs(_nontrivial(m)) > 1.0) for m in mu])
     stable = nout == 0
+    triv = np.array([float(np.min(np.abs(np.asarray(m) - 1.0))) for m in mu])
+    good = triv <= TRIVIAL_TOL
     bifs = []
     tp = np.array([t[-1] for t in tans])
     for i in range(len(X) - 1):
@@ -409,7 +438,22 @@ def _assemble(prob, pts, tans, data, param, status, tol):
                 p_c, a_c = _refine_crossing(
                     prob, jnp.asarray(X[i]), jnp.asarray(tans[i]), ds, kind, f0, tol
                 )
-            bifs.append({"type": kind, "p": p_c, "amplitude": a_c, "index": i})
+            reliable = bool(good[i] and good[i + 1])
+            bifs.append(
+                {"type": kind, "p": p_c, "amplitude": a_c, "index": i, "reliable": reliable}
+            )
+    warns = []
+    if not good.all():
+        bad = np.nonzero(~good)[0]
+        pb = Z[bad, -1]
+        n_bad = sum(1 for b in bifs if not b.get("reliable", True))
+        warns.append(
+            f"{bad.size} of {len(X)} points have a trivial Floquet multiplier off 1 by more than "
+            f"{TRIVIAL_TOL:g} (up to {triv.max():.3g}, {param} in {pb.min():.4g}..{pb.max():.4g}):"
+            " the shooting map is under-resolved there (raise n_steps); their stability"
+            + (f" and {n_bad} crossing(s) beside them are" if n_bad else " is")
+            + " not reliable"
+        )
     return Branch(
         s=s,
         p=Z[:, -1],
@@ -421,6 +465,8 @@ def _assemble(prob, pts, tans, data, param, status, tol):
         bifurcations=bifs,
         param=param,
         status=status,
+        trivial_error=triv,
+        warnings=warns,
     )
 
 
@@ -453,13 +499,21 @@ def harvester_continuation(
     ds_max=0.5,
     max_points: int = 150,
     rest_points: int = 401,
+    start: str = "eigenvector",
 ) -> Branch:
     """The harvester's branch of limit cycles in `param` over `p_range` (`(start, stop)`).
 
-    Starts at the first destabilising Hopf point of the rest branch in the range (critical
-    eigenvector, tip amplitude `eps` m), or else from an orbit seeded by a transient at the
-    range's start. The rest branch's Hopf and divergence points are added to
-    `Branch.bifurcations` (amplitude 0).
+    Starts at the first destabilising Hopf point of the rest branch in the range, or else
+    from an orbit seeded by a transient at the range's start. At a Hopf point, `start`
+    chooses the first orbit: `"eigenvector"` (default) an orbit of tip amplitude `eps` m
+    along the critical eigenvector at the point, or `"normal_form"` the cycle that
+    [`hopf_normal_form`][] predicts 1 % of the range past the point, on its side (falling
+    back to the eigenvector where the first Lyapunov coefficient is not finite or its cycle
+    does not exist). Both give the same branch; on the Parkinson-Smith harvester the normal
+    form's amplitude 2.2 % past the Hopf point is half the orbit's (3.2e-5 against 6.2e-5 m;
+    the table is a cubic spline, whose third derivative is only piecewise constant), so the
+    default starts at a fixed small amplitude instead. `Branch.status` says which was used. The rest branch's Hopf and divergence points
+    are added to `Branch.bifurcations` (amplitude 0).
 
     **Arguments:** `model`, `table`; `p_range` (m/s for `param="U"`, else the path's SI
     unit); `param` "U" or a params.json path (with `U` the fixed speed, m/s); `n_steps` steps
@@ -474,6 +528,8 @@ def harvester_continuation(
 
     if param != "U" and U is None:
         raise ValueError(f"continuation in {param!r} needs the fixed flow speed U (m/s)")
+    if start not in ("normal_form", "eigenvector"):
+        raise ValueError(f"start must be 'normal_form' or 'eigenvector', got {start!r}")
     if param != "U":
         model.get(param)  # names a wrong path early
     lo, hi = sorted(float(v) for v in p_range)
@@ -505,15 +561,27 @@ def harvester_continuation(
         om = h["omega_rad_s"]
         a_modal = amplitude_scale / abs(z[0])
         kw["y_scale"] = np.r_[np.full(n, a_modal), np.full(n, om * a_modal), extra + 1.0]
+        rest_state = np.zeros(model.n_state)
+        used, hopf = "eigenvector", (h["eigenvector"], om, eps / abs(z[0]))
+        if start == "normal_form":
+            nf = hopf_normal_form(
+                vector_field, rest_state, h["p"], make_args=_HarvesterArgs(param), base=base
+            )
+            dp = 0.01 * (hi - lo)
+            if np.isfinite(nf["l1"]) and nf["l1"] != 0:
+                side = 1.0 if -nf["dsigma_dp"] / (nf["omega"] * nf["l1"]) > 0 else -1.0
+                if hopf_cycle(nf, rest_state, side * dp, section=c) is not None:
+                    used, hopf = f"normal_form ({nf['criticality']})", dict(nf, dp=dp)
         br = continuation(
             vector_field,
-            np.zeros(2 * n),
+            rest_state,
             None,
             h["p"],
-            hopf=(h["eigenvector"], om, eps / abs(z[0])),
+            hopf=hopf,
             min_amplitude=0.1 * eps,
             **kw,
         )
+        br.status = f"{br.status}; started from the Hopf point by {used}"
     else:
         p0 = float(p_range[0])
         m0, U0 = (model, p0) if param == "U" else (model.set(param, p0), U)

@@ -529,6 +529,7 @@ def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, o
         from . import plots
 
         plots.bifurcation_diagram(br, os.path.join(out, "bifurcation.png"))
+    _warnings(br.warnings, False)
     counts = {}
     for b in br.bifurcations:
         counts[b["type"]] = counts.get(b["type"], 0) + 1

@@ -453,17 +453,19 @@ def bifurcation_diagram(branch, path=None, ax=None, xlabel=None):
     seen = set()
     for b in branch.bifurcations:
         mk, col = _BIF_MARKERS[b["type"]]
+        ok = b.get("reliable", True)
+        name = b["type"].replace("_", " ") + ("" if ok else " (not reliable)")
         ax.plot(
             b["p"],
             b["amplitude"] * 1e3,
             mk,
-            color=col,
-            mfc="none" if mk not in "x" else col,
+            color=col if ok else "0.55",
+            mfc="none" if mk not in "x" else (col if ok else "0.55"),
             ms=8,
             mew=1.8,
-            label=b["type"].replace("_", " ") if b["type"] not in seen else None,
+            label=name if name not in seen else None,
         )
-        seen.add(b["type"])
+        seen.add(name)
     ax.axhline(0.0, color="0.6", lw=0.8)
     ax.set_xlabel(xlabel or ("U (m/s)" if branch.param == "U" else branch.param))
     ax.set_ylabel("tip amplitude, half peak to peak (mm)")

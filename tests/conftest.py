@@ -55,6 +55,7 @@ _SLOW = {
     "test_simulate.py": {"test_late_time_gradient_with_saveat_ts"},
     "test_sweep.py": {"test_sharded_sweep_is_identical_to_single_device"},
     "test_equivalent_beam.py": {"test_beam_width_inferred_from_table_A1"},
+    "test_continuation_harvester.py": {"test_normal_form_start_and_multiplier_accuracy"},
 }
 
 

@@ -126,3 +126,23 @@ def test_sweep_by_orbits_reports_the_orbit_electrical_power(table):
     assert res.efficiency[0] == pytest.approx(
         pel / (0.5 * float(m.fluid.rho_f) * 0.63**3 * float(m.vi.D) * float(m.vi.span)), rel=1e-9
     )
+
+
+def test_normal_form_start_and_multiplier_accuracy(model):
+    """Both Hopf starts give the same folds; where the shooting map is too coarse (64 steps
+    per period at high speed) the trivial multiplier leaves 1, and the branch says so: a
+    warning, and any crossing beside such a point marked not reliable (a planar system has
+    no period doubling, so one found there is an artefact)."""
+    ps, tb = _ps_model(model), fj.parkinson_smith_table()
+    kw = dict(n_steps=64, ds_max=0.08)
+    a = fj.harvester_continuation(ps, tb, (0.2, 0.8), **kw)
+    b = fj.harvester_continuation(ps, tb, (0.2, 0.8), start="normal_form", **kw)
+    assert "by eigenvector" in a.status and "by normal_form (supercritical)" in b.status
+    fa, fb = (sorted(x["p"] for x in br.of_type("fold")) for br in (a, b))
+    assert len(fa) == 2 and np.allclose(fa, fb, rtol=1e-4)
+    for br in (a, b):
+        assert br.trivial_error.shape == br.p.shape
+        assert (br.trivial_error[br.p < 0.6] < fj._continuation.TRIVIAL_TOL).all()
+        assert br.warnings and "raise n_steps" in br.warnings[0]
+        assert all(not x["reliable"] for x in br.of_type("period_doubling"))
+    assert b.of_type("period_doubling")  # the artefact this check exists for
