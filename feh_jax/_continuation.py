@@ -56,6 +56,10 @@ BIFURCATION_TYPES = ("hopf", "fold", "period_doubling", "torus", "divergence")
 # Parkinson-Smith harvester at 64 steps per period: 1.81 at U = 0.703 m/s, where a spurious
 # -7.1 became a "period doubling"; 4e-4 at 128 steps).
 TRIVIAL_TOL = 1e-2
+# Step control against branch jumping: the corrector may move at most this fraction of the
+# step from the predictor, and successive tangents may turn by at most arccos of this.
+_MAX_CORRECTION = 0.5
+_MIN_COS_TURN = 0.9
 
 
 @dataclasses.dataclass
@@ -321,7 +325,14 @@ def continuation(
     h = float(ds)
     while len(pts) < max_points:
         x_new, ok, iters, t_new, amp, mu = _arclength(prob, x, t, h, tol)
-        if not bool(ok) or int(iters) > max_newton // 2 + 1:
+        # A step whose corrector travelled far from the predictor, or whose tangent turned
+        # sharply, may have jumped to another branch (seen on the Parkinson-Smith harvester:
+        # the unstable branch ran into the stable one and back to the Hopf point, missing a
+        # fold): shorten it, as AUTO's and MatCont's angle control do.
+        moved = float(jnp.linalg.norm(x_new - (x + h * t)))
+        turned = float(t_new @ t)
+        jumped = moved > _MAX_CORRECTION * h or turned < _MIN_COS_TURN
+        if not bool(ok) or int(iters) > max_newton // 2 + 1 or jumped:
             h *= 0.5
             if h < ds_min:
                 status = "step_too_small"

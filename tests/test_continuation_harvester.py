@@ -129,20 +129,28 @@ def test_sweep_by_orbits_reports_the_orbit_electrical_power(table):
 
 
 def test_normal_form_start_and_multiplier_accuracy(model):
-    """Both Hopf starts give the same folds; where the shooting map is too coarse (64 steps
-    per period at high speed) the trivial multiplier leaves 1, and the branch says so: a
-    warning, and any crossing beside such a point marked not reliable (a planar system has
-    no period doubling, so one found there is an artefact)."""
+    """Both Hopf starts, and 64 or 96 steps per period, give the same two folds (at 96, the
+    CLI's default, the unstable branch used to jump onto the stable one and run back to the
+    Hopf point, missing the lower fold: the step control now refuses such a step). Where the
+    shooting map is too coarse (64 steps at high speed) the trivial multiplier leaves 1 and
+    the branch says so: a warning, and the crossings beside those points marked not reliable;
+    at 96 steps it stays within the tolerance."""
     ps, tb = _ps_model(model), fj.parkinson_smith_table()
-    kw = dict(n_steps=64, ds_max=0.08)
-    a = fj.harvester_continuation(ps, tb, (0.2, 0.8), **kw)
-    b = fj.harvester_continuation(ps, tb, (0.2, 0.8), start="normal_form", **kw)
+    a = fj.harvester_continuation(ps, tb, (0.2, 0.8), n_steps=64, ds_max=0.08)
+    b = fj.harvester_continuation(ps, tb, (0.2, 0.8), n_steps=64, ds_max=0.08, start="normal_form")
+    c = fj.harvester_continuation(ps, tb, (0.2, 0.8), n_steps=96, ds_max=0.08)
     assert "by eigenvector" in a.status and "by normal_form (supercritical)" in b.status
-    fa, fb = (sorted(x["p"] for x in br.of_type("fold")) for br in (a, b))
-    assert len(fa) == 2 and np.allclose(fa, fb, rtol=1e-4)
+    folds = [sorted(x["p"] for x in br.of_type("fold")) for br in (a, b, c)]
+    assert len(folds[0]) == 2
+    np.testing.assert_allclose(folds[1], folds[0], rtol=1e-4)
+    np.testing.assert_allclose(folds[2], folds[0], rtol=1e-3)
+    tol = fj._continuation.TRIVIAL_TOL
     for br in (a, b):
         assert br.trivial_error.shape == br.p.shape
-        assert (br.trivial_error[br.p < 0.6] < fj._continuation.TRIVIAL_TOL).all()
-        assert br.warnings and "raise n_steps" in br.warnings[0]
-        assert all(not x["reliable"] for x in br.of_type("period_doubling"))
-    assert b.of_type("period_doubling")  # the artefact this check exists for
+        assert (br.trivial_error[br.p < 0.6] < tol).all()
+        bad = br.trivial_error > tol
+        assert bad.any() and br.warnings and "raise n_steps" in br.warnings[0]
+        for x in br.bifurcations:
+            if "reliable" in x:  # a multiplier crossing, read next to points i, i + 1
+                assert x["reliable"] == (not bad[x["index"]] and not bad[x["index"] + 1])
+    assert (c.trivial_error < tol).all() and c.warnings == []
