@@ -112,10 +112,15 @@ show(fig)
 ps_model = fj.Harvester(beam=model.beam, vi=model.vi, fluid=model.fluid,
                         effects=(fj.StructuralDamping(0.2),))
 ps_table = fj.parkinson_smith_table()
-br = fj.harvester_continuation(ps_model, ps_table, (0.2, 0.8), n_steps=64,
+br = fj.harvester_continuation(ps_model, ps_table, (0.2, 0.8), n_steps=64 if FAST else 96,
                                ds_max=0.08)
 for b in br.bifurcations:
     print(f'{b["type"]:12s} U = {b["p"]:.4f} m/s   a = {1e3 * b["amplitude"]:.3f} mm')
+# How far to trust the branch: the trivial Floquet multiplier is exactly 1 for the exact
+# orbit, so its distance from 1 measures the shooting map's error (warned above 1e-2).
+print(f"largest trivial-multiplier error: {br.trivial_error.max():.1e}")
+for w in br.warnings:
+    print("warning:", w)
 hopf = br.of_type("hopf")[0]["p"]
 folds = sorted(b["p"] for b in br.of_type("fold"))
 print("folds / Hopf speed:", np.round(np.array(folds) / hopf, 3), "(averaging: 1.237, 1.835)")
