@@ -101,8 +101,9 @@ def _ps_model(model):
 
 
 def equal_accuracy(model, table, U, *, w0, dt, fs, t_max, target=1e-4, n_steps=64):
-    """The steady state at `U` by an orbit (`n_steps` per period, seeded by a 2-s transient
-    included in its time)
+    """The steady state at `U` by an orbit (the fewest steps per period of 24, 32, 48 and
+    `n_steps` that meets `target`, seeded by the shortest transient of 0.3-2 s from which it
+    still does, the seed included in its time)
     and by the shortest fixed-step transient whose fundamental amplitude (fitted over its
     last 10 periods) is within `target` of the reference orbit (1024 steps per period, seeded
     by a `t_max` transient from the same `w0`), found on one `t_max` run and then timed at
@@ -131,11 +132,27 @@ def equal_accuracy(model, table, U, *, w0, dt, fs, t_max, target=1e-4, n_steps=6
     errs = {t: error(long, t) for t in grid}
     need = next((t for t in grid if all(errs[u] <= target for u in grid if u >= t)), None)
 
-    def orbit():
-        y0, T = orbit_guess(model, table, U, t1=2.0, dt=dt, w0=w0)
-        return fj.harvester_orbit(model, U=U, table=table, y0=y0, T=T, n_steps=n_steps)
+    def orbit(n, seed):
+        g = orbit_guess(model, table, U, t1=seed, dt=dt, w0=w0)
+        if g is None:  # too short a seed to find a period
+            return None
+        return fj.harvester_orbit(model, U=U, table=table, y0=g[0], T=g[1], n_steps=n)
 
-    t_orb, orb = timed(orbit, repeats=9)
+    def meets(o):
+        if o is None:
+            return False
+        ok = int(o.result) == 0 and abs(float(o.T) / T_ref - 1) < 1e-3  # the same cycle
+        return ok and abs(float(o.harmonics_m(1)[0]) / a_ref - 1) <= target
+
+    # Equal effort on both sides: the transient is the shortest that meets the target; the
+    # orbit the coarsest (fewest steps per period of 24, 32, 48, `n_steps`) that does, from
+    # the shortest seeding transient (0.3, 0.5, 1 or 2 s) from which it still does.
+    finest = n_steps
+    for n_steps in (*(n for n in (24, 32, 48) if n < finest), finest):  # noqa: B020
+        if meets(orbit(n_steps, 2.0)):
+            break
+    seed = next((s for s in (0.3, 0.5, 1.0) if meets(orbit(n_steps, s))), 2.0)
+    t_orb, orb = timed(lambda: orbit(n_steps, seed), repeats=9)
     e_orb = abs(float(orb.harmonics_m(1)[0]) / a_ref - 1)
     same = abs(float(orb.T) / T_ref - 1) < 1e-5
     t_30, tr30 = timed(lambda: transient(30.0), repeats=3)
@@ -151,6 +168,7 @@ def equal_accuracy(model, table, U, *, w0, dt, fs, t_max, target=1e-4, n_steps=6
         "orbit_on_the_reference_cycle": bool(same),
         "orbit_meets_target": bool(e_orb <= target),
         "orbit_n_steps": n_steps,
+        "orbit_seed_s": seed,
         "transient_30s_s": t_30,
         "transient_30s_error": error(tr30, 30.0),
         "speedup_vs_30s": t_30 / t_orb,
