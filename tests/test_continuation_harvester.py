@@ -129,9 +129,10 @@ def test_sweep_by_orbits_reports_the_orbit_electrical_power(table):
 
 
 def test_normal_form_start_and_multiplier_accuracy(model):
-    """Both Hopf starts, and 64 or 96 steps per period, give the same two folds (at 96, the
-    CLI's default, the unstable branch used to jump onto the stable one and run back to the
-    Hopf point, missing the lower fold: the step control now refuses such a step). Where the
+    """Both Hopf starts, 64 or 96 steps per period and the library's default steps give the
+    same two folds (at 96, the CLI's default, the unstable branch used to jump onto the
+    stable one and run back to the Hopf point, missing the lower fold, and the library's
+    default ds_max skipped both: the step control now refuses such a step). Where the
     shooting map is too coarse (64 steps at high speed) the trivial multiplier leaves 1 and
     the branch says so: a warning, and the crossings beside those points marked not reliable;
     at 96 steps it stays within the tolerance."""
@@ -139,11 +140,13 @@ def test_normal_form_start_and_multiplier_accuracy(model):
     a = fj.harvester_continuation(ps, tb, (0.2, 0.8), n_steps=64, ds_max=0.08)
     b = fj.harvester_continuation(ps, tb, (0.2, 0.8), n_steps=64, ds_max=0.08, start="normal_form")
     c = fj.harvester_continuation(ps, tb, (0.2, 0.8), n_steps=96, ds_max=0.08)
+    d = fj.harvester_continuation(ps, tb, (0.2, 0.8))  # the library's defaults (ds_max 0.5)
     assert "by eigenvector" in a.status and "by normal_form (supercritical)" in b.status
-    folds = [sorted(x["p"] for x in br.of_type("fold")) for br in (a, b, c)]
+    folds = [sorted(x["p"] for x in br.of_type("fold")) for br in (a, b, c, d)]
     assert len(folds[0]) == 2
     np.testing.assert_allclose(folds[1], folds[0], rtol=1e-4)
     np.testing.assert_allclose(folds[2], folds[0], rtol=1e-3)
+    np.testing.assert_allclose(folds[3], folds[0], rtol=1e-3)  # skipped both, before
     tol = fj._continuation.TRIVIAL_TOL
     for br in (a, b):
         assert br.trivial_error.shape == br.p.shape
