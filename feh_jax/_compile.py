@@ -61,6 +61,15 @@ def bucket(n: int, minimum: int = 64) -> int:
     return 3 * p // 4 if 3 * p // 4 >= n else p
 
 
+def env_flag(name: str, default: bool = False) -> bool:
+    """An on/off switch from the environment: unset is `default`, empty or "0" is off,
+    anything else on."""
+    value = os.environ.get(name)
+    if value is None:
+        return default
+    return value.strip() not in ("", "0")
+
+
 def cache_dir() -> Path:
     """`$FEH_JAX_CACHE_DIR`, else `$XDG_CACHE_HOME/feh_jax`, else `~/.cache/feh_jax`."""
     if os.environ.get("FEH_JAX_CACHE_DIR"):
@@ -84,7 +93,7 @@ def enable_compilation_cache(path=None, *, store_programs: bool | None = None) -
 
     **Returns:** the cache folder, or None when turned off.
     """
-    if os.environ.get("FEH_JAX_NO_CACHE", "").strip() not in ("", "0"):
+    if env_flag("FEH_JAX_NO_CACHE"):
         return None
     path = Path(path).expanduser() if path is not None else cache_dir()
     path.mkdir(parents=True, exist_ok=True)
@@ -103,7 +112,7 @@ def enable_compilation_cache(path=None, *, store_programs: bool | None = None) -
         _set_equinox_on_error("nan")
     _CACHE_DIR[0] = path
     if store_programs is None:
-        store_programs = os.environ.get("FEH_JAX_STORE_PROGRAMS", "").strip() not in ("", "0")
+        store_programs = env_flag("FEH_JAX_STORE_PROGRAMS")
     _STORE[0] = bool(store_programs)
     return path
 

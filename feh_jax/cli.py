@@ -70,12 +70,11 @@ def main():
     """
     # Files only, no window: the CLI picks the backend for itself (the library never does).
     os.environ.setdefault("MPLBACKEND", "Agg")
-    from ._compile import enable_compilation_cache
+    from ._compile import enable_compilation_cache, env_flag
 
     # Stored programs on by default here, opt-in in the library: a CLI call is one short
     # process, while the crashes seen (README, compilation) were in long-lived test workers.
-    store = os.environ.get("FEH_JAX_STORE_PROGRAMS", "1").strip() not in ("", "0")
-    enable_compilation_cache(store_programs=store)
+    enable_compilation_cache(store_programs=env_flag("FEH_JAX_STORE_PROGRAMS", True))
 
 
 @main.command()
@@ -652,7 +651,9 @@ def run():
 
 
 def _fast_exit() -> bool:
-    return os.environ.get("FEH_JAX_FAST_EXIT", "1").strip() not in ("", "0")
+    from ._compile import env_flag
+
+    return env_flag("FEH_JAX_FAST_EXIT", True)
 
 
 def exit_now(code: int = 0):
