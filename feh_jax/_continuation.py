@@ -266,7 +266,7 @@ def continuation(
         # The normal-form predictor: the first cycle |dp| past the Hopf point, on the side
         # where it exists (there for l1 < 0 the rest is unstable; for l1 > 0 it is stable).
         dp = float(hopf.get("dp", 0.01 * (p_hi - p_lo)))
-        side = 1.0 if -hopf["dsigma_dp"] / (hopf["omega"] * hopf["l1"]) > 0 else -1.0
+        side = _cycle_side(hopf)
         y_start, T, _ = hopf_cycle(hopf, np.asarray(y0), side * dp, section=np.asarray(c))
         p0 = float(p0) + side * dp
         y_dir = (y_start - np.asarray(y0)) / np.linalg.norm(y_start - np.asarray(y0))
@@ -523,8 +523,9 @@ def harvester_continuation(
     does not exist). Both give the same branch; on the Parkinson-Smith harvester the normal
     form's amplitude 2.2 % past the Hopf point is half the orbit's (3.2e-5 against 6.2e-5 m;
     the table is a cubic spline, whose third derivative is only piecewise constant), so the
-    default starts at a fixed small amplitude instead. `Branch.status` says which was used. The rest branch's Hopf and divergence points
-    are added to `Branch.bifurcations` (amplitude 0).
+    default starts at a fixed small amplitude instead. `Branch.status` says which was used.
+    The rest branch's Hopf and divergence points are added to `Branch.bifurcations`
+    (amplitude 0).
 
     **Arguments:** `model`, `table`; `p_range` (m/s for `param="U"`, else the path's SI
     unit); `param` "U" or a params.json path (with `U` the fixed speed, m/s); `n_steps` steps
@@ -580,7 +581,7 @@ def harvester_continuation(
             )
             dp = 0.01 * (hi - lo)
             if np.isfinite(nf["l1"]) and nf["l1"] != 0:
-                side = 1.0 if -nf["dsigma_dp"] / (nf["omega"] * nf["l1"]) > 0 else -1.0
+                side = _cycle_side(nf)
                 if hopf_cycle(nf, rest_state, side * dp, section=c) is not None:
                     used, hopf = f"normal_form ({nf['criticality']})", dict(nf, dp=dp)
         br = continuation(
@@ -688,6 +689,11 @@ def hopf_normal_form(f, x0, p, make_args=None, base=None, dp=None):
         "q": q,
         "criticality": "supercritical" if l1 < 0 else "subcritical",
     }
+
+
+def _cycle_side(nf) -> float:
+    """The side of the Hopf point (+1 or -1 in p) where the normal form's cycle exists."""
+    return 1.0 if -nf["dsigma_dp"] / (nf["omega"] * nf["l1"]) > 0 else -1.0
 
 
 def hopf_cycle(nf, x0, dp, section=None):
