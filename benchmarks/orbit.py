@@ -147,10 +147,7 @@ def equal_accuracy(model, table, U, *, w0, dt, fs, t_max, target=1e-4, n_steps=6
     # Equal effort on both sides: the transient is the shortest that meets the target; the
     # orbit the coarsest (fewest steps per period of 24, 32, 48, `n_steps`) that does, from
     # the shortest seeding transient (0.3, 0.5, 1 or 2 s) from which it still does.
-    finest = n_steps
-    for n_steps in (*(n for n in (24, 32, 48) if n < finest), finest):  # noqa: B020
-        if meets(orbit(n_steps, 2.0)):
-            break
+    n_steps = next((n for n in (24, 32, 48) if n < n_steps and meets(orbit(n, 2.0))), n_steps)
     seed = next((s for s in (0.3, 0.5, 1.0) if meets(orbit(n_steps, s))), 2.0)
     t_orb, orb = timed(lambda: orbit(n_steps, seed), repeats=9)
     e_orb = abs(float(orb.harmonics_m(1)[0]) / a_ref - 1)

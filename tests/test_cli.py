@@ -2,6 +2,9 @@
 
 import csv
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -167,15 +170,12 @@ def test_diagnose_command(tmp_path, model, table):
 def test_console_script_exits_fast_with_its_outputs_and_codes(tmp_path):
     # The console script (`feh_jax.cli:run`) leaves with os._exit after flushing: its files
     # must be whole, its messages printed and its exit codes click's.
-    import subprocess
-    import sys
-
     def cli(*args, **env):
         return subprocess.run(
             [sys.executable, "-m", "feh_jax.cli", *args],
             capture_output=True,
             text=True,
-            env={**__import__("os").environ, **env},
+            env={**os.environ, **env},
         )
 
     r = cli("defaults", "--out", str(tmp_path / "d"))
@@ -195,10 +195,6 @@ def test_console_script_exits_fast_with_its_outputs_and_codes(tmp_path):
 def test_cli_stores_programs_by_default(tmp_path):
     # The console script stores its main programs (jax.export) beside the compilation cache:
     # a second call loads them. FEH_JAX_STORE_PROGRAMS=0 turns that off.
-    import os
-    import subprocess
-    import sys
-
     def sim(cache, **env):
         base = {k: v for k, v in os.environ.items() if not k.startswith("FEH_JAX_")}
         args = ["simulate", "--U", "0.61", "--t1", "1.5", "--out", str(tmp_path / "s.csv")]
