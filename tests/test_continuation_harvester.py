@@ -157,3 +157,8 @@ def test_normal_form_start_and_multiplier_accuracy(model):
             if "reliable" in x:  # a multiplier crossing, read next to points i, i + 1
                 assert x["reliable"] == (not bad[x["index"]] and not bad[x["index"] + 1])
     assert (c.trivial_error < tol).all() and c.warnings == []
+
+
+def test_continuation_bad_start(model, table):
+    with pytest.raises(ValueError, match="start must be 'normal_form' or 'eigenvector'"):
+        fj.harvester_continuation(model, table, (0.5, 0.7), start="hopf")
