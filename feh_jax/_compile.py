@@ -41,15 +41,24 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from . import _memory_maps
+
+try:  # no public form in jax 0.10.2; without it the memory-map guard runs only when asked
+    from jax._src.core import trace_state_clean
+except ImportError:  # pragma: no cover
+
+    def trace_state_clean() -> bool:
+        return False
+
+
 __all__ = ["enable_compilation_cache", "bucket", "errors_as_nan", "exported"]
 
 # Whether the persistent cache is on, and where (None: off).
 _CACHE_DIR: list = [None]
-# Stored (jax.export) programs: opt-in. In fresh-clone suite runs on this machine, a worker
-# crashed in XLA twice (an abort, then a segmentation fault) while JAX's persistent cache
-# loaded the executable of a stored calibration program; not yet understood, so they are off
-# unless asked for (`enable_compilation_cache(store_programs=True)`, or
-# FEH_JAX_STORE_PROGRAMS=1).
+# Stored (jax.export) programs: opt-in in the library, on in the CLI. They were made opt-in
+# after test workers crashed in XLA while loading a stored program's executable; the cause
+# turned out to be the kernel's memory-map cap, reached by any long-lived process whatever
+# it loads (feh_jax._memory_maps), and the defaults were left as they were.
 _STORE: list = [False]
 
 
@@ -88,8 +97,7 @@ def enable_compilation_cache(path=None, *, store_programs: bool | None = None) -
 
     `store_programs` (default: `FEH_JAX_STORE_PROGRAMS=1` in the environment) also stores
     the main programs with `jax.export` ([`exported`][]), so that a later process skips
-    tracing them too. It is experimental and off by default: a test worker crashed twice in
-    XLA while loading such a program's executable from the cache (README, compilation).
+    tracing them too. Off by default in Python, on in the CLI (README, compilation).
 
     **Returns:** the cache folder, or None when turned off.
     """
@@ -333,6 +341,8 @@ def exported(fn):
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
+        if trace_state_clean():
+            _memory_maps.guard()  # before XLA's mappings reach the kernel's cap
         if kwargs or _CACHE_DIR[0] is None or not _STORE[0] or jax.device_count() > 1:
             return jitted(*args, **kwargs)  # keyword calls: traced, as by eqx.filter_jit
         keyed = _program_key(fn, args)

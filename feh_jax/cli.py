@@ -73,7 +73,7 @@ def main():
     from ._compile import enable_compilation_cache, env_flag
 
     # Stored programs on by default here, opt-in in the library: a CLI call is one short
-    # process, while the crashes seen (README, compilation) were in long-lived test workers.
+    # process, where tracing is most of a warm call (README, compilation).
     enable_compilation_cache(store_programs=env_flag("FEH_JAX_STORE_PROGRAMS", True))
 
 

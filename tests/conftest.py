@@ -8,6 +8,7 @@ jax.config.update("jax_enable_x64", True)
 import pytest  # noqa: E402
 
 import feh_jax as fj  # noqa: E402
+from feh_jax import _memory_maps  # noqa: E402
 
 # One persistent compilation cache for every test worker (pytest-xdist), the notebooks'
 # kernels and the CLI subprocesses (they inherit FEH_JAX_CACHE_DIR): a program compiled by
@@ -19,6 +20,37 @@ os.environ.setdefault("FEH_JAX_CACHE_DIR", str(fj.cache_dir()))
 # own tests, and test_cli checks the CLI's default in a subprocess.
 os.environ.setdefault("FEH_JAX_STORE_PROGRAMS", "0")
 fj.enable_compilation_cache()
+
+
+@pytest.fixture(autouse=True)
+def _memory_map_guard():
+    """After each test, release compiled programs if the worker holds more than half of the
+    kernel's memory-map cap (feh_jax._memory_maps): a worker that held every program of the
+    suite crashed in XLA past the cap. Tests that jit their own functions bypass the guard
+    in feh_jax's entry points, hence this one."""
+    yield
+    _memory_maps.guard()
+
+
+def pytest_sessionfinish(session):
+    if hasattr(session.config, "workeroutput"):  # an xdist worker: report to the controller
+        session.config.workeroutput["memory_maps"] = dict(_memory_maps.STATS)
+
+
+_WORKER_MAPS: list = []
+
+
+def pytest_testnodedown(node, error):
+    stats = getattr(node, "workeroutput", {}).get("memory_maps")
+    if stats:
+        _WORKER_MAPS.append((node.gateway.id, stats))
+
+
+def pytest_terminal_summary(terminalreporter):
+    rows = _WORKER_MAPS or [("main", dict(_memory_maps.STATS))]
+    cap = _memory_maps.limit()
+    per_worker = ", ".join(f"{w} peak {s['peak']}, {s['releases']} releases" for w, s in rows)
+    terminalreporter.write_line(f"memory maps (cap {cap}): {per_worker}")
 
 
 @pytest.fixture(scope="session")

@@ -1,0 +1,106 @@
+"""The memory-map guard (`feh_jax._memory_maps`): compiled programs hold memory mappings
+until released; past a fraction of the kernel's cap the guard releases them, so a long-lived
+process stays under the cap (beyond it XLA's CPU backend crashes the process)."""
+
+import warnings
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+import feh_jax as fj
+from feh_jax import _compile, _memory_maps
+
+pytestmark = pytest.mark.skipif(
+    _memory_maps.count() is None or _memory_maps.limit() is None,
+    reason="needs /proc/self/maps and vm.max_map_count (Linux)",
+)
+
+
+def _program(k):
+    """A new program for each k (a new function object: never a cache hit in this process)."""
+
+    def f(x):
+        for i in range(30):
+            x = jnp.sin(x * (k + i + 1.0)) + jnp.cumsum(x)[::-1]
+        return x
+
+    return jax.jit(f)
+
+
+def test_count_and_limit_read_the_kernel():
+    with open("/proc/sys/vm/max_map_count") as f:
+        assert _memory_maps.limit() == int(f.read())
+    n = _memory_maps.count()
+    with open("/proc/self/maps") as f:
+        # Python's own allocations may add a mapping between the two reads.
+        assert abs(sum(1 for _ in f) - n) <= 2
+
+
+def test_programs_hold_mappings_until_released(model, table):
+    # A real program: small ones share pages and their count moves in lumps.
+    run = lambda: fj.simulate(model, 0.63, table, t1=1.0, fs=50.0)
+    _memory_maps.release()
+    before = _memory_maps.count()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        run()
+    held = _memory_maps.count() - before
+    assert held >= 200  # 705 measured in a fresh process
+    _memory_maps.release()
+    assert _memory_maps.count() - before < held / 2
+
+
+def test_guard_releases_past_the_fraction_and_warns_once(monkeypatch):
+    """The guard's rule on a count that grows by 100 a program (a stand-in for XLA's, whose
+    small programs move it in lumps), under a cap of 2,000 at fraction 1/2."""
+    x = jnp.linspace(0.0, 1.0, 64)
+    state = {"n": 0}
+    real_release = _memory_maps.release
+
+    def release():
+        real_release()
+        state["n"] = 0
+
+    monkeypatch.setattr(_memory_maps, "count", lambda: state["n"])
+    monkeypatch.setattr(_memory_maps, "limit", lambda: 2000)
+    monkeypatch.setattr(_memory_maps, "release", release)
+    monkeypatch.setattr(_memory_maps, "_WARNED", [False])
+    monkeypatch.setattr(_memory_maps, "STATS", {"peak": 0, "releases": 0})
+    seen = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for k in range(25):
+            _program(k)(x).block_until_ready()
+            state["n"] += 100
+            seen.append(_memory_maps.guard(0.5))
+    # Released at 1,100 each time (past 1,000): after programs 11 and 22.
+    assert [i for i, n in enumerate(seen) if n == 1100] == [10, 21]
+    assert max(seen) == 1100
+    assert _memory_maps.STATS == {"peak": 1100, "releases": 2}
+    messages = [str(w.message) for w in caught if "memory mappings" in str(w.message)]
+    assert len(messages) == 1 and "vm.max_map_count" in messages[0]  # once per process
+
+
+def test_guard_counts_only_after_new_programs():
+    x = jnp.linspace(0.0, 1.0, 64)
+    _program(100)(x).block_until_ready()
+    assert _memory_maps.guard(fraction=1.0) is not None  # a new program: counted
+    assert _memory_maps.guard(fraction=1.0) is None  # none since: not counted
+    _program(101)  # made, not compiled
+    assert _memory_maps.guard(fraction=1.0) is None
+
+
+def test_compiled_entry_points_guard_outside_traces(monkeypatch):
+    calls = []
+    monkeypatch.setattr(_compile._memory_maps, "guard", lambda: calls.append(1))
+    double = _compile.exported(lambda x: 2 * x)
+    assert float(double(jnp.asarray(1.5))) == 3.0
+    assert calls == [1]
+    assert float(jax.jit(lambda x: double(x))(jnp.asarray(1.5))) == 3.0  # inside a trace
+    assert calls == [1]
+    m, tb = fj.default_model(), fj.default_table()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fj.simulate(m, 0.63, tb, t1=1.0, fs=50.0)
+    assert len(calls) > 1  # simulate's programs go through the guard
