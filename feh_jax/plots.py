@@ -46,12 +46,14 @@ def _subplots(path, *args, **kw):
     return fig, fig.subplots(*args, **sub)
 
 
-def _save(fig, path):
+def _save(fig, path, tight=True):
+    """Write `fig` to `path` (its folder made), cropped to its content unless `tight` is
+    False (a figure laid out to its size)."""
     if path is not None:
         folder = os.path.dirname(os.fspath(path))
         if folder:
             os.makedirs(folder, exist_ok=True)
-        fig.savefig(path, dpi=120, bbox_inches="tight")
+        fig.savefig(path, dpi=120, bbox_inches="tight" if tight else None)
         if getattr(fig.canvas, "manager", None) is not None:  # a pyplot figure: release it
             import matplotlib.pyplot as plt
 
@@ -261,7 +263,18 @@ def calibration_figures(campaign, result, table, out_dir, discard=0.5):
 def sweep_figure(res, path=None):
     """Amplitude, frequency and mean power against U, with each lane's status."""
     U = np.asarray(res.U)
-    fig, axs = _subplots(path, 1, 3, figsize=(13, 3.6))
+    # Margins fixed in inches, not found by tight_layout and a tight bounding box: those are
+    # two layout passes over every text, 0.2 s of a 3 s warm `feh-jax sweep`. The right
+    # margin holds the longest legend entry possible ("static_divergence (no value)").
+    W, H, gap = 14.6, 3.6, 1.0
+    fig, axs = _subplots(path, 1, 3, figsize=(W, H))
+    fig.subplots_adjust(
+        left=0.8 / W,
+        right=1 - 2.2 / W,
+        bottom=0.55 / H,
+        top=1 - 0.4 / H,  # room for an offset label above the axis (1e-5+3e3, x10^6)
+        wspace=gap / ((W - 0.8 - 2.2 - 2 * gap) / 3),
+    )
     ok = np.array([s == "ok" for s in res.status])
     for ax, y, lab in zip(
         axs,
@@ -302,8 +315,7 @@ def sweep_figure(res, path=None):
         for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
             by_label.setdefault(lab, h)
     axs[-1].legend(by_label.values(), by_label.keys(), **_OUTSIDE)
-    fig.tight_layout()
-    return _save(fig, path)
+    return _save(fig, path, tight=False)
 
 
 def diagnosis_figures(diag, out_dir):
