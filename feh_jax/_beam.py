@@ -178,10 +178,11 @@ def modal_constants(n: int, quadrature_points: int = 256) -> ModalConstants:
 
 def _as_float(x):
     """Field converter: numeric parameters become float arrays, so grad and vmap see them."""
-    return jnp.asarray(x, dtype=float)
+    return float_array(x)
 
 
 from ._coefficient import Coefficient  # noqa: E402
+from ._compile import float_array  # noqa: E402
 
 _POSITIVE_LOG = Coefficient(transform="log", sign=1, positive=True)
 

@@ -51,7 +51,7 @@ except ImportError:  # pragma: no cover
         return False
 
 
-__all__ = ["enable_compilation_cache", "bucket", "errors_as_nan", "exported"]
+__all__ = ["enable_compilation_cache", "bucket", "errors_as_nan", "exported", "float_array"]
 
 # Whether the persistent cache is on, and where (None: off).
 _CACHE_DIR: list = [None]
@@ -68,6 +68,16 @@ def bucket(n: int, minimum: int = 64) -> int:
     n = max(int(n), int(minimum))
     p = 1 << (n - 1).bit_length()  # smallest power of two >= n
     return 3 * p // 4 if 3 * p // 4 >= n else p
+
+
+def float_array(x):
+    """`jnp.asarray(x, dtype=float)`, for host values (Python numbers, sequences, NumPy
+    arrays) without the conversion program that jnp.asarray compiles, or loads from the
+    cache, for each new shape in every process: the same float64 array, put on the device.
+    Device arrays and tracers go through jnp.asarray."""
+    if isinstance(x, (bool, int, float, list, tuple, np.ndarray, np.generic)):
+        return jax.device_put(np.asarray(x, dtype=float))
+    return jax.numpy.asarray(x, dtype=float)
 
 
 def env_flag(name: str, default: bool = False) -> bool:

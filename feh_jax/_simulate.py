@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._compile import bucket, errors_as_nan, exported
+from ._compile import bucket, errors_as_nan, exported, float_array
 from ._defaults import entry_table
 from ._force_table import ForceTable
 from ._model import Harvester, observe, vector_field
@@ -168,7 +168,7 @@ _solve = exported(_solve_impl)
 
 def _traced(x):
     """Python floats as float64 arrays, so that new values are traced, not compiled in."""
-    return jnp.asarray(x, dtype=float) if isinstance(x, float | int) and type(x) is not bool else x
+    return float_array(x) if isinstance(x, float | int) and type(x) is not bool else x
 
 
 def _concrete(x) -> bool:
@@ -245,12 +245,12 @@ def simulate(
         # Pad the saved times to a bucket by repeating the last one: the solve still ends at
         # the real t1, and the extra samples are cut off below.
         ts = np.concatenate([ts, np.full(bucket(n) - n, ts[-1])])
-    ts = jnp.asarray(ts, dtype=float)
+    ts = float_array(ts)
     if y0 is not None:
-        y0 = jnp.asarray(y0, dtype=float)
+        y0 = float_array(y0)
         if y0.shape != (model.n_state,):
             raise ValueError(f"y0 must have shape ({model.n_state},), got {y0.shape}")
-    U = jnp.asarray(U, dtype=float)
+    U = float_array(U)
     if not _concrete(U):
         U = eqx.error_if(U, U <= 0, "flow speed U must be > 0")
     elif not bool(U > 0):
@@ -277,7 +277,7 @@ def simulate(
             _traced(w0),
             _traced(v0),
             ts,
-            jnp.asarray(n, dtype=float),
+            float_array(n),
             solver,
             controller,
             dt0,

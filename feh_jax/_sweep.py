@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ._compile import bucket, errors_as_nan, exported
+from ._compile import bucket, errors_as_nan, exported, float_array
 from ._defaults import entry_table
 from ._fit import SimSettings, simulate_record
 from ._force_table import ForceTable
@@ -102,7 +102,7 @@ def critical_velocities(model, table, U_min, U_max, n=401):
     bifs = rest_bifurcations(model, table, U_min, U_max, n=n)
     hopf = [b["p"] for b in bifs if b["type"] == "hopf" and b["direction"] == "destabilising"]
     div = [b["p"] for b in bifs if b["type"] == "divergence" and b["direction"] == "destabilising"]
-    g0 = float(_margins_jit(model, table, jnp.asarray(U_min, dtype=float))[0])
+    g0 = float(_margins_jit(model, table, float_array(U_min))[0])
     return {
         "onset_velocity": hopf[0] if hopf else None,
         "divergence_velocity": div[0] if div else None,
@@ -151,10 +151,10 @@ def rest_bifurcations(model, table, p_min, p_max, *, param="U", U=None, n=401):
     "direction": "destabilising" | "restabilising", "omega_rad_s" (Hopf only),
     "eigenvector" (Hopf only, complex state vector)}`.
     """
-    U_arg = None if U is None else jnp.asarray(U, dtype=float)
+    U_arg = None if U is None else float_array(U)
 
     def scan(ps):
-        cnt, stat, J = _rest_scan(model, table, param, jnp.asarray(ps, dtype=float), U_arg)
+        cnt, stat, J = _rest_scan(model, table, param, float_array(ps), U_arg)
         return np.asarray(cnt), np.asarray(stat) > 0, np.asarray(J)
 
     def refine(lo, hi, which, side0):
@@ -467,7 +467,9 @@ def sweep(
     size = bucket(lanes, minimum=8)
     pad = size + (-size) % nd - lanes
     padded = np.concatenate([values, np.repeat(values[-1:], pad, axis=0)]) if pad else values
-    x = jnp.asarray(padded)
+    # device_put, not jnp.asarray: the same arrays (weak types kept), without the small
+    # program jnp.asarray compiles or loads for each new shape (a warm CLI call pays each).
+    x = jax.device_put(padded)
     if nd > 1:
         mesh = Mesh(np.array(devices), ("lanes",))
         x = jax.device_put(x, NamedSharding(mesh, PartitionSpec("lanes")))
@@ -481,10 +483,10 @@ def sweep(
             table,
             x,
             names,
-            jnp.asarray(ts),
-            jnp.asarray(n),
-            jnp.asarray(float(dt)),
-            jnp.asarray(float(w0)),
+            jax.device_put(ts),
+            jax.device_put(n),
+            jax.device_put(float(dt)),
+            jax.device_put(float(w0)),
             max_steps,
         )
     samples = traj.t.shape[1]
@@ -522,7 +524,7 @@ def sweep(
             # table (linear growth without static divergence); anything else is a failure.
             a = np.asarray(tr.out["alpha_r"])
             a = np.abs(a[np.isfinite(a)])
-            escaped = a.size and a.max() > float(table.alpha[-1])
+            escaped = a.size and a.max() > float(np.asarray(table.alpha)[-1])
             status.append("left_table" if escaped else "solver_failure")
             continue
         amax[i] = np.rad2deg(float(tr.max_abs_alpha_r))

@@ -23,10 +23,9 @@ from __future__ import annotations
 import dataclasses
 import warnings
 
-import jax.numpy as jnp
 import numpy as np
 
-from ._compile import exported
+from ._compile import exported, float_array
 
 __all__ = [
     "ValidityWarning",
@@ -102,7 +101,7 @@ def static_divergence(model, table, U) -> dict:
     "stiffness_fraction": s(U)/s(0), "past": s(U) <= 0}`.
     """
     U = float(U)
-    s = lambda u: -float(_static(model, table, jnp.asarray(u, dtype=float)))
+    s = lambda u: -float(_static(model, table, float_array(u)))
     s0, sU = s(1e-6 * U), s(U)
     frac = sU / s0
     if frac >= 1.0:
@@ -158,7 +157,7 @@ def check_values(
     """
     out = []
     U = float(U)
-    U_lo, U_hi = float(table.U[0]), float(table.U[-1])
+    U_lo, U_hi = (float(u) for u in np.asarray(table.U)[[0, -1]])
     inside_U = U_lo <= U <= U_hi
     if not inside_U:
         edge = U_lo if U < U_lo else U_hi
@@ -212,7 +211,7 @@ def check_values(
             ValidityIssue(
                 "outside_table",
                 f"{where}: {fraction_outside:.1%} of the samples lie outside the force "
-                f"table (|alpha_r| beyond {np.rad2deg(float(table.alpha[-1])):.0f} deg), "
+                f"table (|alpha_r| beyond {np.rad2deg(float(np.asarray(table.alpha)[-1])):.0f} deg), "
                 f"where the edge value is held; limit {FRACTION_OUTSIDE_LIMIT:.0%}",
                 float(fraction_outside),
                 FRACTION_OUTSIDE_LIMIT,
@@ -279,7 +278,7 @@ def linear_frequency(model, table, U):
     when the rest position is statically divergent."""
     from ._model import rest_jacobian
 
-    J, _ = rest_jacobian(model, table, jnp.asarray(U, dtype=float))
+    J, _ = rest_jacobian(model, table, float_array(U))
     J = np.asarray(J)
     n = model.n_modes
     ev = np.linalg.eigvals(J)
