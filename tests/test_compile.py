@@ -199,3 +199,20 @@ def test_user_code_is_keyed(monkeypatch):
     assert keys[0][0] != keys[1][0] and keys[0][1] != keys[1][1]
     assert keys[1] == keys[2]  # the same code, the same key
     assert _user_code_key((fj.default_model(), fj.default_table())) == ""  # the library's own
+
+
+@pytest.mark.parametrize(
+    "x", [0.63, 3, True, [0.1, 0.2], np.arange(4), np.float32(1.5), np.ones((2, 3), np.int32)]
+)
+def test_float_array_is_jnp_asarray_without_a_program(x, compiles):
+    from feh_jax._compile import float_array
+
+    jax.clear_caches()  # so that jnp.asarray would compile here (checked: 1 program)
+    with compiles() as c:
+        got = float_array(x)
+    assert c.count() == 0
+    ref = jnp.asarray(x, dtype=float)
+    assert got.aval == ref.aval and got.weak_type == ref.weak_type
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(ref))
+    traced = jax.jit(float_array)(jnp.asarray(x))  # tracers: jnp.asarray's own path
+    assert traced.dtype == ref.dtype
