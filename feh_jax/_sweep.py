@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
+import threading
 
 import equinox as eqx
 import jax
@@ -276,6 +277,23 @@ def _lane_model(model, names, values):
     return m
 
 
+# Host work to run in a background thread while the next sweep's lanes compute.
+_BESIDE: list = []
+
+
+def beside_lanes(fn) -> None:
+    """Run `fn()` in a background thread once the next [`sweep`][] has dispatched its lanes,
+    so that host work that needs no result overlaps their computation instead of following
+    it: the CLI's import of matplotlib for the sweep figure (0.3 s; XLA computes the lanes
+    on one core, with Python's lock released). An exception in `fn` stays in its thread."""
+    _BESIDE.append(fn)
+
+
+def _start_beside():
+    while _BESIDE:
+        threading.Thread(target=_BESIDE.pop(0), daemon=True).start()
+
+
 @exported
 def _run_lanes(model, table, x, names, ts, n, dt, w0, max_steps):
     """All lanes in one vmap; module-level so that repeated sweeps compile once. `ts` is
@@ -489,6 +507,7 @@ def sweep(
             jax.device_put(float(w0)),
             max_steps,
         )
+    _start_beside()  # the lanes are dispatched, not yet computed
     samples = traj.t.shape[1]
     traj = jax.tree.map(
         lambda a: (

@@ -309,6 +309,11 @@ def calibrate(
     )
 
 
+def _import_figure_backend():
+    import matplotlib.backends.backend_agg  # noqa: F401
+    import matplotlib.figure  # noqa: F401
+
+
 @main.command()
 @click.option("--params", type=click.Path(exists=True, dir_okay=False))
 @click.option("--table", type=click.Path(exists=True, dir_okay=False))
@@ -337,9 +342,12 @@ def calibrate(
 @_STRICT
 def sweep(params, table, U, t1, method, out, no_figures, strict):
     """Sweep the flow speed (vmap, sharded over all devices); write sweep.json, sweep.npz."""
+    from ._sweep import beside_lanes
     from ._sweep import sweep as run
 
     Us = _parse_U(U)
+    if not no_figures:
+        beside_lanes(_import_figure_backend)
     try:
         model, tb = _load(params, table)
         if t1 is None:

@@ -115,3 +115,32 @@ def test_new_lane_count_and_values_do_not_recompile(model, table, compiles):
     assert len(a.status) == 5 and len(b.status) == 7
     one = fj.sweep(model, [0.62], table, t1=4.0, critical=False)
     assert one.amplitude_m[0] == pytest.approx(a.amplitude_m[-1], rel=1e-12)
+
+
+def test_beside_lanes_runs_once_in_a_thread_after_dispatch(model, table, monkeypatch):
+    import threading
+
+    from feh_jax import _sweep
+
+    seen = []
+    dispatched = _sweep._run_lanes
+
+    def run_lanes(*args):
+        out = dispatched(*args)
+        seen.append("dispatched")
+        return out
+
+    monkeypatch.setattr(_sweep, "_run_lanes", run_lanes)
+    done = threading.Event()
+
+    def work():
+        seen.append(threading.current_thread() is threading.main_thread())
+        done.set()
+
+    _sweep.beside_lanes(work)
+    fj.sweep(model, [0.62], table, t1=4.0, critical=False)
+    assert done.wait(10.0)
+    assert seen == ["dispatched", False]  # after the lanes' dispatch, off the main thread
+    assert _sweep._BESIDE == []
+    fj.sweep(model, [0.62], table, t1=4.0, critical=False)
+    assert seen == ["dispatched", False, "dispatched"]  # once: not run by the next sweep
