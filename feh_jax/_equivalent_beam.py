@@ -17,7 +17,6 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import optimistix as optx
 
 from ._beam import Beam, _as_float, cantilever_roots
 
@@ -90,6 +89,8 @@ def equivalent_beam(problem: EquivalentBeamProblem | None = None, iters: int = 3
     `lambda`, the residual norm `kkt_residual` of $\\nabla\\Lambda = 0$ and the Newton
     `steps` taken.
     """
+    import optimistix as optx
+
     problem = EquivalentBeamProblem() if problem is None else problem
     z0 = jnp.array([1.0, 1.0, 1.0, 0.0, 0.0])
     sol = optx.root_find(
@@ -117,6 +118,8 @@ def infer_beam_width(target_E=234e9, target_rho=7171.0, target_h=0.316e-3, probl
 
     **Returns:** `(b, misfit)`: width (m) and the RMS relative misfit to Table A1.
     """
+    import optimistix as optx
+
     problem = EquivalentBeamProblem() if problem is None else problem
     target = jnp.array([target_E, target_rho, target_h])
 

@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import dataclasses
 
-import diffrax
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
@@ -108,6 +107,8 @@ def simulate_record(
     is padded to a size bucket (`feh_jax._compile`); `max_steps` and `dt` (s, may be traced)
     override the settings'.
     **Returns:** a [`Trajectory`][]."""
+    import diffrax
+
     return simulate(
         model,
         U=U,

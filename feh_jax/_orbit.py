@@ -20,7 +20,6 @@ about 5x faster and runs 3-8x faster on the harvester.)
 
 from __future__ import annotations
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -129,6 +128,8 @@ def flow_map(f, y0, T, args, n_steps: int, solver=None):
 
     **Returns:** `(y1, ys)`: the state after one period and all `n_steps + 1` states.
     """
+    import diffrax
+
     solver = _differentiable(solver)
     term = diffrax.ODETerm(lambda s, y, a: T * f(T * s, y, a))
     ds = 1.0 / n_steps
@@ -149,6 +150,8 @@ def _differentiable(solver, kind="bounded"):
     loop has a custom VJP, which forward mode (Newton's Jacobian, the monodromy) cannot go
     through; the bounded loop supports both modes. `kind="lax"` supports forward mode only
     and compiles several times faster (continuation needs no reverse mode)."""
+    import diffrax
+
     solver = diffrax.Tsit5() if solver is None else solver
     if hasattr(solver, "scan_kind") and solver.scan_kind is None:
         solver = eqx.tree_at(lambda s: s.scan_kind, solver, kind, is_leaf=lambda x: x is None)
@@ -179,6 +182,7 @@ def adaptive_multipliers(f, y0, T, args, rtol=1e-12, atol=1e-14):
     The fixed-step map's Jacobian carries the step's error, which a vector field that is
     only C1 (the harvester's cubic force table) makes O(h^2) and irregular in h; the step
     controller here resolves the knots instead. Use it for a multiplier close to 1."""
+    import diffrax
 
     def phi(y):
         sol = diffrax.diffeqsolve(

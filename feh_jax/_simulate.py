@@ -9,7 +9,6 @@ from __future__ import annotations
 import functools
 import os
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -57,6 +56,8 @@ _RESULT_TEXT = {
 
 def _result_code(result):
     """The `RESULT_NAMES` index of a `diffrax.RESULTS` value (traceable; public API only)."""
+    import diffrax
+
     hits = [result == getattr(diffrax.RESULTS, name) for name in RESULT_NAMES]
     return jnp.select(hits, list(range(len(RESULT_NAMES))), default=len(RESULT_NAMES))
 
@@ -128,6 +129,8 @@ def _solve_impl(
 ):
     """One solve, saved at `ts`; only the first `n` samples are real (the rest repeat the last
     time, padding to a size bucket), so the summaries are masked to them."""
+    import diffrax
+
     modal = model.modal()
     interp = table.interpolator()
     if y0 is None:
@@ -229,6 +232,8 @@ def simulate(
 
     **Raises:** `TypeError` for a wrong type, or a table passed where `U` belongs.
     """
+    import diffrax
+
     table = entry_table("simulate", model, U, table)
     if ts is None:
         if t1 is None:

@@ -216,3 +216,14 @@ def test_float_array_is_jnp_asarray_without_a_program(x, compiles):
     np.testing.assert_array_equal(np.asarray(got), np.asarray(ref))
     traced = jax.jit(float_array)(jnp.asarray(x))  # tracers: jnp.asarray's own path
     assert traced.dtype == ref.dtype
+
+
+def test_import_leaves_the_solver_libraries_for_tracing():
+    """diffrax, optimistix and lineax are imported where a program is traced, not by
+    `import feh_jax`: a warm CLI call that loads stored programs never needs them (0.2 s)."""
+    code = (
+        "import sys, feh_jax; "
+        "print(sorted(m for m in ('diffrax', 'optimistix', 'lineax') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
