@@ -14,6 +14,8 @@ $(\\log E, \\log\\rho, \\log h)$, which makes Newton converge in a few steps.
 
 from __future__ import annotations
 
+# No `import optimistix` here but in the functions that trace with it: a process that loads
+# stored programs (a warm CLI call) never needs it (README, compilation: start-up).
 import equinox as eqx
 import jax
 import jax.numpy as jnp

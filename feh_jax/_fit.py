@@ -45,6 +45,8 @@ from __future__ import annotations
 
 import dataclasses
 
+# No `import diffrax` here but in the functions that trace with it: a process that loads
+# stored programs (a warm CLI call) never needs it (README, compilation: start-up).
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np

@@ -20,6 +20,8 @@ about 5x faster and runs 3-8x faster on the harvester.)
 
 from __future__ import annotations
 
+# No `import diffrax` here but in the functions that trace with it: a process that loads
+# stored programs (a warm CLI call) never needs it (README, compilation: start-up).
 import equinox as eqx
 import jax
 import jax.numpy as jnp

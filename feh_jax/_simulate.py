@@ -9,6 +9,8 @@ from __future__ import annotations
 import functools
 import os
 
+# No `import diffrax` here but in the functions that trace with it: a process that loads
+# stored programs (a warm CLI call) never needs it (README, compilation: start-up).
 import equinox as eqx
 import jax
 import jax.numpy as jnp
