@@ -179,7 +179,7 @@ def optimize_design(
     s = DesignSettings() if settings is None else settings
     Us = jnp.atleast_1d(jnp.asarray(U, dtype=float))
     logs, scales = _coordinates(model, free)
-    alpha_max = float(table.alpha[-1])
+    alpha_max = table.edges()[2]
     rot_max = np.deg2rad(s.rotation_max_deg)
 
     def build(u):

@@ -80,6 +80,13 @@ class ForceTable(eqx.Module):
     def alpha_deg(self):
         return jnp.rad2deg(self.alpha)
 
+    def edges(self) -> tuple[float, float, float]:
+        """The grid's edges as host floats, for checks and reports outside any trace:
+        `(U_min, U_max, alpha_max)` (m/s, m/s, rad). Read from the arrays on the host:
+        indexing a device array (`self.U[0]`) runs a small compiled program for each shape."""
+        U, alpha = np.asarray(self.U), np.asarray(self.alpha)
+        return float(U[0]), float(U[-1]), float(alpha[-1])
+
     def interpolator(self) -> interpax.Interpolator2D:
         """Build the interpolant once, on the grid mirrored to negative angles.
 

@@ -7,7 +7,7 @@ program's `mmap` fails ("LLVM compilation error: Cannot allocate memory") and XL
 crashes the whole process with a segmentation fault. A long-lived process that compiles or
 loads many programs reaches the cap: a test worker, a notebook kernel, a long design study.
 (Measured here: a process that loads the executables of this project's compilation cache
-and keeps them crashes after 84 of them, at 65,000 mappings.)
+and keeps them crashes after 84 of them; at the 78th it held 61,700 mappings.)
 
 JAX holds the compiled programs in its caches, so they are never unmapped. [`guard`][]
 counts the mappings after new programs were made, and past `fraction` of the cap clears

@@ -122,7 +122,7 @@ def reproduce(
             "max_abs_alpha_r_deg": float(np.rad2deg(traj.max_abs_alpha_r)),
             "max_tip_rotation_deg": osc["max_tip_rotation_deg"],
             "fraction_outside_table": float(traj.fraction_outside_table),
-            "table_alpha_max_deg": float(np.rad2deg(table.alpha[-1])),
+            "table_alpha_max_deg": float(np.rad2deg(table.edges()[2])),
             "paper_max_tip_rotation_deg": PAPER["max_tip_rotation_deg"],
         },
         "record": {

@@ -543,7 +543,7 @@ def sweep(
             # table (linear growth without static divergence); anything else is a failure.
             a = np.asarray(tr.out["alpha_r"])
             a = np.abs(a[np.isfinite(a)])
-            escaped = a.size and a.max() > float(np.asarray(table.alpha)[-1])
+            escaped = a.size and a.max() > table.edges()[2]
             status.append("left_table" if escaped else "solver_failure")
             continue
         amax[i] = np.rad2deg(float(tr.max_abs_alpha_r))

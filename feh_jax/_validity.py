@@ -157,7 +157,7 @@ def check_values(
     """
     out = []
     U = float(U)
-    U_lo, U_hi = (float(u) for u in np.asarray(table.U)[[0, -1]])
+    U_lo, U_hi, alpha_max = table.edges()
     inside_U = U_lo <= U <= U_hi
     if not inside_U:
         edge = U_lo if U < U_lo else U_hi
@@ -211,7 +211,7 @@ def check_values(
             ValidityIssue(
                 "outside_table",
                 f"{where}: {fraction_outside:.1%} of the samples lie outside the force "
-                f"table (|alpha_r| beyond {np.rad2deg(float(np.asarray(table.alpha)[-1])):.0f} deg), "
+                f"table (|alpha_r| beyond {np.rad2deg(alpha_max):.0f} deg), "
                 f"where the edge value is held; limit {FRACTION_OUTSIDE_LIMIT:.0%}",
                 float(fraction_outside),
                 FRACTION_OUTSIDE_LIMIT,

@@ -14,6 +14,16 @@ def test_paper_grid(table):
     assert table.F_D.size + table.F_L.size == 50
 
 
+def test_edges_are_the_grid_ends_read_on_the_host(table, compiles):
+    jax.clear_caches()  # so that indexing the device arrays would compile here
+    with compiles() as c:
+        edges = table.edges()
+    assert c.count() == 0
+    assert all(type(e) is float for e in edges)
+    assert edges == (0.567, 0.693, pytest.approx(np.deg2rad(20.0), rel=1e-12))
+    assert edges[:2] == (float(table.U[0]), float(table.U[-1]))
+
+
 def test_interpolation_hits_knots(table):
     interp = table.interpolator()
     for i in range(5):
