@@ -18,14 +18,9 @@ pytestmark = pytest.mark.skipif(
 
 
 def _program(k):
-    """A new program for each k (a new function object: never a cache hit in this process)."""
-
-    def f(x):
-        for i in range(30):
-            x = jnp.sin(x * (k + i + 1.0)) + jnp.cumsum(x)[::-1]
-        return x
-
-    return jax.jit(f)
+    """A new program for each k (a new function object: never a cache hit in this process);
+    one operation, so that it compiles in milliseconds."""
+    return jax.jit(lambda x: x * (k + 1.0))
 
 
 def test_count_and_limit_read_the_kernel():
