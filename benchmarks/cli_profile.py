@@ -16,6 +16,8 @@ import os
 import sys
 import time
 
+# As the `feh-jax` console script (`_feh_jax_cli`) does, before equinox is imported.
+os.environ.setdefault("EQX_ON_ERROR", "nan")
 t_start = time.perf_counter()
 import jax  # noqa: E402, F401
 
@@ -103,9 +105,3 @@ def run(out, argv):
 
 if __name__ == "__main__":
     run(sys.argv[1], sys.argv[2:])
-    # Then leave as the `feh-jax` console script does (feh_jax.cli.run): at once, without
-    # the interpreter's teardown of JAX, unless FEH_JAX_FAST_EXIT=0.
-    from feh_jax import cli
-
-    if cli._fast_exit():
-        cli.exit_now(0)

@@ -8,15 +8,6 @@ Importing `feh_jax` turns on float64 in JAX (`jax_enable_x64`): all simulation a
 calibration run in double precision.
 """
 
-import gc
-
-# Importing jax, diffrax, equinox and this package allocates about a million objects and
-# hardly any garbage, and at the default thresholds the cyclic collector runs thousands of
-# times meanwhile: 0.1-0.3 s of a 1.3-1.8 s import here (alternating runs, noisy). The
-# threshold is raised for the import only and restored at the end of this file.
-_GC_THRESHOLD = gc.get_threshold()
-gc.set_threshold(max(_GC_THRESHOLD[0], 50_000), *_GC_THRESHOLD[1:])
-
 import jax
 
 # The limit cycle sits close to static divergence (the beta term cancels most of the
@@ -96,6 +87,7 @@ from ._loss import make_target as make_target
 from ._loss import spectral_features as spectral_features
 from ._loss import spectral_loss as spectral_loss
 from ._loss import spectral_residuals as spectral_residuals
+from ._memory_maps import guard_memory_maps as guard_memory_maps
 from ._model import Fluid as Fluid
 from ._model import Harvester as Harvester
 from ._model import Modal as Modal
@@ -149,8 +141,6 @@ from ._validity import static_divergence as static_divergence
 from ._validity import validity as validity
 
 __version__ = "0.2.0"
-
-gc.set_threshold(*_GC_THRESHOLD)
 
 
 def __getattr__(name):

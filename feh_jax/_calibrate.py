@@ -50,7 +50,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._adequacy import adequacy
-from ._compile import exported
+from ._compile import exported, ravel_pytree
 from ._data import Campaign, Record, as_campaign
 from ._fit import (
     SimSettings,
@@ -331,7 +331,7 @@ def _levenberg_marquardt(problem, theta, max_iter, rule, bar):
 
     **Returns:** `(theta, LMResult)`; the result's `aux` holds the covariance rows'
     Jacobian and the records simulated at the returned point."""
-    flat, unravel = jax.flatten_util.ravel_pytree(theta)
+    flat, unravel = ravel_pytree(theta)
 
     def evaluate(x):
         J, r, fr, w = _eval(problem, jnp.asarray(x[0]), unravel)
@@ -499,7 +499,7 @@ def calibrate(
             b0 = 0.99 * bdiv
         theta[kb] = jnp.asarray(np.log(1.0 - b0 / bdiv))
 
-    _, unravel = jax.flatten_util.ravel_pytree(theta)
+    _, unravel = ravel_pytree(theta)
     if optimizer == "gauss-newton":
         # The same compiled pass as the Levenberg-Marquardt steps (no second compile).
         loss_fn = lambda prob, th: float(

@@ -1,4 +1,4 @@
-"""What triggers compilation, and the persistent compilation cache.
+"""What triggers compilation, the persistent compilation cache, and stored programs.
 
 feh_jax's compiled programs (`simulate`, `sweep`, calibration, diagnosis) are traced once per
 *structure* and reused for new *values*:
@@ -10,56 +10,54 @@ feh_jax's compiled programs (`simulate`, `sweep`, calibration, diagnosis) are tr
 - a new structure compiles: another solver, adaptive versus fixed step, `n_modes`, the set
   of effects, the table's grid shape, `max_steps`, `throw`, an adjoint.
 
-`enable_compilation_cache()` keeps the compiled programs on disk (JAX's persistent cache), so a
-second process skips compilation. The CLI turns it on; the Python API on request. The
-programs must hold no host callbacks to be cached: equinox's runtime checks
-(`eqx.error_if`) are callbacks unless `EQX_ON_ERROR=nan`, so the switch also makes them return
-NaN, and feh_jax checks values in Python before and after each compiled call instead.
+[`enable_compilation_cache`][] keeps the compiled programs on disk (JAX's persistent cache),
+so a second process skips compilation. The CLI turns it on; the Python API on request. JAX
+caches no program that holds a host callback, and equinox's runtime checks (`eqx.error_if`,
+diffrax's checks of the saved times among them) are host callbacks unless the environment
+sets `EQX_ON_ERROR=nan` (or `off`) before equinox is imported: the `feh-jax` command sets it
+for its own process (`_feh_jax_cli`); in Python it is the user's choice.
 
 The persistent cache skips compilation, not tracing: a second process still traces and
 lowers each program in Python (seconds for the large ones). The main programs are therefore
-wrapped in [`exported`][]: with the cache on, their lowered program is also kept on disk as
-a serialised `jax.export.Exported`, keyed by the structure and shapes of the arguments, the
-static values, the versions of jax and the libraries and a hash of feh_jax's own source, so a
-second process loads it instead of tracing (and the persistent cache then supplies the
-compiled binary). Anything that cannot be exported (a host callback, several devices, a
-static argument that is not a plain value) falls back to tracing as before.
+wrapped in [`exported`][]: with the cache and the store on, their lowered program is also
+kept on disk in `jax.export`'s own serialisation (`Exported.serialize`, which cannot run
+code when read), keyed by the structure and shapes of the arguments, the static values, how
+equinox lowers a check, the versions of the libraries and a hash of feh_jax's own source, so
+that a second process loads it instead of tracing (the persistent cache then supplies the
+compiled binary). Anything that cannot be stored (a host callback, several devices, a
+static argument without a stable key) is traced as by `eqx.filter_jit`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import functools
 import hashlib
+import inspect
+import json
 import os
-import pickle
-import time
+import sys
 import warnings
 from pathlib import Path
 
 import jax
+import jax.flatten_util
 import numpy as np
 
-from . import _memory_maps
-
-try:  # no public form in jax 0.10.2; without it the memory-map guard runs only when asked
-    from jax._src.core import trace_state_clean
-except ImportError:  # pragma: no cover
-
-    def trace_state_clean() -> bool:
-        return False
-
-
-__all__ = ["enable_compilation_cache", "bucket", "errors_as_nan", "exported", "float_array"]
+__all__ = [
+    "enable_compilation_cache",
+    "cache_dir",
+    "bucket",
+    "exported",
+    "float_array",
+    "ravel_pytree",
+]
 
 # Whether the persistent cache is on, and where (None: off).
 _CACHE_DIR: list = [None]
-# Stored (jax.export) programs: opt-in in the library, on in the CLI. They were made opt-in
-# after test workers crashed in XLA while loading a stored program's executable; the cause
-# turned out to be the kernel's memory-map cap, reached by any long-lived process whatever
-# it loads (feh_jax._memory_maps), and the defaults were left as they were.
+# Stored (jax.export) programs: opt-in in the library, on in the CLI.
 _STORE: list = [False]
+_SUFFIX = ".exported"
 
 
 def bucket(n: int, minimum: int = 64) -> int:
@@ -99,24 +97,31 @@ def cache_dir() -> Path:
 
 def enable_compilation_cache(path=None, *, store_programs: bool | None = None) -> Path | None:
     """Turn on JAX's persistent compilation cache for this process, in `path` (default
-    [`cache_dir`][]: `~/.cache/feh_jax`), and keep equinox's runtime checks out of the
-    compiled programs so that they can be cached (`EQX_ON_ERROR=nan` unless the environment
-    sets `EQX_ON_ERROR`; feh_jax validates values in Python instead).
+    [`cache_dir`][]: `~/.cache/feh_jax`; JAX's entries go to its `xla/` folder).
 
     `FEH_JAX_NO_CACHE=1` in the environment turns it off (returns None).
 
     `store_programs` (default: `FEH_JAX_STORE_PROGRAMS=1` in the environment) also stores
     the main programs with `jax.export` ([`exported`][]), so that a later process skips
-    tracing them too. Off by default in Python, on in the CLI (README, compilation).
+    tracing them too. Off by default in Python, on in the CLI.
+
+    Programs that hold a host callback are neither cached nor stored. equinox's runtime
+    checks, diffrax's among them, are host callbacks unless `EQX_ON_ERROR=nan` (or `off`)
+    is in the environment before equinox is imported (equinox reads it once); a one-time
+    `UserWarning` says so when they are. feh_jax checks its values in Python, so it loses
+    nothing with `EQX_ON_ERROR=nan`; your own `eqx.error_if` then returns NaN instead of
+    raising.
 
     **Returns:** the cache folder, or None when turned off.
     """
     if env_flag("FEH_JAX_NO_CACHE"):
         return None
     path = Path(path).expanduser() if path is not None else cache_dir()
-    path.mkdir(parents=True, exist_ok=True)
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    # Cache everything that took noticeable time: the small eager ops too add up at start-up.
+    # A folder of its own for JAX's entries: with a size limit JAX 0.10.2 reads the access
+    # time of every entry before each write, and one entry written without a limit (another
+    # tool, an older feh_jax, which wrote to `path` itself) made every later write fail.
+    (path / "xla").mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(path / "xla"))
     # Every program, however small: loading one takes milliseconds, compiling the many small
     # eager ops of a CLI call took seconds of a warm start (benchmarks/README.md).
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
@@ -125,76 +130,57 @@ def enable_compilation_cache(path=None, *, store_programs: bool | None = None) -
     # it an entry is written in place, and a second process (a test worker, a notebook
     # kernel) can read it half-written: an XLA abort, seen once in a two-worker suite run.
     jax.config.update("jax_compilation_cache_max_size", 4 * 2**30)
-    _repair_access_times(path)
-    if "EQX_ON_ERROR" not in os.environ:
-        _set_equinox_on_error("nan")
     _CACHE_DIR[0] = path
     if store_programs is None:
         store_programs = env_flag("FEH_JAX_STORE_PROGRAMS")
     _STORE[0] = bool(store_programs)
+    if checks_are_callbacks():
+        warnings.warn(
+            "feh_jax: equinox's runtime checks are host callbacks in this process "
+            f"(EQX_ON_ERROR={os.environ.get('EQX_ON_ERROR', 'raise')!r} when equinox was "
+            "imported), and JAX caches no program that holds one: simulate's and the sweep's "
+            "programs will compile in every process. Set EQX_ON_ERROR=nan in the environment "
+            "before starting Python (the feh-jax command does).",
+            UserWarning,
+            stacklevel=2,
+        )
     return path
 
 
-def _repair_access_times(path: Path) -> int:
-    """Give every cache entry its access-time file; returns how many were missing.
+@functools.cache
+def _error_check_lowering() -> str:
+    """The jaxpr of one `eqx.error_if` in this process: how equinox lowers its runtime
+    checks (set by `EQX_ON_ERROR` when equinox was imported)."""
+    import equinox as eqx
 
-    With a size limit, JAX's cache (0.10.2, `lru_cache._evict_if_needed`) reads the access
-    time of *every* entry before each write, and one entry without it (written by a process
-    without a size limit: an older feh_jax, another tool sharing the folder) makes every
-    later write fail with a warning, so the cache silently stops filling. Found here: a
-    second `feh-jax sweep` recompiled its 10-s lane program because of one such entry."""
-    try:
-        names = set(os.listdir(path))
-    except OSError:
-        return 0
-    stamp = time.time_ns().to_bytes(8, "little")
-    missing = 0
-    for name in names:
-        if name.endswith("-cache") and name[: -len("-cache")] + "-atime" not in names:
-            try:
-                (path / (name[: -len("-cache")] + "-atime")).write_bytes(stamp)
-                missing += 1
-            except OSError:  # a read-only cache: JAX's own reads still work
-                break
-    return missing
+    x = np.float64(1.0)
+    return str(jax.make_jaxpr(lambda v: eqx.error_if(v, v < 0, "feh_jax probe"))(x))
 
 
-def _set_equinox_on_error(value: str) -> str | None:
-    """Set equinox's trace-time `EQX_ON_ERROR` (read from the environment at import, so a
-    later `os.environ` change is not seen). Returns the previous value."""
-    from equinox import _errors
-
-    old = getattr(_errors, "EQX_ON_ERROR", None)
-    if old is not None:
-        _errors.EQX_ON_ERROR = value
-    return old
-
-
-@contextlib.contextmanager
-def errors_as_nan():
-    """While feh_jax traces its own programs: equinox runtime checks give NaN instead of a
-    host callback (unless the environment sets `EQX_ON_ERROR`), so the program can be cached.
-    The caller checks the values in Python."""
-    if "EQX_ON_ERROR" in os.environ:
-        yield
-        return
-    old = _set_equinox_on_error("nan")
-    try:
-        yield
-    finally:
-        if old is not None:
-            _set_equinox_on_error(old)
+def checks_are_callbacks() -> bool:
+    """Whether equinox's runtime checks are host callbacks in this process (`EQX_ON_ERROR`
+    neither `nan` nor `off` when equinox was imported)."""
+    return "callback" in _error_check_lowering()
 
 
 # ---------------------------------------------------------------------------------------
-# Exported (serialised) programs: a second process skips tracing and lowering.
+# Stored (exported) programs: a second process skips tracing and lowering.
 
 _PLAIN = (str, int, float, bool, complex, type(None))
+# Modules whose code is covered by the fingerprint's versions or feh_jax's source hash.
+_LIBRARIES = (
+    "feh_jax", "equinox", "diffrax", "jax", "jaxlib", "optax", "lineax", "optimistix",
+    "interpax", "numpy", "builtins",
+)  # fmt: skip
+
+
+class _Unkeyable(Exception):
+    """A static argument with no stable key across processes."""
 
 
 @functools.cache
 def _fingerprint() -> str:
-    """What an exported program depends on besides its arguments: the library versions and
+    """What a stored program depends on besides its arguments: the library versions and
     feh_jax's own source and data files (any edit invalidates every stored program)."""
     import importlib.metadata as md
 
@@ -213,12 +199,30 @@ def _fingerprint() -> str:
 
 
 def _aval_key(x):
-    a = jax.typeof(x) if hasattr(jax, "typeof") else jax.core.get_aval(x)  # older jax
-    return (tuple(a.shape), str(a.dtype), bool(getattr(a, "weak_type", False)))
+    a = jax.typeof(x)
+    return (tuple(a.shape), str(a.dtype), bool(a.weak_type))
 
 
-class _Unkeyable(Exception):
-    """A static argument with no stable key across processes."""
+@dataclasses.dataclass(frozen=True)
+class Unravel:
+    """The inverse of [`ravel_pytree`][] for one structure: a static argument of a stored
+    program with a key (the function `jax.flatten_util.ravel_pytree` returns has none)."""
+
+    treedef: jax.tree_util.PyTreeDef
+    avals: tuple  # (shape, dtype) of each leaf
+
+    def __call__(self, flat):
+        template = jax.tree.unflatten(self.treedef, [np.zeros(s, d) for s, d in self.avals])
+        return jax.flatten_util.ravel_pytree(template)[1](flat)
+
+
+def ravel_pytree(tree):
+    """`jax.flatten_util.ravel_pytree(tree)`: the leaves as one 1-D array, and the function
+    back, here an [`Unravel`][] that can be a static argument of an [`exported`][] program."""
+    flat, _ = jax.flatten_util.ravel_pytree(tree)
+    leaves, treedef = jax.tree.flatten(tree)
+    avals = tuple((tuple(np.shape(x)), np.dtype(jax.numpy.result_type(x)).str) for x in leaves)
+    return flat, Unravel(treedef, avals)
 
 
 def _static_key(x):
@@ -229,59 +233,46 @@ def _static_key(x):
     if isinstance(x, tuple | list):
         return (type(x).__name__, tuple(_static_key(v) for v in x))
     if isinstance(x, jax.tree_util.PyTreeDef):
-        s = str(x)
-        if "..." in s or " at 0x" in s:
-            raise _Unkeyable(s)
-        return ("treedef", s)
+        return ("treedef", _printed(x))
     if isinstance(x, np.dtype) or (isinstance(x, type) and issubclass(x, np.generic)):
         return ("dtype", str(np.dtype(x)))
-    f = getattr(x, "f", None) if type(x).__name__ == "HashablePartial" else None
+    if isinstance(x, Unravel):
+        return ("unravel", _printed(x.treedef), x.avals)
     if isinstance(x, functools.partial):
-        f = x.func
-    if f is not None:  # jax's HashablePartial (ravel_pytree's unravel) or functools.partial
-        return (
-            "partial",
-            _static_key(f),
-            _static_key(tuple(x.args)),
-            tuple(sorted((k, _static_key(v)) for k, v in x.keywords.items()))
-            if isinstance(x, functools.partial)
-            else tuple(sorted((k, _static_key(v)) for k, v in x.kwargs.items())),
-        )
+        kw = tuple(sorted((k, _static_key(v)) for k, v in x.keywords.items()))
+        return ("partial", _static_key(x.func), _static_key(tuple(x.args)), kw)
     if callable(x) and _is_global(x):
         # A module's own function is the same object in every process (its code is keyed by
         # the library versions and feh_jax's source); a local one may close over values.
-        # A user's function is not in feh_jax's source hash: its code is keyed too.
-        return ("function", x.__module__, x.__qualname__, _code_key(x) if _is_users(x) else "")
+        # A user's function is not in feh_jax's source hash: its source is keyed too.
+        return ("function", x.__module__, x.__qualname__, _source_key(x) if _is_users(x) else "")
     raise _Unkeyable(x)
 
 
-def _code_key(fn) -> str:
-    """`fn`'s own bytecode and constants (functions outside feh_jax are not in the source
-    hash)."""
-    code = getattr(fn, "__code__", None)
-    return "" if code is None else hashlib.sha256(_code_bytes(code)).hexdigest()[:16]
+def _printed(treedef) -> str:
+    # A summarised array ("...") or an object printed by its address, in a static field,
+    # could stand for different values under one key.
+    s = str(treedef)
+    if "..." in s or " at 0x" in s:
+        raise _Unkeyable(s)
+    return s
 
 
-def _code_bytes(code) -> bytes:
-    # Nested code objects (lambdas) print with their address: their bytes instead. The
-    # names: `jnp.sin` and `jnp.cos` differ only there.
-    parts = [code.co_code, repr(code.co_names).encode()]
-    for c in code.co_consts:
-        parts.append(_code_bytes(c) if hasattr(c, "co_code") else repr(c).encode())
-    return b"|".join(parts)
-
-
-# Modules whose code is covered by the fingerprint's versions or feh_jax's source hash.
-_LIBRARIES = (
-    "feh_jax", "equinox", "diffrax", "jax", "jaxlib", "optax", "lineax", "optimistix",
-    "interpax", "numpy", "builtins",
-)  # fmt: skip
+def _source_key(obj) -> str:
+    """A hash of the source code of a function or class outside the libraries (an effect a
+    user wrote), which feh_jax's source hash does not cover; `_Unkeyable` without source
+    (defined in a REPL or by `exec`)."""
+    try:
+        src = inspect.getsource(obj)
+    except (OSError, TypeError) as e:
+        raise _Unkeyable(obj) from e
+    return hashlib.sha256(src.encode()).hexdigest()[:16]
 
 
 def _user_code_key(args) -> str:
-    """A hash of the code of every class in `args` defined outside the libraries (an effect a
-    user wrote): its name and fields print in the treedef, its methods do not, and an edit
-    of them must not load the program traced from the old code."""
+    """A hash of the source of every class in `args` defined outside the libraries: its
+    name and fields print in the treedef, its methods do not, and an edit of them must not
+    load the program traced from the old code."""
     import equinox as eqx
 
     seen: dict = {}
@@ -295,38 +286,23 @@ def _user_code_key(args) -> str:
                 visit(v)
         elif isinstance(x, eqx.Module):
             for cls in type(x).__mro__:
-                if not issubclass(cls, eqx.Module) or cls in seen or not _is_users(cls):
-                    continue
-                seen[cls] = _class_code(cls)
+                if issubclass(cls, eqx.Module) and cls not in seen and _is_users(cls):
+                    seen[cls] = _source_key(cls)
             for f in dataclasses.fields(x):
                 visit(getattr(x, f.name, None))
 
     visit(args)
     if not seen:
         return ""
-    h = hashlib.sha256()
-    for cls in sorted(seen, key=lambda c: f"{c.__module__}.{c.__qualname__}"):
-        h.update(f"{cls.__module__}.{cls.__qualname__}".encode() + seen[cls])
-    return "|user:" + h.hexdigest()[:16]
+    names = sorted(f"{c.__module__}.{c.__qualname__}={k}" for c, k in seen.items())
+    return "|user:" + hashlib.sha256(";".join(names).encode()).hexdigest()[:16]
 
 
 def _is_users(obj) -> bool:
     return (getattr(obj, "__module__", "") or "").split(".")[0] not in _LIBRARIES
 
 
-def _class_code(cls) -> bytes:
-    parts = []
-    for name, v in sorted(vars(cls).items()):
-        for f in (v, *(getattr(v, a, None) for a in ("fget", "__func__", "method"))):
-            code = getattr(f, "__code__", None)
-            if code is not None:
-                parts.append(name.encode() + b"=" + _code_bytes(code))
-    return b";".join(parts)
-
-
 def _is_global(f) -> bool:
-    import sys
-
     obj = sys.modules.get(getattr(f, "__module__", None) or "")
     for part in (getattr(f, "__qualname__", None) or "<>").split("."):
         obj = getattr(obj, part, None)
@@ -336,14 +312,14 @@ def _is_global(f) -> bool:
 def exported(fn):
     """Wrap `fn` (a pure function of pytrees, jitted with `eqx.filter_jit` semantics: arrays
     are traced, everything else is static) so that, while the persistent compilation cache
-    is on ([`enable_compilation_cache`][]), its lowered program is stored on disk with
-    `jax.export` and later processes load it instead of tracing `fn`.
+    and the store are on ([`enable_compilation_cache`][]), its lowered program is stored on
+    disk with `jax.export` and later processes load it instead of tracing `fn`.
 
     The stored program is keyed by the arguments' structure, shapes and dtypes, the static
-    values, equinox's `EQX_ON_ERROR`, the backend and [`_fingerprint`][]. With the cache off,
-    under a transformation, with several devices, or whenever the export fails (for example
-    a host callback in the program), `fn` is traced and compiled as by `eqx.filter_jit`.
-    The compiled program is named after `fn`, as the traced one is."""
+    values, how equinox lowers a check, the backend and [`_fingerprint`][]. With the cache
+    or the store off, under a transformation, with several devices, with equinox's checks as
+    host callbacks, or whenever the export fails (a host callback in the program), `fn` is
+    traced and compiled as by `eqx.filter_jit`. The compiled program is named after `fn`."""
     import equinox as eqx
 
     jitted = eqx.filter_jit(fn)
@@ -351,11 +327,9 @@ def exported(fn):
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        if trace_state_clean():
-            _memory_maps.guard()  # before XLA's mappings reach the kernel's cap
         if kwargs or _CACHE_DIR[0] is None or not _STORE[0] or jax.device_count() > 1:
             return jitted(*args, **kwargs)  # keyword calls: traced, as by eqx.filter_jit
-        keyed = _program_key(fn, args)
+        keyed = None if checks_are_callbacks() else _program_key(fn, args)
         if keyed is None:
             return jitted(*args)
         key, leaves, dyn_tree, static = keyed
@@ -377,7 +351,6 @@ def _program_key(fn, args):
     same in every process for the same program; None where the call cannot be keyed (traced
     arguments, a static value without a stable key)."""
     import equinox as eqx
-    from equinox import _errors
 
     dyn, static = eqx.partition(args, eqx.is_array)
     leaves, dyn_tree = jax.tree.flatten(dyn)
@@ -386,28 +359,77 @@ def _program_key(fn, args):
         return None
     try:
         st_key = [_static_key(x) for x in st_leaves]
+        own = _source_key(fn) if _is_users(fn) else ""
+        structure = _printed(dyn_tree) + _printed(st_tree) + _user_code_key(args)
     except _Unkeyable:
-        return None
-    structure = str(dyn_tree) + str(st_tree) + _user_code_key(args)
-    # The static fields print in the treedefs: a summarised array ("...") or an object
-    # printed by address could stand for different values under one key.
-    if "..." in structure or " at 0x" in structure:
         return None
     key_src = repr(
         (
             fn.__module__,
             fn.__qualname__,
-            _code_key(fn),
+            own,
             structure,
             st_key,
             [_aval_key(x) for x in leaves],
-            getattr(_errors, "EQX_ON_ERROR", None),
+            _error_check_lowering(),
             jax.default_backend(),
             bool(jax.config.jax_enable_x64),
             _fingerprint(),
         )
     )
     return hashlib.sha256(key_src.encode()).hexdigest()[:40], leaves, dyn_tree, static
+
+
+# The output's structure is stored as JSON beside the program: jax.export serialises only
+# built-in containers, and an equinox Module's treedef has no serialisation of its own.
+class _Leaf:
+    pass
+
+
+_LEAF = _Leaf()
+
+
+def _describe(x):
+    """`x` (an output with `_LEAF` for each array) as JSON-able nested data."""
+    import equinox as eqx
+
+    if x is _LEAF:
+        return "leaf"
+    if isinstance(x, bool | int | float | str | type(None)):
+        return {"value": x}
+    if type(x) in (tuple, list):
+        return {type(x).__name__: [_describe(v) for v in x]}
+    if type(x) is dict and all(type(k) is str for k in x):
+        return {"dict": {k: _describe(v) for k, v in x.items()}}
+    if isinstance(x, eqx.Module) and not _is_users(type(x)):
+        fields = {f.name: _describe(getattr(x, f.name)) for f in dataclasses.fields(x)}
+        return {"module": type(x).__module__, "class": type(x).__qualname__, "fields": fields}
+    raise _Unkeyable(x)
+
+
+def _rebuild(d):
+    """The inverse of `_describe`, with 0 for each array; only classes of modules already
+    imported, and only equinox Modules, are rebuilt (the file names them)."""
+    import equinox as eqx
+
+    if d == "leaf":
+        return 0
+    if "value" in d:
+        return d["value"]
+    if "tuple" in d or "list" in d:
+        items = [_rebuild(v) for v in d.get("tuple", d.get("list"))]
+        return tuple(items) if "tuple" in d else items
+    if "dict" in d:
+        return {k: _rebuild(v) for k, v in d["dict"].items()}
+    cls = sys.modules[d["module"]]
+    for part in d["class"].split("."):
+        cls = getattr(cls, part)
+    if not (isinstance(cls, type) and issubclass(cls, eqx.Module)):
+        raise TypeError(f"{d['module']}.{d['class']} is not an equinox Module")
+    obj = object.__new__(cls)  # the fields as they were, without __init__'s conversions
+    for k, v in d["fields"].items():
+        object.__setattr__(obj, k, _rebuild(v))
+    return obj
 
 
 def _named_call(exp, name):
@@ -421,20 +443,34 @@ def _named_call(exp, name):
     return jax.jit(call)
 
 
+def _read(path: Path, key: str):
+    """(Exported, output treedef) from a stored file, or None where it is absent; a damaged
+    or mismatched file is reported and stored afresh."""
+    if not path.exists():
+        return None
+    try:
+        head, _, body = path.read_bytes().partition(b"\n")
+        meta = json.loads(head)
+        if meta.get("key") != key:
+            raise ValueError("the key inside differs from its name")
+        out_tree = jax.tree.structure(_rebuild(meta["out"]))
+        return jax.export.deserialize(bytearray(body)), out_tree
+    except Exception as e:
+        msg = f"feh_jax: stored program {path} unreadable ({e}); storing it afresh"
+        warnings.warn(msg, stacklevel=4)
+        return None
+
+
 def _load_or_export(fn, key, leaves, dyn_tree, static):
     """(jitted call, output treedef) from the stored program, else export and store it;
     None where `fn` cannot be exported."""
     import equinox as eqx
 
     folder = Path(_CACHE_DIR[0]) / "exported"
-    path = folder / f"{fn.__name__}-{key}.pkl"
-    if path.exists():
-        try:
-            with open(path, "rb") as fh:
-                skeleton, exp = pickle.load(fh)
-            return _named_call(exp, fn.__name__), jax.tree.structure(skeleton)
-        except Exception:  # a stale or damaged file: export afresh
-            pass
+    path = folder / f"{fn.__name__}-{key}{_SUFFIX}"
+    stored = _read(path, key)
+    if stored is not None:
+        return _named_call(stored[0], fn.__name__), stored[1]
     box = []
 
     def flat(*xs):
@@ -446,25 +482,21 @@ def _load_or_export(fn, key, leaves, dyn_tree, static):
     specs = [jax.ShapeDtypeStruct(*_aval_key(x)[:2], weak_type=_aval_key(x)[2]) for x in leaves]
     try:
         exp = jax.export.export(jax.jit(flat))(*specs)
-        # Pickled rather than `Exported.serialize()` (which needs the flatbuffers package);
-        # the key holds jax's version, so the format never meets another jax. The VJP
-        # closure does not pickle: the stored program is for calls outside `grad` only.
-        exp = dataclasses.replace(exp, _get_vjp=None)
         out_tree = box[-1]
-        # The output's structure as an instance with 0 for each array (equinox's treedefs do
-        # not survive pickling; its Modules do).
-        skeleton = jax.tree.unflatten(out_tree, [0] * out_tree.num_leaves)
-        payload = pickle.dumps((skeleton, exp))
-        if jax.tree.structure(pickle.loads(payload)[0]) != out_tree:
+        skeleton = jax.tree.unflatten(out_tree, [_LEAF] * out_tree.num_leaves)
+        meta = json.dumps({"key": key, "out": _describe(skeleton)})
+        if jax.tree.structure(_rebuild(json.loads(meta)["out"])) != out_tree:
             return None
+        # Without its VJP (`vjp_order=0`): the stored program is for calls outside `grad`.
+        body = exp.serialize()
     except Exception:  # not exportable (host callback, non-array output, ...): trace as usual
         return None
     try:
         folder.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(f".{os.getpid()}.tmp")
-        tmp.write_bytes(payload)
+        tmp.write_bytes(meta.encode() + b"\n" + body)
         os.replace(tmp, path)
     except OSError as e:  # a read-only cache still runs, without the stored program
         warnings.warn(f"feh_jax: could not store the exported program {path}: {e}", stacklevel=3)
-    # The same path as a later process (unpickled), so both compile one module.
-    return _named_call(pickle.loads(payload)[1], fn.__name__), out_tree
+    # The same program as a later process reads, so both compile one module.
+    return _named_call(jax.export.deserialize(bytearray(body)), fn.__name__), out_tree

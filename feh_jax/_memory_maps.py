@@ -1,4 +1,5 @@
-"""The kernel's memory-map limit, and releasing compiled programs before a process reaches it.
+"""The kernel's memory-map limit, and an opt-in release of compiled programs before a
+long-lived process reaches it.
 
 XLA's CPU backend (jaxlib 0.10.2) links every compiled program into the process with
 several hundred memory mappings: 700 for one `simulate` program, more for a gradient. Linux
@@ -9,10 +10,13 @@ loads many programs reaches the cap: a test worker, a notebook kernel, a long de
 (Measured here: a process that loads the executables of this project's compilation cache
 and keeps them crashes after 84 of them; at the 78th it held 61,700 mappings.)
 
-JAX holds the compiled programs in its caches, so they are never unmapped. [`guard`][]
-counts the mappings after new programs were made, and past `fraction` of the cap clears
-JAX's caches (`jax.clear_caches`). The programs are then compiled again, or loaded from the
-persistent compilation cache, when they are next called: slower, never wrong.
+JAX holds the compiled programs in its caches, so they are never unmapped.
+[`guard_memory_maps`][] counts the mappings and, past `fraction` of the cap, clears JAX's
+caches (`jax.clear_caches`), the caller's own compiled functions included. feh_jax never
+calls it: a process that needs it calls it between pieces of work (feh_jax's test suite
+does after every test). The programs are then compiled again, or loaded from the persistent
+compilation cache, when they are next called: slower, never wrong. Raising the cap
+(`sysctl vm.max_map_count=262144`) is the other way out.
 """
 
 from __future__ import annotations
@@ -22,11 +26,9 @@ import warnings
 
 import jax
 
-__all__ = ["count", "limit", "guard", "release"]
+__all__ = ["count", "limit", "guard_memory_maps", "release"]
 
-# Programs compiled or loaded since the last count (a jax.monitoring listener adds to it).
-_NEW: list = [0]
-# The guard's releases and the highest count it saw, for reports (the test suite prints them).
+# The releases made and the highest count seen, for reports (the test suite prints them).
 STATS = {"peak": 0, "releases": 0}
 _WARNED: list = [False]
 # Past this fraction of the cap a release is made: the largest program seen here (a
@@ -61,26 +63,18 @@ def release() -> None:
     gc.collect()
 
 
-def _listener(event: str, duration: float, **kwargs) -> None:
-    # Fired for every program compiled or loaded from the persistent cache (jax/_src/pxla).
-    if event == "/jax/core/compile/backend_compile_duration":
-        _NEW[0] += 1
+def guard_memory_maps(fraction: float = FRACTION) -> int | None:
+    """Release every compiled program of this process (`jax.clear_caches`, yours too) when
+    it holds more than `fraction` of the kernel's memory-map cap (`vm.max_map_count`),
+    past which XLA's CPU backend crashes the process. Opt-in: call it outside any trace,
+    between pieces of work of a long-lived process (a loop over new shapes, a notebook);
+    feh_jax never calls it. Warns once per process when it releases.
 
+    **Arguments:** `fraction` of the cap past which to release (default 0.5).
 
-jax.monitoring.register_event_duration_secs_listener(_listener)
-
-
-def guard(fraction: float = FRACTION) -> int | None:
-    """Release compiled programs ([`release`][]) when this process holds more than
-    `fraction` of the kernel's memory-map cap; count only if programs were made since the
-    last call. Call it outside any trace: feh_jax's compiled entry points do. Warns once per
-    process when it releases.
-
-    **Returns:** the count of mappings before any release, or None when nothing was counted.
+    **Returns:** the count of mappings before any release, or None where the system does
+    not report it (not Linux).
     """
-    if not _NEW[0]:
-        return None
-    _NEW[0] = 0
     n, cap = count(), limit()
     if n is None or cap is None:
         return None
@@ -94,7 +88,7 @@ def guard(fraction: float = FRACTION) -> int | None:
                 f"feh_jax released JAX's compiled programs: this process held {n} memory "
                 f"mappings of the kernel's cap of {cap} (vm.max_map_count), past which XLA "
                 "crashes the process. They are compiled again, or loaded from the "
-                "compilation cache, when next called (README, compilation).",
+                "compilation cache, when next called.",
                 RuntimeWarning,
                 stacklevel=2,
             )

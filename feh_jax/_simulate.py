@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._compile import bucket, errors_as_nan, exported, float_array
+from ._compile import bucket, exported, float_array
 from ._defaults import entry_table
 from ._force_table import ForceTable
 from ._model import Harvester, observe, vector_field
@@ -275,23 +275,22 @@ def simulate(
     # would be traced and then batched a second time.
     _check_size(ts, model, max_steps, None if adaptive or not _concrete(dt) else float(dt))
     solve = _solve if _n is None else _solve_impl
-    with errors_as_nan():
-        tr = solve(
-            model,
-            table,
-            U,
-            y0,
-            _traced(w0),
-            _traced(v0),
-            ts,
-            float_array(n),
-            solver,
-            controller,
-            dt0,
-            max_steps,
-            adjoint,
-            diffrax.TqdmProgressMeter() if progress else diffrax.NoProgressMeter(),
-        )
+    tr = solve(
+        model,
+        table,
+        U,
+        y0,
+        _traced(w0),
+        _traced(v0),
+        ts,
+        float_array(n),
+        solver,
+        controller,
+        dt0,
+        max_steps,
+        adjoint,
+        diffrax.TqdmProgressMeter() if progress else diffrax.NoProgressMeter(),
+    )
     if _n is None and ts.shape[0] != n:
         tr = _first(tr, n)
     if throw:

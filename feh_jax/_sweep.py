@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ._compile import bucket, errors_as_nan, exported, float_array
+from ._compile import bucket, exported, float_array
 from ._defaults import entry_table
 from ._fit import SimSettings, simulate_record
 from ._force_table import ForceTable
@@ -495,18 +495,17 @@ def sweep(
     ts = np.arange(n) / float(fs)
     ts = np.concatenate([ts, np.full(bucket(n) - n, ts[-1])])
     max_steps = bucket(2 * int(np.ceil(float(t1) / float(dt))) + 16)
-    with errors_as_nan():
-        traj, growth, static = _run_lanes(
-            model,
-            table,
-            x,
-            names,
-            jax.device_put(ts),
-            jax.device_put(n),
-            jax.device_put(float(dt)),
-            jax.device_put(float(w0)),
-            max_steps,
-        )
+    traj, growth, static = _run_lanes(
+        model,
+        table,
+        x,
+        names,
+        jax.device_put(ts),
+        jax.device_put(n),
+        jax.device_put(float(dt)),
+        jax.device_put(float(w0)),
+        max_steps,
+    )
     _start_beside()  # the lanes are dispatched, not yet computed
     samples = traj.t.shape[1]
     traj = jax.tree.map(

@@ -1,6 +1,11 @@
 import os
 
-import jax
+# As the `feh-jax` command runs (`_feh_jax_cli`): equinox's runtime checks give NaN instead of
+# a host callback, so that the suite's programs can be cached and stored (feh_jax checks its
+# values in Python). equinox reads the switch once, at its import: before any import of it.
+os.environ.setdefault("EQX_ON_ERROR", "nan")
+
+import jax  # noqa: E402
 
 # As in diffrax's test suite: float64 for the whole session (feh_jax also enables it on import).
 jax.config.update("jax_enable_x64", True)
@@ -25,11 +30,10 @@ fj.enable_compilation_cache()
 @pytest.fixture(autouse=True)
 def _memory_map_guard():
     """After each test, release compiled programs if the worker holds more than half of the
-    kernel's memory-map cap (feh_jax._memory_maps): a worker that held every program of the
-    suite crashed in XLA past the cap. Tests that jit their own functions bypass the guard
-    in feh_jax's entry points, hence this one."""
+    kernel's memory-map cap ([`feh_jax.guard_memory_maps`][]): a worker that held every
+    program of the suite crashed in XLA past the cap (vm.max_map_count = 65,530)."""
     yield
-    _memory_maps.guard()
+    fj.guard_memory_maps()
 
 
 def pytest_sessionfinish(session):

@@ -1,8 +1,11 @@
-"""Exported programs (`feh_jax._compile.exported`): a later process loads the stored program
-instead of tracing it, with the same results; anything that cannot be stored falls back."""
+"""Stored programs (`feh_jax._compile.exported`): a later process loads the stored program
+instead of tracing it, with the same results, from a file in jax.export's own serialisation;
+anything that cannot be stored falls back to tracing."""
 
 import functools
+import json
 import os
+import re
 import subprocess
 import sys
 
@@ -57,7 +60,7 @@ def test_stored_program_is_loaded_not_traced(model, table):
     # same numbers to the last bit.
     assert fj._compile._CACHE_DIR[0] is not None  # conftest turns the cache on
     a = fj.simulate(model, U=0.61, table=table, t1=1.9, fs=50.0)
-    stored = list((fj._compile._CACHE_DIR[0] / "exported").glob("_solve_impl-*.pkl"))
+    stored = list((fj._compile._CACHE_DIR[0] / "exported").glob("_solve_impl-*.exported"))
     assert stored
     fj._simulate._solve.programs.clear()
     _TRACES.names.clear()
@@ -143,29 +146,6 @@ def test_keys_are_the_same_in_every_process():
     assert len(a) == 2 and a == b
 
 
-_FILL = """
-import sys, warnings
-import jax, jax.numpy as jnp
-import feh_jax as fj
-warnings.simplefilter("error")  # JAX reports a failed cache write as a warning
-fj.enable_compilation_cache(sys.argv[1])
-print(float(jax.jit(lambda x: jnp.sin(x) * 3.0)(jnp.asarray(0.25))))
-"""
-
-
-def test_cache_fills_beside_an_entry_without_access_time(tmp_path):
-    # An entry written by a process without a size limit has no "-atime" file; JAX 0.10.2
-    # then fails every later write (it reads every entry's access time before writing). The
-    # switch gives such entries one, so the cache keeps filling.
-    (tmp_path / "jit_legacy-0123-cache").write_bytes(b"not an executable")
-    env = {k: v for k, v in os.environ.items() if k != "FEH_JAX_NO_CACHE"}
-    subprocess.run([sys.executable, "-c", _FILL, str(tmp_path)], env=env, check=True)
-    entries = {p.name for p in tmp_path.glob("*-cache")} - {"jit_legacy-0123-cache"}
-    assert entries, "nothing was written to the cache"
-    assert all((tmp_path / (e[: -len("cache")] + "atime")).exists() for e in entries)
-    assert (tmp_path / "jit_legacy-0123-atime").exists()
-
-
 _USER = """
 import equinox as eqx
 import jax.numpy as jnp
@@ -183,22 +163,107 @@ def drive(t):
 """
 
 
-def test_user_code_is_keyed(monkeypatch):
+def test_user_code_is_keyed(monkeypatch, tmp_path):
     # A class or function a user wrote is not in feh_jax's source hash: an edit of its body
     # under the same name must key another program, never load the old one.
-    import types
+    import importlib.util
 
     from feh_jax._compile import _user_code_key
 
     keys = []
-    for f in ("sin", "cos", "cos"):
-        mod = types.ModuleType("user_effects")
-        exec(_USER.format(f=f), mod.__dict__)
+    for i, f in enumerate(("sin", "cos", "cos")):
+        path = tmp_path / str(i) / "user_effects.py"
+        path.parent.mkdir()
+        path.write_text(_USER.format(f=f))
+        spec = importlib.util.spec_from_file_location("user_effects", path)
+        mod = importlib.util.module_from_spec(spec)
         monkeypatch.setitem(sys.modules, "user_effects", mod)
+        spec.loader.exec_module(mod)
         keys.append((_user_code_key((fj.default_model(), [mod.Pump(1.0)])), _static_key(mod.drive)))
     assert keys[0][0] != keys[1][0] and keys[0][1] != keys[1][1]
     assert keys[1] == keys[2]  # the same code, the same key
     assert _user_code_key((fj.default_model(), fj.default_table())) == ""  # the library's own
+
+
+def test_code_without_source_is_not_stored(monkeypatch):
+    # A class defined by exec (or in a REPL) has no source to key: its programs are traced.
+    import types
+
+    mod = types.ModuleType("user_exec")
+    exec(_USER.format(f="sin"), mod.__dict__)
+    monkeypatch.setitem(sys.modules, "user_exec", mod)
+    with pytest.raises(_Unkeyable):
+        _static_key(mod.drive)
+    assert fj._compile._program_key(_toy.__wrapped__, ([mod.Pump(1.0)], 2)) is None
+
+
+def test_stored_file_is_jax_export_not_pickle(tmp_path):
+    # The file is a JSON line (key and output structure) then `Exported.serialize()`: reading
+    # it runs no code. A damaged file is reported by name and stored afresh.
+    x = jnp.linspace(0.0, 1.0, 9)
+    np.testing.assert_allclose(np.asarray(_toy(x, 4)["y"]), 4 * np.sin(np.asarray(x)))
+    folder = fj._compile._CACHE_DIR[0] / "exported"
+    path = folder / f"_toy-{fj._compile._program_key(_toy.__wrapped__, (x, 4))[0]}.exported"
+    head, _, body = path.read_bytes().partition(b"\n")
+    meta = json.loads(head)
+    assert meta["out"] == {"dict": {"n": "leaf", "y": "leaf"}}
+    exp = jax.export.deserialize(bytearray(body))
+    assert [a.shape for a in exp.in_avals] == [(9,)]
+    path.write_bytes(head + b"\n" + body[: len(body) // 2])  # truncated
+    _toy.programs.clear()
+    with pytest.warns(UserWarning, match=re.escape(path.name)):
+        np.testing.assert_allclose(np.asarray(_toy(x, 4)["y"]), 4 * np.sin(np.asarray(x)))
+    jax.export.deserialize(bytearray(path.read_bytes().partition(b"\n")[2]))  # whole again
+
+
+def test_module_outputs_are_rebuilt():
+    # An equinox Module's output structure (static fields included) survives the JSON form.
+    from feh_jax._compile import _LEAF, _describe, _rebuild
+
+    tr = fj.simulate(fj.default_model(), 0.63, t1=0.5, fs=20.0, check=False)
+    tree = jax.tree.structure((tr, {"a": None, "b": [1.5, "s"]}))
+    d = _describe(jax.tree.unflatten(tree, [_LEAF] * tree.num_leaves))
+    assert jax.tree.structure(_rebuild(json.loads(json.dumps(d)))) == tree
+
+
+def test_ravel_pytree_unravel_is_a_keyed_static_argument():
+    from feh_jax._compile import ravel_pytree
+
+    theta = {"a": jnp.asarray(1.5), "b": jnp.arange(3.0), "c": jnp.ones((2, 2))}
+    flat, unravel = ravel_pytree(theta)
+    ref_flat, ref_unravel = jax.flatten_util.ravel_pytree(theta)
+    np.testing.assert_array_equal(np.asarray(flat), np.asarray(ref_flat))
+    back, ref = unravel(2 * flat), ref_unravel(2 * flat)
+    assert jax.tree.structure(back) == jax.tree.structure(ref)
+    for u, v in zip(jax.tree.leaves(back), jax.tree.leaves(ref), strict=True):
+        assert u.dtype == v.dtype
+        np.testing.assert_array_equal(np.asarray(u), np.asarray(v))
+    assert unravel == ravel_pytree(theta)[1] and hash(unravel) == hash(ravel_pytree(theta)[1])
+    assert _static_key(unravel) == _static_key(ravel_pytree(theta)[1])
+
+
+_RAISE = """
+import warnings
+import jax.numpy as jnp
+import feh_jax as fj
+from feh_jax import _compile
+with warnings.catch_warnings(record=True) as w:
+    warnings.simplefilter("always")
+    fj.enable_compilation_cache(store_programs=True)
+print(_compile.checks_are_callbacks(), any("EQX_ON_ERROR=nan" in str(x.message) for x in w))
+"""
+
+
+def test_checks_as_callbacks_warn_and_are_not_stored():
+    # The suite runs as the CLI does (conftest: EQX_ON_ERROR=nan); under equinox's default a
+    # program holds host callbacks, which JAX does not cache: said once, nothing stored.
+    assert not fj._compile.checks_are_callbacks()
+    env = dict(os.environ, EQX_ON_ERROR="raise")
+    env.pop("FEH_JAX_NO_CACHE", None)
+    out = subprocess.run(
+        [sys.executable, "-c", _RAISE], env=env, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.split() == ["True", "True"]
 
 
 @pytest.mark.parametrize(

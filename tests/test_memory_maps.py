@@ -1,6 +1,7 @@
-"""The memory-map guard (`feh_jax._memory_maps`): compiled programs hold memory mappings
+"""The memory-map guard (`feh_jax.guard_memory_maps`): compiled programs hold memory mappings
 until released; past a fraction of the kernel's cap the guard releases them, so a long-lived
-process stays under the cap (beyond it XLA's CPU backend crashes the process)."""
+process that calls it stays under the cap (beyond it XLA's CPU backend crashes the process).
+It is opt-in: no feh_jax call clears the caller's compiled programs."""
 
 import warnings
 
@@ -9,7 +10,7 @@ import jax.numpy as jnp
 import pytest
 
 import feh_jax as fj
-from feh_jax import _compile, _memory_maps
+from feh_jax import _memory_maps
 
 pytestmark = pytest.mark.skipif(
     _memory_maps.count() is None or _memory_maps.limit() is None,
@@ -68,7 +69,7 @@ def test_guard_releases_past_the_fraction_and_warns_once(monkeypatch):
         for k in range(25):
             _program(k)(x).block_until_ready()
             state["n"] += 100
-            seen.append(_memory_maps.guard(0.5))
+            seen.append(fj.guard_memory_maps(0.5))
     # Released at 1,100 each time (past 1,000): after programs 11 and 22.
     assert [i for i, n in enumerate(seen) if n == 1100] == [10, 21]
     assert max(seen) == 1100
@@ -77,25 +78,16 @@ def test_guard_releases_past_the_fraction_and_warns_once(monkeypatch):
     assert len(messages) == 1 and "vm.max_map_count" in messages[0]  # once per process
 
 
-def test_guard_counts_only_after_new_programs():
+def test_library_calls_never_clear_the_callers_programs(model, table, monkeypatch, compiles):
+    # Even past the cap's fraction, a feh_jax call leaves the caller's compiled function in
+    # JAX's caches: the guard runs only where it is called.
+    monkeypatch.setattr(_memory_maps, "count", lambda: 10**9)
+    mine = _program(200)
     x = jnp.linspace(0.0, 1.0, 64)
-    _program(100)(x).block_until_ready()
-    assert _memory_maps.guard(fraction=1.0) is not None  # a new program: counted
-    assert _memory_maps.guard(fraction=1.0) is None  # none since: not counted
-    _program(101)  # made, not compiled
-    assert _memory_maps.guard(fraction=1.0) is None
-
-
-def test_compiled_entry_points_guard_outside_traces(monkeypatch):
-    calls = []
-    monkeypatch.setattr(_compile._memory_maps, "guard", lambda: calls.append(1))
-    double = _compile.exported(lambda x: 2 * x)
-    assert float(double(jnp.asarray(1.5))) == 3.0
-    assert calls == [1]
-    assert float(jax.jit(lambda x: double(x))(jnp.asarray(1.5))) == 3.0  # inside a trace
-    assert calls == [1]
-    m, tb = fj.default_model(), fj.default_table()
+    mine(x).block_until_ready()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        fj.simulate(m, 0.63, tb, t1=1.0, fs=50.0)
-    assert len(calls) > 1  # simulate's programs go through the guard
+        fj.simulate(model, 0.63, table, t1=1.0, fs=50.0)
+    with compiles() as c:
+        mine(x).block_until_ready()
+    assert c.count() == 0
