@@ -51,6 +51,7 @@ from ._defaults import reconstructed_record as reconstructed_record
 from ._defaults import shell_coefficients as shell_coefficients
 from ._design import DesignResult as DesignResult
 from ._design import DesignSettings as DesignSettings
+from ._design import design_start as design_start
 from ._design import optimize_design as optimize_design
 from ._design import power_map as power_map
 from ._design import transient_steady_state as transient_steady_state

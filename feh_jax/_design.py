@@ -27,9 +27,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._defaults import default_electrical
 from ._force_table import ForceTable
 from ._model import Harvester
 from ._simulate import simulate
+from ._spectra import oscillation
 from ._sweep import _margins
 
 __all__ = [
@@ -377,3 +379,26 @@ def power_map(model: Harvester, table: ForceTable, U, R, **sweep_kw) -> dict:
         "P_opt_W": P_opt,
         "efficiency_opt": eta_opt,
     }
+
+
+def design_start(model: Harvester, U, table: ForceTable | None = None, *, t1=40.0, log=None):
+    """The model an electrical design starts from: `model` with the default PZT patch
+    ([`feh_jax.default_electrical`][]) where it has no electrical block, and an open circuit
+    given the load that matches the patch's capacitance at the open-circuit oscillation,
+    $R_0 = 1/(\\omega C_p)$, $\\omega = 2\\pi f$ the frequency of a `t1`-s transient at `U`.
+
+    **Arguments:** `model`; `U` the flow speed (m/s) of the transient; `table` (default: the
+    embedded one); `t1` its length (s); `log` a callback for what was chosen.
+
+    **Returns:** the [`Harvester`][] to optimise, with a finite load R (ohm).
+    """
+    log = log or (lambda msg: None)
+    if model.electrical is None:
+        log("no electrical block: attaching the default PZT patch (electrical.json)")
+        model = model.with_electrical(default_electrical())
+    if np.isfinite(float(model.electrical.R)):
+        return model
+    f = oscillation(simulate(model, U, table, t1=t1, fs=100.0, w0=5e-3))["frequency_Hz"]
+    R0 = 1.0 / (2 * np.pi * f * float(model.electrical.C_p))
+    log(f"open circuit at {f:.3f} Hz: starting from R = 1/(omega C_p) = {R0:.4g} ohm")
+    return model.set("electrical.R", R0)

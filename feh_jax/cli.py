@@ -1,11 +1,12 @@
-"""The `feh-jax` command line (click). Every command writes machine-readable JSON or CSV."""
+"""The `feh-jax` command line (click): it parses, calls the library and writes its results
+as machine-readable JSON or CSV. The console script enters through `_feh_jax_cli`, which
+sets the process's environment first."""
 
 from __future__ import annotations
 
 import csv
 import json
 import os
-import sys
 
 import click
 import numpy as np
@@ -13,6 +14,10 @@ import numpy as np
 
 def _log(msg):
     click.echo(msg, err=True)
+
+
+def _fail(e):
+    raise click.ClickException(str(e))
 
 
 def _load(params, table):
@@ -25,13 +30,16 @@ def _load(params, table):
     return model, tb
 
 
-def _fail(e):
-    raise click.ClickException(str(e))
+def _split(spec):
+    """A comma list as a list of its non-empty items; None stays None."""
+    return None if spec is None else [f.strip() for f in spec.split(",") if f.strip()]
 
 
-_STRICT = click.option(
-    "--strict", is_flag=True, help="Treat any validity warning as an error (exit status 1)."
-)
+def _save(path, result, msgs):
+    """Write a result's JSON once, its validity warnings inside."""
+    from ._jsonio import write_json
+
+    write_json(path, result.to_dict() | {"warnings": msgs})
 
 
 def _warnings(issues, strict, wrote=None, printed=()):
@@ -47,15 +55,31 @@ def _warnings(issues, strict, wrote=None, printed=()):
     return msgs
 
 
-def _add_warnings(path, msgs, **more):
-    """Record the warnings (and more keys) in a JSON output written by a result's save()."""
-    with open(path) as fh:
-        d = json.load(fh)
-    d["warnings"] = msgs
-    d.update(more)
-    with open(path, "w") as fh:
-        json.dump(d, fh, indent=2)
-        fh.write("\n")
+_STRICT = click.option(
+    "--strict", is_flag=True, help="Treat any validity warning as an error (exit status 1)."
+)
+_NO_FIGURES = click.option("--no-figures", is_flag=True, help="Skip the figures.")
+_OUT_DIR = click.option(
+    "--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder."
+)
+_TABLE = click.option(
+    "--table",
+    type=click.Path(exists=True, dir_okay=False),
+    help="Force table CSV (default: embedded).",
+)
+_RESAMPLE = click.option(
+    "--resample", is_flag=True, help="Resample unevenly sampled records onto a uniform grid."
+)
+_MAX_GAP = click.option(
+    "--max-gap",
+    default=3,
+    show_default=True,
+    help="Longest gap (missing samples) that --resample may bridge by interpolation.",
+)
+
+
+def _params(help="params.json (default: embedded)."):
+    return click.option("--params", type=click.Path(exists=True, dir_okay=False), help=help)
 
 
 @click.group()
@@ -73,16 +97,14 @@ def main():
     from ._compile import enable_compilation_cache, env_flag
 
     # Stored programs on by default here, opt-in in the library: a CLI call is one short
-    # process, where tracing is most of a warm call (README, compilation).
+    # process, where tracing is most of a warm call (benchmarks/README.md).
     enable_compilation_cache(store_programs=env_flag("FEH_JAX_STORE_PROGRAMS", True))
 
 
 @main.command()
-@click.option(
-    "--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder."
-)
+@_OUT_DIR
 @click.option("--t1", default=45.0, show_default=True, help="Simulated time (s).")
-@click.option("--no-figures", is_flag=True, help="Skip the figures.")
+@_NO_FIGURES
 @_STRICT
 def reproduce(out, t1, no_figures, strict):
     """Run the paper's model on the embedded default data; write reproduce.json and figures."""
@@ -96,9 +118,7 @@ def reproduce(out, t1, no_figures, strict):
 
 
 @main.command()
-@click.option(
-    "--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder."
-)
+@_OUT_DIR
 def defaults(out):
     """Write the default params.json and force_table.csv."""
     from ._defaults import default_model, default_table
@@ -111,16 +131,8 @@ def defaults(out):
 
 
 @main.command()
-@click.option(
-    "--params",
-    type=click.Path(exists=True, dir_okay=False),
-    help="params.json (default: embedded).",
-)
-@click.option(
-    "--table",
-    type=click.Path(exists=True, dir_okay=False),
-    help="Force table CSV (default: embedded).",
-)
+@_params()
+@_TABLE
 @click.option("--U", "U", type=float, default=0.63, show_default=True, help="Flow speed (m/s).")
 @click.option("--t1", type=float, default=45.0, show_default=True, help="End time (s).")
 @click.option(
@@ -140,33 +152,18 @@ def defaults(out):
 def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out, strict):
     """Simulate one run; write t,w (s, m) and the other sampled outputs as CSV."""
     from ._simulate import simulate as sim
-    from ._validity import check_run, static_divergence
+    from ._validity import check_run
 
     try:
         if not U > 0:
             raise ValueError(f"--U must be > 0, got {U}")
         model, tb = _load(params, table)
-        traj = sim(
-            model,
-            U,
-            tb,
-            t1=t1,
-            fs=fs,
-            w0=w0,
-            v0=v0,
-            adaptive=fixed_step is None,
-            dt=fixed_step or 2e-3,
-            throw=False,
-            check=False,
-        )
-    except ValueError as e:
+        adaptive = fixed_step is None
+        dt = fixed_step or 2e-3
+        # A failure raises the library's message (static divergence named where it is).
+        traj = sim(model, U, tb, t1=t1, fs=fs, w0=w0, v0=v0, adaptive=adaptive, dt=dt, check=False)
+    except (ValueError, RuntimeError) as e:
         _fail(e)
-    if int(traj.result) != 0:
-        d = static_divergence(model, tb, U)
-        if d["past"]:
-            at = "" if d["velocity"] is None else f" at U = {d['velocity']:.4g} m/s"
-            _fail(f"the tip diverged (static divergence{at}; --U is {U:g} m/s)")
-        _fail(f"solver failed (diffrax result code {int(traj.result)})")
     cols = ["w", "dw", "rotation", "alpha_r", "U_r", "F_l", "F_t", "P_f_to_VI"]
     if model.electrical is not None:
         cols += ["V", "P_el"]  # V (V), power into the load (W)
@@ -184,17 +181,6 @@ def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out, strict):
     }
     _warnings(summary["warnings"], strict, out)
     click.echo(json.dumps(summary))
-
-
-_RESAMPLE = click.option(
-    "--resample", is_flag=True, help="Resample unevenly sampled records onto a uniform grid."
-)
-_MAX_GAP = click.option(
-    "--max-gap",
-    default=3,
-    show_default=True,
-    help="Longest gap (missing samples) that --resample may bridge by interpolation.",
-)
 
 
 def _campaign(path, model, table, resample, max_gap):
@@ -230,12 +216,23 @@ def _parse_U(spec: str):
         ) from None
 
 
+_CALIBRATION_SUMMARY = (
+    "parameters",
+    "uncertainty",
+    "converged",
+    "message",
+    "adequacy",
+    "loss_initial",
+    "loss_final",
+    "wall_time_s",
+    "warnings",
+)
+
+
 @main.command()
 @click.argument("campaign", type=click.Path(exists=True, dir_okay=False))
-@click.option(
-    "--params", type=click.Path(exists=True, dir_okay=False), help="Starting params.json."
-)
-@click.option("--table", type=click.Path(exists=True, dir_okay=False), help="Force table CSV.")
+@_params("Starting params.json.")
+@_TABLE
 @click.option(
     "--free",
     default="gamma,beta",
@@ -251,8 +248,8 @@ def _parse_U(spec: str):
 @click.option("--max-iter", default=100, show_default=True)
 @_RESAMPLE
 @_MAX_GAP
-@click.option("--out", "out", required=True, type=click.Path(file_okay=False))
-@click.option("--no-figures", is_flag=True)
+@_OUT_DIR
+@_NO_FIGURES
 @_STRICT
 def calibrate(
     campaign, params, table, free, optimizer, max_iter, resample, max_gap, out, no_figures, strict
@@ -268,7 +265,7 @@ def calibrate(
         res = run(
             model,
             camp,
-            free=[f.strip() for f in free.split(",") if f.strip()],
+            free=_split(free),
             table=tb,
             optimizer=optimizer,
             max_iter=max_iter,
@@ -278,8 +275,7 @@ def calibrate(
         _fail(e)
     os.makedirs(out, exist_ok=True)
     msgs = list(dict.fromkeys(early + [str(i) for i in check_fit(res.model, tb, camp)]))
-    res.save(os.path.join(out, "calibration.json"))
-    _add_warnings(os.path.join(out, "calibration.json"), msgs)
+    _save(os.path.join(out, "calibration.json"), res, msgs)
     save_params(res.model, os.path.join(out, "params.json"))
     ftab = res.force_table()
     if ftab is not None:
@@ -289,24 +285,8 @@ def calibrate(
 
         plots.calibration_figures(camp, res, ftab or tb, out)
     _warnings(msgs, strict, out, printed=early)
-    click.echo(
-        json.dumps(
-            {
-                k: res.to_dict()[k]
-                for k in (
-                    "parameters",
-                    "uncertainty",
-                    "converged",
-                    "message",
-                    "adequacy",
-                    "loss_initial",
-                    "loss_final",
-                    "wall_time_s",
-                )
-            }
-            | {"warnings": msgs}
-        )
-    )
+    d = res.to_dict() | {"warnings": msgs}
+    click.echo(json.dumps({k: d[k] for k in _CALIBRATION_SUMMARY}))
 
 
 def _import_figure_backend():
@@ -315,8 +295,8 @@ def _import_figure_backend():
 
 
 @main.command()
-@click.option("--params", type=click.Path(exists=True, dir_okay=False))
-@click.option("--table", type=click.Path(exists=True, dir_okay=False))
+@_params()
+@_TABLE
 @click.option(
     "--U",
     "U",
@@ -337,8 +317,8 @@ def _import_figure_backend():
     show_default=True,
     help="orbit: each lane's short transient seeds a periodic-orbit Newton solve.",
 )
-@click.option("--out", "out", required=True, type=click.Path(file_okay=False))
-@click.option("--no-figures", is_flag=True)
+@_OUT_DIR
+@_NO_FIGURES
 @_STRICT
 def sweep(params, table, U, t1, method, out, no_figures, strict):
     """Sweep the flow speed (vmap, sharded over all devices); write sweep.json, sweep.npz."""
@@ -362,28 +342,22 @@ def sweep(params, table, U, t1, method, out, no_figures, strict):
         from . import plots
 
         plots.sweep_figure(res, os.path.join(out, "sweep.png"))
-    counts = {s: res.status.count(s) for s in sorted(set(res.status))}
     _warnings([m for w in res.warnings for m in w], strict, out)
-    click.echo(
-        json.dumps(
-            {
-                "lanes": len(res.status),
-                "method_used": {m: res.method_used.count(m) for m in set(res.method_used)},
-                "status": counts,
-                "onset_velocity": res.onset_velocity,
-                "divergence_velocity": res.divergence_velocity,
-                "lanes_with_warnings": sum(1 for w in res.warnings if w),
-            }
-        )
-    )
+    summary = {
+        "lanes": len(res.status),
+        "method_used": {m: res.method_used.count(m) for m in set(res.method_used)},
+        "status": {s: res.status.count(s) for s in sorted(set(res.status))},
+        "onset_velocity": res.onset_velocity,
+        "divergence_velocity": res.divergence_velocity,
+        "lanes_with_warnings": sum(1 for w in res.warnings if w),
+    }
+    click.echo(json.dumps(summary))
 
 
 @main.command()
 @click.argument("campaign", type=click.Path(exists=True, dir_okay=False))
-@click.option(
-    "--params", type=click.Path(exists=True, dir_okay=False), help="Starting params.json."
-)
-@click.option("--table", type=click.Path(exists=True, dir_okay=False), help="Force table CSV.")
+@_params("Starting params.json.")
+@_TABLE
 @click.option(
     "--free",
     default=None,
@@ -405,35 +379,19 @@ def sweep(params, table, U, t1, method, out, no_figures, strict):
 )
 @_RESAMPLE
 @_MAX_GAP
-@click.option("--out", "out", required=True, type=click.Path(file_okay=False))
-@click.option("--no-figures", is_flag=True)
+@_OUT_DIR
+@_NO_FIGURES
 @_STRICT
-def diagnose(
-    campaign,
-    params,
-    table,
-    free,
-    candidates,
-    window,
-    transient,
-    threshold,
-    max_effects,
-    features,
-    resample,
-    max_gap,
-    out,
-    no_figures,
-    strict,
-):
+def diagnose(campaign, params, table, free, candidates, out, no_figures, strict, **settings):
     """Find the effects the model lacks; write diagnosis.json, params.json and figures."""
     from ._diagnose import DiagnoseSettings
     from ._diagnose import diagnose as run
     from ._params import save_params
     from ._validity import check_fit
 
-    def split(x):
-        return None if x is None else [f.strip() for f in x.split(",") if f.strip()]
-
+    resample, max_gap = settings.pop("resample"), settings.pop("max_gap")
+    features = settings.pop("features").strip()
+    settings["features"] = None if features == "auto" else tuple(_split(features))
     try:
         model, tb = _load(params, table)
         camp, early = _campaign(campaign, model, tb, resample, max_gap)
@@ -441,45 +399,58 @@ def diagnose(
             model,
             camp,
             tb,
-            free=split(free),
-            candidates=split(candidates),
-            settings=DiagnoseSettings(
-                window=window,
-                transient=transient,
-                threshold=threshold,
-                max_effects=max_effects,
-                features=None if features.strip() == "auto" else tuple(split(features)),
-            ),
+            free=_split(free),
+            candidates=_split(candidates),
+            settings=DiagnoseSettings(**settings),
             log=_log,
         )
     except ValueError as e:
         _fail(e)
     os.makedirs(out, exist_ok=True)
-    fit = check_fit(d.model, tb, camp, window=window + transient)
+    fit = check_fit(d.model, tb, camp, window=settings["window"] + settings["transient"])
     msgs = list(dict.fromkeys(early + [str(i) for i in fit]))
-    d.save(os.path.join(out, "diagnosis.json"))
-    _add_warnings(os.path.join(out, "diagnosis.json"), msgs)
+    _save(os.path.join(out, "diagnosis.json"), d, msgs)
     save_params(d.model, os.path.join(out, "params.json"))
     if not no_figures:
         from . import plots
 
         plots.diagnosis_figures(d, out)
     _warnings(msgs, strict, out, printed=early)
-    click.echo(
-        json.dumps(
-            {
-                "named_effects": d.named_effects,
-                "verdict": d.verdict,
-                "adequacy": d.adequacy,
-                "warnings": msgs,
-            }
-        )
-    )
+    summary = {
+        "named_effects": d.named_effects,
+        "verdict": d.verdict,
+        "adequacy": d.adequacy,
+        "warnings": msgs,
+    }
+    click.echo(json.dumps(summary))
+
+
+def _span(spec, what):
+    """START:STOP as two different floats."""
+    try:
+        a, b = (float(v) for v in spec.split(":"))
+    except (ValueError, AttributeError):
+        raise click.BadParameter(f"{what}: expected START:STOP, got {spec!r}") from None
+    if a == b:
+        raise click.BadParameter(f"{what}: START and STOP must differ")
+    return a, b
+
+
+def _continuation_range(U, param, prange):
+    """`(range, fixed U)`: the span of U itself, or of `param` at one fixed speed."""
+    if param == "U":
+        return _span(U, "--U"), None
+    if prange is None:
+        raise click.BadParameter("--param needs --range START:STOP")
+    try:
+        return _span(prange, "--range"), float(U)
+    except ValueError:
+        raise click.BadParameter("with --param, --U is one speed (m/s)") from None
 
 
 @main.command("continue")
-@click.option("--params", type=click.Path(exists=True, dir_okay=False))
-@click.option("--table", type=click.Path(exists=True, dir_okay=False))
+@_params()
+@_TABLE
 @click.option(
     "--U",
     "U",
@@ -491,32 +462,14 @@ def diagnose(
 @click.option("--n-steps", default=96, show_default=True, help="Fixed steps per period.")
 @click.option("--ds-max", default=0.08, show_default=True, help="Largest arclength step.")
 @click.option("--max-points", default=150, show_default=True)
-@click.option("--out", "out", required=True, type=click.Path(file_okay=False))
-@click.option("--no-figures", is_flag=True)
+@_OUT_DIR
+@_NO_FIGURES
 def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, out, no_figures):
     """Continue the branch of limit cycles; write branch.json and bifurcation.png."""
     from ._continuation import harvester_continuation
 
-    def span(spec, what):
-        try:
-            a, b = (float(v) for v in spec.split(":"))
-        except (ValueError, AttributeError):
-            raise click.BadParameter(f"{what}: expected START:STOP, got {spec!r}") from None
-        if a == b:
-            raise click.BadParameter(f"{what}: START and STOP must differ")
-        return a, b
-
     try:
-        if param == "U":
-            rng, U_fixed = span(U, "--U"), None
-        else:
-            if prange is None:
-                raise click.BadParameter("--param needs --range START:STOP")
-            rng = span(prange, "--range")
-            try:
-                U_fixed = float(U)
-            except ValueError:
-                raise click.BadParameter("with --param, --U is one speed (m/s)") from None
+        rng, U_fixed = _continuation_range(U, param, prange)
         model, tb = _load(params, table)
         br = harvester_continuation(
             model,
@@ -540,16 +493,13 @@ def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, o
     counts = {}
     for b in br.bifurcations:
         counts[b["type"]] = counts.get(b["type"], 0) + 1
-    click.echo(
-        json.dumps(
-            {
-                "points": len(br.p),
-                "stable": int(np.sum(br.stable)),
-                "bifurcations": counts,
-                "status": br.status,
-            }
-        )
-    )
+    summary = {
+        "points": len(br.p),
+        "stable": int(np.sum(br.stable)),
+        "bifurcations": counts,
+        "status": br.status,
+    }
+    click.echo(json.dumps(summary))
 
 
 @main.command("infer-defaults")
@@ -568,8 +518,8 @@ def infer_defaults_cmd(out):
 
 
 @main.command()
-@click.option("--params", type=click.Path(exists=True, dir_okay=False), help="params.json.")
-@click.option("--table", type=click.Path(exists=True, dir_okay=False), help="Force table CSV.")
+@_params("params.json.")
+@_TABLE
 @click.option("--U", "U", default="0.63", show_default=True, help="Speed(s) (m/s), comma list.")
 @click.option(
     "--free", default="electrical.R", show_default=True, help="Comma list of params.json paths."
@@ -578,41 +528,25 @@ def infer_defaults_cmd(out):
     "--steps", default=30, show_default=True, help="Optimiser iterations (gradient-guided steps)."
 )
 @click.option("--t1", default=40.0, show_default=True, help="Transient per evaluation (s).")
-@click.option("--out", "out", required=True, type=click.Path(file_okay=False))
-@click.option("--no-figures", is_flag=True)
+@_OUT_DIR
+@_NO_FIGURES
 def optimize(params, table, U, free, steps, t1, out, no_figures):
     """Maximise the mean electrical power by gradient; write optimize.json and figures.
 
     Without an electrical block in the params, the default PZT patch is attached; an open
     circuit (R null) starts from R = 1/(omega C_p) at the open-circuit frequency.
     """
-    from ._defaults import default_electrical
-    from ._design import DesignSettings, optimize_design
+    from ._design import DesignSettings, design_start, optimize_design
     from ._params import save_params
-    from ._simulate import simulate as sim
-    from ._spectra import oscillation
 
     try:
         model, tb = _load(params, table)
         Us = [float(v) for v in U.split(",") if v.strip()]
         if not Us or min(Us) <= 0:
             raise ValueError(f"--U must be positive speeds, got {U!r}")
-        if model.electrical is None:
-            _log("no electrical block: attaching the default PZT patch (electrical.json)")
-            model = model.with_electrical(default_electrical())
-        if not np.isfinite(float(model.electrical.R)):
-            f = oscillation(sim(model, Us[0], tb, t1=t1, fs=100.0, w0=5e-3))["frequency_Hz"]
-            R0 = 1.0 / (2 * np.pi * f * float(model.electrical.C_p))
-            _log(f"open circuit at {f:.3f} Hz: starting from R = 1/(omega C_p) = {R0:.4g} ohm")
-            model = model.set("electrical.R", R0)
-        res = optimize_design(
-            model,
-            tb,
-            Us,
-            [p.strip() for p in free.split(",") if p.strip()],
-            settings=DesignSettings(steps=steps, t1=t1),
-            log=_log,
-        )
+        model = design_start(model, Us[0], tb, t1=t1, log=_log)
+        settings = DesignSettings(steps=steps, t1=t1)
+        res = optimize_design(model, tb, Us, _split(free), settings=settings, log=_log)
     except ValueError as e:
         _fail(e)
     os.makedirs(out, exist_ok=True)
@@ -622,60 +556,16 @@ def optimize(params, table, U, free, steps, t1, out, no_figures):
         from . import plots
 
         plots.design_figure(res, os.path.join(out, "optimize.png"))
-    click.echo(
-        json.dumps(
-            {
-                "parameters": res.parameters,
-                "objective_W": res.objective_W,
-                "baseline_W": res.baseline_W,
-                "gain": res.gain,
-                "grid_check_ok": all(g["confirmed"] for g in res.grid_check.values()),
-                "active_constraints": [k for k, c in res.constraints.items() if c["active"]],
-            }
-        )
-    )
-
-
-def run():
-    """The `feh-jax` console script: `main`, then the process ends at once.
-
-    A normal interpreter exit spends 0.7-0.8 s here tearing down JAX (its compiled programs
-    and buffers, module by module), a sixth of a warm `feh-jax sweep` and more than its
-    compilation-cache loads (benchmarks/README.md). Every output is a closed file by then,
-    so the process flushes its streams and logging and leaves with `os._exit`;
-    FEH_JAX_FAST_EXIT=0 keeps the normal exit. `main` itself (click's testing runner, other
-    Python code) is unaffected, and an unexpected exception still ends the normal way."""
-    if not _fast_exit():
-        sys.exit(main())
-    code = 0
-    try:
-        main()
-    except SystemExit as e:  # click ends every command this way
-        code = e.code
-    if code is not None and not isinstance(code, int):
-        print(code, file=sys.stderr)
-        code = 1
-    exit_now(code or 0)
-
-
-def _fast_exit() -> bool:
-    from ._compile import env_flag
-
-    return env_flag("FEH_JAX_FAST_EXIT", True)
-
-
-def exit_now(code: int = 0):
-    """End the process now (`os._exit`) after flushing logging and the standard streams."""
-    import logging
-
-    logging.shutdown()
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except Exception:  # a closed pipe: nothing left to say
-            pass
-    os._exit(code)
+    summary = {
+        "parameters": res.parameters,
+        "objective_W": res.objective_W,
+        "baseline_W": res.baseline_W,
+        "gain": res.gain,
+        "grid_check_ok": all(g["confirmed"] for g in res.grid_check.values()),
+        "active_constraints": [k for k, c in res.constraints.items() if c["active"]],
+    }
+    click.echo(json.dumps(summary))
 
 
 if __name__ == "__main__":  # pragma: no cover
-    run()
+    main()

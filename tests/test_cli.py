@@ -167,20 +167,20 @@ def test_diagnose_command(tmp_path, model, table):
     assert r.exit_code != 0 and "fewer than two windows" in r.output
 
 
-def test_console_script_exits_fast_with_its_outputs_and_codes(tmp_path):
-    # The console script (`feh_jax.cli:run`) leaves with os._exit after flushing: its files
-    # must be whole, its messages printed and its exit codes click's.
-    def cli(*args, **env):
+def test_console_script_outputs_and_exit_codes(tmp_path):
+    # The console script (`_feh_jax_cli:main`): its files whole, its messages printed, its
+    # exit codes click's, and equinox's checks as NaN in its process (not host callbacks).
+    def cli(*args):
         return subprocess.run(
-            [sys.executable, "-m", "feh_jax.cli", *args],
+            [sys.executable, "-m", "_feh_jax_cli", *args],
             capture_output=True,
             text=True,
-            env={**os.environ, **env},
+            env={k: v for k, v in os.environ.items() if k != "EQX_ON_ERROR"},
         )
 
     r = cli("defaults", "--out", str(tmp_path / "d"))
     assert r.returncode == 0, r.stderr
-    assert "wrote" in r.stderr
+    assert "wrote" in r.stderr and "EQX_ON_ERROR" not in r.stderr  # no cache warning
     params = json.loads((tmp_path / "d" / "params.json").read_text())
     rows = list(csv.reader((tmp_path / "d" / "force_table.csv").open()))
     assert params and len(rows) > 10 and all(len(x) == len(rows[0]) for x in rows)
@@ -188,7 +188,7 @@ def test_console_script_exits_fast_with_its_outputs_and_codes(tmp_path):
     assert r.returncode == 2 and "Invalid value" in r.stderr  # a usage error
     r = cli("simulate", "--U", "-1", "--out", str(tmp_path / "s.csv"))
     assert r.returncode == 1 and "--U must be > 0" in r.stderr  # a ClickException
-    r = cli("--version", FEH_JAX_FAST_EXIT="0")  # the normal exit, kept on request
+    r = cli("--version")
     assert r.returncode == 0 and "version" in r.stdout
 
 
@@ -196,16 +196,16 @@ def test_cli_stores_programs_by_default(tmp_path):
     # The console script stores its main programs (jax.export) beside the compilation cache:
     # a second call loads them. FEH_JAX_STORE_PROGRAMS=0 turns that off.
     def sim(cache, **env):
-        base = {k: v for k, v in os.environ.items() if not k.startswith("FEH_JAX_")}
+        base = {k: v for k, v in os.environ.items() if not k.startswith(("FEH_JAX_", "EQX_"))}
         args = ["simulate", "--U", "0.61", "--t1", "1.5", "--out", str(tmp_path / "s.csv")]
         r = subprocess.run(
-            [sys.executable, "-m", "feh_jax.cli", *args],
+            [sys.executable, "-m", "_feh_jax_cli", *args],
             capture_output=True,
             text=True,
             env={**base, "FEH_JAX_CACHE_DIR": str(cache), **env},
         )
         assert r.returncode == 0, r.stderr
-        return sorted(p.name for p in (cache / "exported").glob("*.pkl"))
+        return sorted(p.name for p in (cache / "exported").glob("*.exported"))
 
     stored = sim(tmp_path / "on")
     assert any(n.startswith("_solve_impl-") for n in stored), stored

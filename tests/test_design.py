@@ -94,3 +94,17 @@ def test_cli_optimize_errors(tmp_path):
         main, ["optimize", "--free", "electrical.foo", "--t1", "4", "--out", str(tmp_path)]
     )
     assert r.exit_code != 0 and "electrical.foo" in r.output
+
+
+def test_design_start_matches_an_open_circuit_to_its_capacitance(table):
+    """No patch: the default one is attached; an open circuit starts from the matched load
+    R = 1/(omega C_p) at its own oscillation frequency; a finite load is kept."""
+    said = []
+    m = fj.design_start(fj.default_model(), 0.63, table, t1=12.0, log=said.append)
+    open_circuit = fj.default_model().with_electrical(fj.default_electrical())
+    f = fj.oscillation(fj.simulate(open_circuit, 0.63, table, t1=12.0, fs=100.0, w0=5e-3))
+    R0 = 1.0 / (2 * np.pi * f["frequency_Hz"] * float(m.electrical.C_p))
+    assert float(m.electrical.R) == pytest.approx(R0, rel=1e-12)
+    assert len(said) == 2 and "default PZT patch" in said[0] and "open circuit" in said[1]
+    loaded = fj.default_piezo_model(R=4e5)
+    assert fj.design_start(loaded, 0.63, table) is loaded

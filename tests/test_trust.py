@@ -9,7 +9,7 @@ from click.testing import CliRunner
 
 import feh_jax as fj
 from feh_jax._fit import StopRule, levenberg_marquardt
-from feh_jax.cli import _add_warnings, main
+from feh_jax.cli import _save, main
 
 FAST = fj.DiagnoseSettings(transient=2.0, window=6.0, max_effects=2)
 
@@ -54,8 +54,7 @@ def test_inadequate_calibration_is_flagged(by_L):
 
 def test_cli_written_calibration_loads(by_L, tmp_path):
     path = tmp_path / "calibration.json"
-    by_L.save(path)
-    _add_warnings(str(path), ["a warning"])
+    _save(path, by_L, ["a warning"])  # as the CLI writes it
     back = fj.CalibrationResult.load(path)
     assert (
         back.warnings == ["a warning"] and back.adequacy == json.loads(path.read_text())["adequacy"]
