@@ -88,6 +88,9 @@ _SLOW = {
     "test_sweep.py": {"test_sharded_sweep_is_identical_to_single_device"},
     "test_equivalent_beam.py": {"test_beam_width_inferred_from_table_A1"},
     "test_continuation_harvester.py": {"test_normal_form_start_and_multiplier_accuracy"},
+    "test_continuation.py": {"test_parkinson_smith_stable_branches_match_transients"},
+    "test_orbit.py": {"test_harvester_orbit_gradients_match_finite_differences"},
+    "test_notebooks.py": {"test_notebook_runs"},
 }
 
 

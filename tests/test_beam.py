@@ -17,7 +17,7 @@ def test_roots_textbook():
     assert abs(lam[-1] - 23 * np.pi / 2) < 1e-9
 
 
-def test_mode_constants_issue_values():
+def test_first_mode_constants_match_published_values():
     c = fj.modal_constants(1)
     assert c.lam[0] == pytest.approx(1.87510, abs=5e-6)
     assert c.z_tip[0] == pytest.approx(2.0, rel=1e-12)

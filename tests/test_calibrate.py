@@ -146,7 +146,7 @@ def test_calibrate_errors(model, clean):
 
 
 def test_right_model_is_explained_and_recovered(model, table):
-    """Issue 8: noisy records of the right model (0.1 mm, two speeds, 40 s each) from a start
+    """Noisy records of the right model (0.1 mm, two speeds, 40 s each) from a start
     off in gamma and beta. The fit explains the data (the loss is weighted by the features'
     noise and its targets are the features of windows of the simulation's length, so its
     optimum is the one the adequacy test checks), the frequencies meet the records within

@@ -143,8 +143,8 @@ def test_calibrate_and_sweep_commands(tmp_path):
 
 
 def test_diagnose_command(tmp_path, model, table):
-    """`feh-jax diagnose` on a saved campaign with a hidden lift offset: the JSON keys of the
-    issue, the params.json of the final model and the figures."""
+    """`feh-jax diagnose` on a saved campaign with a hidden lift offset: the documented JSON
+    keys, the params.json of the final model and the figures."""
     import feh_jax as fj
 
     truth = model.with_effect(fj.LiftOffset(F_0=2e-3))

@@ -108,7 +108,6 @@ def test_parkinson_smith_folds_match_averaging():
     assert br.p[-1] > 2.3
 
 
-@pytest.mark.slow
 def test_parkinson_smith_stable_branches_match_transients():
     """At u = 1.5 a transient from below the lower cycle and one from above the upper cycle
     settle on the two stable cycles of the branch."""

@@ -43,7 +43,6 @@ def test_stored_notebook_in_sync_and_executed(py):
     assert any("image/png" in o.get("data", {}) for o in outputs), f"{ipynb.name}: no figure"
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("py", SOURCES, ids=[p.name for p in SOURCES])
 def test_notebook_runs(py, monkeypatch):
     monkeypatch.setenv("FEH_JAX_FAST", "1")

@@ -149,7 +149,6 @@ def test_harvester_orbit_matches_long_tight_transient(model, table):
     assert abs(pfb + float(o.mean("P_f_to_VI"))) < 1e-3 * abs(pfb)
 
 
-@pytest.mark.slow
 def test_harvester_orbit_gradients_match_finite_differences(model, table):
     """d(amplitude)/d(U, gamma) by the implicit function theorem against central differences
     of the same discrete orbit (64 steps per period)."""

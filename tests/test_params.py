@@ -20,7 +20,7 @@ GOOD = {
 }
 
 
-def test_issue_example_loads_and_round_trips(tmp_path):
+def test_example_params_load_and_round_trip(tmp_path):
     m = fj.model_from_dict(GOOD)
     assert m.effect_names == ("axial_tip_force", "fluid_beam_velocity", "fluid_beam_position")
     p = tmp_path / "p.json"

@@ -1,4 +1,4 @@
-"""Issue 8: a fit that is not converged, or does not explain its data, says so; diagnose
+"""Trust in a result: a fit that is not converged, or does not explain its data, says so; diagnose
 names only significant, plausible effects, on the features the records carry."""
 
 import json
@@ -101,7 +101,7 @@ def test_cli_diagnose_embedded_record_names_nothing(tmp_path):
 
 
 def test_refused_candidate_is_reported_with_its_numbers():
-    """The issue's case: added mass of 0.39 +- 0.35 kg (about 100 VI masses, 1.1 sigma)
+    """A refused candidate: added mass of 0.39 +- 0.35 kg (about 100 VI masses, 1.1 sigma)
     passes no gate but the BIC one; it is reported as such."""
     from feh_jax._diagnose import _not_named
 
