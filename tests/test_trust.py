@@ -1,4 +1,4 @@
-"""Trust in a result: a fit that is not converged, or does not explain its data, says so; diagnose
+"""Trust: a fit that is not converged, or does not explain its data, says so; diagnose
 names only significant, plausible effects, on the features the records carry."""
 
 import json
