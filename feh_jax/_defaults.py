@@ -2,7 +2,7 @@
 
 The paper publishes neither its CFD table, nor the VI mass $m$, nor the flow speed of the
 recorded run. The defaults are inferred in the open by `scripts/infer_defaults.py`
-(see [`feh_jax.infer_defaults`][]); this module only loads what it wrote to
+(see [`infer_defaults`][]); this module only loads what it wrote to
 `feh_jax/data/`. The README lists the source of every value.
 """
 

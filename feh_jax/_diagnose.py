@@ -5,7 +5,7 @@ add it, recalibrate, and repeat.
 
 1. **Calibrate** the current model's free parameters (the given model's, in round 0).
 2. **Locate** the disagreement: per record and as trends over U, the
-   [signature](feh_jax._signatures) of data and model (frequency, amplitude, offset, 2nd and
+   [signature][feh_jax._signatures] of data and model (frequency, amplitude, offset, 2nd and
    3rd harmonics, extra spectral lines), each residual in units of the data's own scatter.
 3. **Score** every candidate effect that the model lacks (the library's, and any effect
    instance passed in `candidates`, e.g. a user's subclass of `AbstractEffect`): add it, recalibrate

@@ -161,7 +161,7 @@ def make_target(record, settings: LossSettings, window: float | None = None) -> 
     spectra), so the target carries the same leakage as a simulated window; a record
     shorter than one window is taken whole, as without `window`. The amplitude is corrected
     for the measurement noise's share of the variance, $A^2 - 2\\sigma_n^2$, with $\\sigma_n^2$
-    from the periodogram's median ([`feh_jax.noise_variance`][], which, unlike the residual
+    from the periodogram's median ([`noise_variance`][], which, unlike the residual
     of a harmonic fit, leaves the harmonics in, as the simulation has them)."""
     from ._signatures import _windows, noise_variance
 
