@@ -6,8 +6,10 @@
     python3 quickstart.py notebooks     # re-execute notebooks/NN_*.py, store the .ipynb
     python3 quickstart.py lint   # ruff check and format check
     python3 quickstart.py bench  # benchmarks against SciPy and Numba
+    python3 quickstart.py docs   # build the documentation site into site/ (mkdocs --strict)
 
-The virtual environment is (re)installed when pyproject.toml is newer than it.
+The virtual environment is (re)installed when pyproject.toml is newer than it (`docs` adds
+the documentation extra).
 """
 
 import os
@@ -18,7 +20,6 @@ import venv
 ROOT = os.path.dirname(os.path.abspath(__file__))
 VENV = os.path.join(ROOT, ".venv")
 BIN = os.path.join(VENV, "Scripts" if os.name == "nt" else "bin")
-STAMP = os.path.join(VENV, ".installed")
 
 
 def run(*cmd):
@@ -27,8 +28,10 @@ def run(*cmd):
 
 
 def ensure_env(extras="dev"):
+    # One stamp per set of extras: a venv installed for the tests still lacks the docs tools.
+    stamp = os.path.join(VENV, ".installed" + ("" if extras == "dev" else "-" + extras))
     py = os.path.join(BIN, "python")
-    stale = not os.path.exists(STAMP) or os.path.getmtime(STAMP) < os.path.getmtime(
+    stale = not os.path.exists(stamp) or os.path.getmtime(stamp) < os.path.getmtime(
         os.path.join(ROOT, "pyproject.toml")
     )
     if not os.path.exists(py):
@@ -37,18 +40,18 @@ def ensure_env(extras="dev"):
     if stale:
         run(py, "-m", "pip", "install", "-q", "--upgrade", "pip")
         run(py, "-m", "pip", "install", "-q", "-e", f".[{extras}]")
-        open(STAMP, "w").close()
+        open(stamp, "w").close()
     return py
 
 
 def main(argv):
     cmd, rest = (argv[0], argv[1:]) if argv else ("", [])
-    ok = cmd in ("demo", "lint", "bench") and not rest
+    ok = cmd in ("demo", "lint", "bench", "docs") and not rest
     ok = ok or (cmd == "test" and rest in ([], ["--fast"])) or cmd == "notebooks"
     if not ok:
         print(__doc__)
         return 2
-    py = ensure_env()
+    py = ensure_env("dev,docs" if cmd == "docs" else "dev")
     try:
         if cmd == "demo":
             run(
@@ -60,6 +63,9 @@ def main(argv):
             run(py, "-m", "pytest", "-q", "-n", "2", "--dist", "worksteal", "--durations=10", *sel)
         elif cmd == "notebooks":
             run(py, os.path.join("scripts", "run_notebooks.py"), *rest)
+        elif cmd == "docs":
+            # The stored notebook outputs are shown, not re-executed: a build of seconds.
+            run(os.path.join(BIN, "mkdocs"), "build", "--strict", "--site-dir", "site")
         elif cmd == "lint":
             run(os.path.join(BIN, "ruff"), "check", ".")
             run(os.path.join(BIN, "ruff"), "format", "--check", ".")
