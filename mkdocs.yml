@@ -2,6 +2,12 @@ site_name: feh_jax
 site_description: A differentiable JAX simulator of cantilever flow energy harvesters with C-shaped vibration inducers
 repo_name: feh_jax
 strict: true
+# Broken links and anchors between pages fail the --strict build too.
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
 
 theme:
   name: material
@@ -76,6 +82,31 @@ plugins:
 
 nav:
   - Home: index.md
+  - Using feh_jax: usage.md
+  - The model:
+      - model/index.md
+      - Beam and modes: model/beam.md
+      - Force table and forcing: model/forcing.md
+      - The modal equation and its effects: model/equation.md
+      - Power balance: model/power.md
+  - Default values: defaults.md
+  - Calibration: calibration.md
+  - Discrepancy workflow: diagnosis.md
+  - An open model: open-model.md
+  - Sweeps and rest stability: sweeps.md
+  - Orbits and continuation: continuation.md
+  - Electromechanics: piezo.md
+  - Trust: trust.md
+  - Compilation: compilation.md
+  - Design decisions and limitations: design.md
+  - Tests and notebooks: testing.md
+  - Notebooks:
+      - Reproducing the paper: notebooks/01_reproduce_paper.ipynb
+      - Calibration: notebooks/02_calibration.ipynb
+      - Sweeps: notebooks/03_sweeps.ipynb
+      - Discrepancy workflow: notebooks/04_discrepancy_workflow.ipynb
+      - Continuation: notebooks/05_continuation.ipynb
+      - Piezoelectric design: notebooks/06_piezo_design.ipynb
   - API reference:
       - api/model.md
       - api/effects.md
