@@ -33,6 +33,10 @@ def _public_names():
     for node in tree.body:
         if isinstance(node, ast.ImportFrom) and node.level == 1:
             names.update(a.asname for a in node.names if a.asname == a.name)
+        elif isinstance(node, ast.Assign) and any(
+            isinstance(t, ast.Name) and t.id == "__all__" for t in node.targets
+        ):
+            names.update(ast.literal_eval(node.value))
     return names | {"plots"}
 
 
