@@ -111,7 +111,7 @@ def equal_accuracy(model, table, U, *, w0, dt, fs, t_max, target=1e-4, n_steps=6
     medians (each timed call is made once before)."""
     from feh_jax._spectra import dominant_harmonic
 
-    g = orbit_guess(model, table, U, t1=t_max, dt=dt, w0=w0)
+    g = orbit_guess(model, U, table, t1=t_max, dt=dt, w0=w0)
     ref = fj.harvester_orbit(model, U=U, table=table, y0=g[0], T=g[1], n_steps=1024)
     a_ref, T_ref = float(ref.harmonics_m(1)[0]), float(ref.T)
     mu = np.abs(np.asarray(ref.multipliers))
@@ -133,7 +133,7 @@ def equal_accuracy(model, table, U, *, w0, dt, fs, t_max, target=1e-4, n_steps=6
     need = next((t for t in grid if all(errs[u] <= target for u in grid if u >= t)), None)
 
     def orbit(n, seed):
-        g = orbit_guess(model, table, U, t1=seed, dt=dt, w0=w0)
+        g = orbit_guess(model, U, table, t1=seed, dt=dt, w0=w0)
         if g is None:  # too short a seed to find a period
             return None
         return fj.harvester_orbit(model, U=U, table=table, y0=g[0], T=g[1], n_steps=n)
@@ -204,7 +204,7 @@ def main():
 
     # A whole branch through the Parkinson-Smith hysteresis loop (harvester, zeta_s = 0.2).
     def branch():
-        return fj.harvester_continuation(ps, pst, (0.2, 0.8), n_steps=64, ds_max=0.08)
+        return fj.harvester_continuation(ps, (0.2, 0.8), pst, n_steps=64, ds_max=0.08)
 
     t = time.perf_counter()
     br = branch()

@@ -40,9 +40,6 @@ from ._compile import cache_dir as cache_dir
 from ._compile import enable_compilation_cache as enable_compilation_cache
 from ._continuation import Branch as Branch
 from ._continuation import continuation as continuation
-from ._continuation import harvester_continuation as harvester_continuation
-from ._continuation import hopf_cycle as hopf_cycle
-from ._continuation import hopf_normal_form as hopf_normal_form
 from ._data import Campaign as Campaign
 from ._data import Record as Record
 from ._data import load_campaign as load_campaign
@@ -83,6 +80,7 @@ from ._equivalent_beam import EquivalentBeamProblem as EquivalentBeamProblem
 from ._equivalent_beam import equivalent_beam as equivalent_beam
 from ._equivalent_beam import infer_beam_width as infer_beam_width
 from ._fit import SimSettings as SimSettings
+from ._fit_validity import check_fit as check_fit
 from ._force_table import ForceTable as ForceTable
 from ._forcing import SIGN_WIDTH as SIGN_WIDTH
 from ._forcing import quasi_steady_force as quasi_steady_force
@@ -90,6 +88,9 @@ from ._forcing import relative_flow as relative_flow
 from ._galloping import PARKINSON_SMITH as PARKINSON_SMITH
 from ._galloping import parkinson_smith_cfy as parkinson_smith_cfy
 from ._galloping import parkinson_smith_table as parkinson_smith_table
+from ._harvester_continuation import harvester_continuation as harvester_continuation
+from ._hopf import hopf_cycle as hopf_cycle
+from ._hopf import hopf_normal_form as hopf_normal_form
 from ._infer_defaults import infer_patch as infer_patch
 from ._loss import LossSettings as LossSettings
 from ._loss import make_target as make_target
@@ -131,21 +132,20 @@ from ._spectra import dominant_harmonic as dominant_harmonic
 from ._spectra import oscillation as oscillation
 from ._spectra import steady_part as steady_part
 from ._spectra import whole_periods as whole_periods
+from ._stability import critical_velocities as critical_velocities
+from ._stability import linear_frequency as linear_frequency
+from ._stability import rest_bifurcations as rest_bifurcations
+from ._stability import rest_eigenvalues as rest_eigenvalues
+from ._stability import static_divergence as static_divergence
 from ._sweep import STATUS as STATUS
 from ._sweep import SweepResult as SweepResult
-from ._sweep import critical_velocities as critical_velocities
-from ._sweep import rest_bifurcations as rest_bifurcations
-from ._sweep import rest_eigenvalues as rest_eigenvalues
 from ._sweep import sweep as sweep
 from ._synthetic import synthetic_campaign as synthetic_campaign
 from ._validity import ValidityIssue as ValidityIssue
 from ._validity import ValidityWarning as ValidityWarning
 from ._validity import check_campaign as check_campaign
-from ._validity import check_fit as check_fit
 from ._validity import check_record as check_record
 from ._validity import check_run as check_run
-from ._validity import linear_frequency as linear_frequency
-from ._validity import static_divergence as static_divergence
 from ._validity import validity as validity
 
 __version__ = "0.2.0"

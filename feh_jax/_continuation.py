@@ -23,31 +23,23 @@ both refined by secant iterations on the log-modulus of the crossing multiplier.
 A branch can start from an orbit (for instance one seeded by a transient) or from a Hopf
 point of the rest branch: either at a small fixed amplitude along the critical eigenvector
 ($y \\approx \\varepsilon\\,\\mathrm{Re}(v e^{i\\theta})$, $T \\approx 2\\pi/\\omega$), or from
-the normal form ([`hopf_normal_form`][]: the first Lyapunov coefficient gives the side of the
+the normal form ([`feh_jax.hopf_normal_form`][]: the first Lyapunov coefficient gives the side of the
 Hopf point where the cycle lies and its amplitude $\\propto\\sqrt{|\\Delta p/l_1|}$).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import json
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._hopf import cycle_side, default_args, hopf_cycle
 from ._orbit import _differentiable, flow_map, half_peak_to_peak, newton
 
-__all__ = [
-    "Branch",
-    "continuation",
-    "harvester_continuation",
-    "hopf_normal_form",
-    "hopf_cycle",
-    "BIFURCATION_TYPES",
-]
+__all__ = ["Branch", "continuation", "BIFURCATION_TYPES"]
 
 BIFURCATION_TYPES = ("hopf", "fold", "period_doubling", "torus", "divergence")
 
@@ -93,6 +85,13 @@ class Branch:
     def frequency(self):
         return 1.0 / self.T
 
+    @classmethod
+    def empty(cls, param: str, status: str) -> Branch:
+        """A branch without points: the continuation could not start (`status` says why)."""
+        z = np.zeros(0)
+        e = np.zeros((0, 0))
+        return cls(z, z, z, e, z, e, z.astype(bool), [], param, status)
+
     def of_type(self, kind: str) -> list:
         return [b for b in self.bifurcations if b["type"] == kind]
 
@@ -125,9 +124,10 @@ class Branch:
             fh.write("\n")
 
 
-class _Problem(eqx.Module):
-    """The continuation problem: `f(t, y, make_args(p, base))`, section `c`, observable `o`
-    (amplitude of `o . y`), the scales of `(y, T, p)`."""
+class _OrbitFamily(eqx.Module):
+    """The family of periodic orbits being continued, in coordinates scaled to order one:
+    the shooting residual $F$ of `f(t, y, make_args(p, base))` with the section `c`, the
+    observable `o` (amplitude of `o . y`) and the scales of `(y, T, p)`."""
 
     f: object = eqx.field(static=True)
     make_args: object = eqx.field(static=True)
@@ -156,26 +156,26 @@ class _Problem(eqx.Module):
 
 
 @eqx.filter_jit
-def _step(prob, x_pred, a, b, t_orient, rtol, atol, max_steps):
+def _step(fam, x_pred, a, b, t_orient, rtol, atol, max_steps):
     """One compiled unit: Newton on F(x) = 0, a . x = b from `x_pred` (the pseudo-arclength
     condition, or a fixed amplitude off a Hopf point), then at the solution the unit tangent
     oriented by `t_orient`, the amplitude and the multipliers (both Jacobians are Newton's
     last one: the monodromy's eigenvalues are those of its scaled state block plus I)."""
 
     def fn(x):
-        return jnp.concatenate([prob.residual(x), (a @ x - b)[None]])
+        return jnp.concatenate([fam.residual(x), (a @ x - b)[None]])
 
     x, J, steps, result = newton(fn, x_pred, rtol, atol, max_steps)
     ok = (result == 0) & jnp.all(jnp.isfinite(x))
     rhs = jnp.zeros(x.shape[0]).at[-1].set(1.0)
     t = jnp.linalg.solve(jnp.concatenate([J[:-1], t_orient[None]]), rhs)
-    amp, mu = prob.orbit(x, J)
+    amp, mu = fam.orbit(x, J)
     return x, ok, steps, t / jnp.linalg.norm(t), amp, mu
 
 
-def _arclength(prob, x, t, h, tol):
+def _arclength(fam, x, t, h, tol):
     """The point at arclength `h` along tangent `t` from `x`: `(x, ok, iters, t, amp, mu)`."""
-    return _step(prob, x + h * t, t, t @ x + h, t, *tol)
+    return _step(fam, x + h * t, t, t @ x + h, t, *tol)
 
 
 def _nontrivial(mu):
@@ -254,38 +254,18 @@ def continuation(
 
     **Returns:** a [`Branch`][].
     """
-    make_args = _default_args if make_args is None else make_args
+    make_args = default_args if make_args is None else make_args
     y0 = jnp.asarray(y0, dtype=float)
     d = y0.shape[0]
     c = jnp.asarray(np.eye(d)[-1] if section is None else section, dtype=float)
     o = jnp.asarray(np.eye(d)[0] if observable is None else observable, dtype=float)
     p_lo, p_hi = sorted(float(v) for v in p_range)
-    forward = float(p_range[1]) >= float(p_range[0])
-    normal_form = isinstance(hopf, dict)
-    if normal_form:
-        # The normal-form predictor: the first cycle |dp| past the Hopf point, on the side
-        # where it exists (there for l1 < 0 the rest is unstable; for l1 > 0 it is stable).
-        dp = float(hopf.get("dp", 0.01 * (p_hi - p_lo)))
-        side = _cycle_side(hopf)
-        y_start, T, _ = hopf_cycle(hopf, np.asarray(y0), side * dp, section=np.asarray(c))
-        p0 = float(p0) + side * dp
-        y_dir = (y_start - np.asarray(y0)) / np.linalg.norm(y_start - np.asarray(y0))
-    elif hopf is not None:
-        v, omega, eps = hopf
-        v = np.asarray(v, complex)
-        # The phase of v for which c . Re(v e^{i th}) = 0 with o . y > 0.
-        th = np.angle(c @ v) + np.pi / 2 if abs(c @ v) > 0 else 0.0
-        y_dir = np.real(v * np.exp(-1j * th))
-        y_dir = y_dir / np.linalg.norm(y_dir) * np.sign(o @ y_dir or 1.0)
-        y_start = np.asarray(y0) + eps * y_dir
-        T = 2 * np.pi / float(omega)
-    else:
-        y_start = np.asarray(y0)
+    y_start, T, p0, y_dir = _start(np.asarray(y0), T, p0, hopf, c, o, p_hi - p_lo)
     if y_scale is None:
         y_scale = max(float(np.max(np.abs(y_start))), 1e-12)
     ys = np.broadcast_to(np.asarray(y_scale, dtype=float), (d,))
     scale = jnp.asarray(np.r_[ys, float(T), max(abs(float(p0)), 0.1 * (p_hi - p_lo), 1e-12)])
-    prob = _Problem(
+    fam = _OrbitFamily(
         f=f,
         make_args=make_args,
         n_steps=int(n_steps),
@@ -297,34 +277,84 @@ def continuation(
     )
     x = jnp.asarray(np.r_[y_start, float(T), float(p0)]) / scale
     tol = (rtol, atol, max_newton)
-    if normal_form:
-        # The first orbit at the fixed parameter p0; the tangent points to growth.
-        a = jnp.zeros(d + 2).at[-1].set(1.0)
-        grow = jnp.asarray(np.r_[y_dir / ys, 0.0, 0.0])
-        first = _step(prob, x, a, a @ x, grow, *tol)
-    elif hopf is not None:
-        # The first orbit at a fixed amplitude eps along y_dir; the tangent points to growth.
-        a = jnp.asarray(np.r_[y_dir * ys / ys.max(), 0.0, 0.0])
-        grow = jnp.asarray(np.r_[y_dir / ys, 0.0, 0.0])
-        first = _step(prob, x, a, eps / ys.max(), grow, *tol)
-    else:
-        a = jnp.zeros(d + 2).at[-1].set(1.0 if forward else -1.0)
-        first = _step(prob, x, a, a @ x, a, *tol)
-    x, ok, _, t, amp, mu = first
+    forward = float(p_range[1]) >= float(p_range[0])
+    x, ok, _, t, amp, mu = _first_orbit(fam, x, hopf, y_dir, ys, forward, tol)
     if not bool(ok):
-        return _empty(param, "no orbit at the start")
-    if normal_form:
+        return Branch.empty(param, "no orbit at the start")
+    if isinstance(hopf, dict):
         # Newton may land on the orbit's other crossing of the section (the state at phase 0
         # then points the other way from the rest state): growth is away from the rest state
         # as found, not as predicted.
         away = np.r_[np.asarray(x)[:d] - np.asarray(y0) / ys, 0.0, 0.0]
         if float(np.asarray(t) @ away) < 0:
             t = -t
-    pts, tans, data = [np.asarray(x)], [np.asarray(t)], [(float(amp), np.asarray(mu))]
-    status = "max_points"
-    h = float(ds)
-    while len(pts) < max_points:
-        x_new, ok, iters, t_new, amp, mu = _arclength(prob, x, t, h, tol)
+    first = (np.asarray(x), np.asarray(t), (float(amp), np.asarray(mu)))
+    steps = _Steps(ds, ds_min, ds_max, max_points, (p_lo, p_hi), min_amplitude, tol)
+    pts, tans, data, status = _march(fam, first, steps)
+    return _assemble(fam, pts, tans, data, param, status, tol)
+
+
+def _start(y0, T, p0, hopf, c, o, width):
+    """The first point's guess `(y_start, T, p0, y_dir)` (see [`continuation`][]'s `hopf`),
+    `y_dir` the unit direction of growth off a Hopf point (None otherwise)."""
+    if isinstance(hopf, dict):
+        # The normal-form predictor: the first cycle |dp| past the Hopf point, on the side
+        # where it exists (there for l1 < 0 the rest is unstable; for l1 > 0 it is stable).
+        dp = float(hopf.get("dp", 0.01 * width))
+        side = cycle_side(hopf)
+        y_start, T, _ = hopf_cycle(hopf, y0, side * dp, section=np.asarray(c))
+        return y_start, T, float(p0) + side * dp, (y_start - y0) / np.linalg.norm(y_start - y0)
+    if hopf is not None:
+        v, omega, eps = hopf
+        v = np.asarray(v, complex)
+        # The phase of v for which c . Re(v e^{i th}) = 0 with o . y > 0.
+        th = np.angle(c @ v) + np.pi / 2 if abs(c @ v) > 0 else 0.0
+        y_dir = np.real(v * np.exp(-1j * th))
+        y_dir = y_dir / np.linalg.norm(y_dir) * np.sign(o @ y_dir or 1.0)
+        return y0 + eps * y_dir, 2 * np.pi / float(omega), p0, y_dir
+    return y0, T, p0, None
+
+
+def _first_orbit(fam, x, hopf, y_dir, ys, forward, tol):
+    """Newton from the first guess `x`: at the fixed parameter (a plain start, or the
+    normal form's cycle) or at a fixed amplitude along `y_dir` off a Hopf point; the
+    tangent points to growth off a Hopf point, else towards the range's end."""
+    d = ys.shape[0]
+    if isinstance(hopf, dict):
+        a = jnp.zeros(d + 2).at[-1].set(1.0)
+        return _step(fam, x, a, a @ x, jnp.asarray(np.r_[y_dir / ys, 0.0, 0.0]), *tol)
+    if hopf is not None:
+        a = jnp.asarray(np.r_[y_dir * ys / ys.max(), 0.0, 0.0])
+        grow = jnp.asarray(np.r_[y_dir / ys, 0.0, 0.0])
+        return _step(fam, x, a, hopf[2] / ys.max(), grow, *tol)
+    a = jnp.zeros(d + 2).at[-1].set(1.0 if forward else -1.0)
+    return _step(fam, x, a, a @ x, a, *tol)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Steps:
+    """The step control of [`continuation`][]: arclength steps `ds` (first), `ds_min`,
+    `ds_max`; `max_points`; the parameter's range `p_range` (sorted); `min_amplitude`;
+    Newton's `tol = (rtol, atol, max_newton)`."""
+
+    ds: float
+    ds_min: float
+    ds_max: float
+    max_points: int
+    p_range: tuple
+    min_amplitude: float
+    tol: tuple
+
+
+def _march(fam, first, steps: _Steps):
+    """Pseudo-arclength steps from the first point `(x, t, (amplitude, multipliers))`:
+    `(points, tangents, data, status)`, `status` why it stopped."""
+    x, t = jnp.asarray(first[0]), jnp.asarray(first[1])
+    pts, tans, data = [first[0]], [first[1]], [first[2]]
+    max_newton = steps.tol[2]
+    h = float(steps.ds)
+    while len(pts) < steps.max_points:
+        x_new, ok, iters, t_new, amp, mu = _arclength(fam, x, t, h, steps.tol)
         # A step whose corrector travelled far from the predictor, or whose tangent turned
         # sharply, may have jumped to another branch (seen on the Parkinson-Smith harvester:
         # the unstable branch ran into the stable one and back to the Hopf point, missing a
@@ -334,55 +364,43 @@ def continuation(
         jumped = moved > _MAX_CORRECTION * h or turned < _MIN_COS_TURN
         if not bool(ok) or int(iters) > max_newton // 2 + 1 or jumped:
             h *= 0.5
-            if h < ds_min:
-                status = "step_too_small"
-                break
+            if h < steps.ds_min:
+                return pts, tans, data, "step_too_small"
             continue
         x, t = x_new, t_new
         pts.append(np.asarray(x))
         tans.append(np.asarray(t))
         data.append((float(amp), np.asarray(mu)))
         # Few Newton iterations: the predictor was good, lengthen the step.
-        h = min(h * (2.0 if int(iters) <= 3 else 1.2), ds_max)
-        p = float(x[-1] * scale[-1])
-        if not (p_lo <= p <= p_hi):
-            status = "left_range"
-            break
-        if data[-1][0] < min_amplitude:
-            status = "reached_rest"
-            break
-    return _assemble(prob, pts, tans, data, param, status, tol)
+        h = min(h * (2.0 if int(iters) <= 3 else 1.2), steps.ds_max)
+        p = float(x[-1] * fam.scale[-1])
+        if not (steps.p_range[0] <= p <= steps.p_range[1]):
+            return pts, tans, data, "left_range"
+        if data[-1][0] < steps.min_amplitude:
+            return pts, tans, data, "reached_rest"
+    return pts, tans, data, "max_points"
 
 
-def _default_args(p, base):
-    return (p, base)
-
-
-def _empty(param, status):
-    z = np.zeros(0)
-    return Branch(z, z, z, np.zeros((0, 0)), z, np.zeros((0, 0)), z.astype(bool), [], param, status)
-
-
-def _refine_fold(prob, x, t, ds, tol):
+def _refine_fold(fam, x, t, ds, tol):
     """Secant on the tangent's p component along the arclength from point `x`; returns the
     fold's `(p, amplitude)`."""
     a, fa = 0.0, float(t[-1])
     b = ds
-    r = _arclength(prob, x, t, b, tol)
+    r = _arclength(fam, x, t, b, tol)
     fb = float(r[3][-1])
     best = r
     for _ in range(8):
         if fb == fa:
             break
         m = b - fb * (b - a) / (fb - fa)
-        r = _arclength(prob, x, t, m, tol)
+        r = _arclength(fam, x, t, m, tol)
         if not bool(r[1]):
             break
         fm = float(r[3][-1])
         a, fa, b, fb, best = b, fb, m, fm, r
         if abs(fm) < 1e-10:
             break
-    return float(best[0][-1] * prob.scale[-1]), float(best[4])
+    return float(best[0][-1] * fam.scale[-1]), float(best[4])
 
 
 def _crossing_modulus(mu, kind):
@@ -397,43 +415,35 @@ def _crossing_modulus(mu, kind):
     return float(np.log(np.abs(m[sel]).max())) if sel.any() else np.nan
 
 
-def _refine_crossing(prob, x, t, ds, kind, f0, tol):
+def _refine_crossing(fam, x, t, ds, kind, f0, tol):
     """Secant on log|mu| of the crossing multiplier along the arclength from point `x`;
     returns `(p, amplitude)` where it reaches the unit circle."""
     a, fa = 0.0, f0
-    r = _arclength(prob, x, t, ds, tol)
+    r = _arclength(fam, x, t, ds, tol)
     b, fb, best = ds, _crossing_modulus(r[5], kind), r
     for _ in range(8):
         if not np.isfinite(fb) or fb == fa:
             break
         m = b - fb * (b - a) / (fb - fa)
-        r = _arclength(prob, x, t, m, tol)
+        r = _arclength(fam, x, t, m, tol)
         fm = _crossing_modulus(r[5], kind)
         if not bool(r[1]) or not np.isfinite(fm):
             break
         a, fa, b, fb, best = b, fb, m, fm, r
         if abs(fm) < 1e-10:
             break
-    return float(best[0][-1] * prob.scale[-1]), float(best[4])
+    return float(best[0][-1] * fam.scale[-1]), float(best[4])
 
 
-def _assemble(prob, pts, tans, data, param, status, tol):
-    X = np.array(pts)
-    scale = np.asarray(prob.scale)
-    Z = X * scale
-    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(X, axis=0), axis=1))]
-    amp = np.array([float(a) for a, _ in data])
-    mu = np.array([np.asarray(m) for _, m in data])
-    nout = np.array([np.sum(np.abs(_nontrivial(m)) > 1.0) for m in mu])
-    stable = nout == 0
-    triv = np.array([float(np.min(np.abs(np.asarray(m) - 1.0))) for m in mu])
-    good = triv <= TRIVIAL_TOL
+def _crossings(fam, X, tans, amp, mu, nout, good, tol):
+    """The bifurcations of cycles between consecutive points `X` (scaled) of the branch."""
+    Z = X * np.asarray(fam.scale)
     bifs = []
     tp = np.array([t[-1] for t in tans])
     for i in range(len(X) - 1):
         if tp[i] * tp[i + 1] < 0:
             ds = float(np.dot(tans[i], X[i + 1] - X[i]))
-            p_f, a_f = _refine_fold(prob, jnp.asarray(X[i]), jnp.asarray(tans[i]), ds, tol)
+            p_f, a_f = _refine_fold(fam, jnp.asarray(X[i]), jnp.asarray(tans[i]), ds, tol)
             bifs.append({"type": "fold", "p": p_f, "amplitude": a_f, "index": i})
         elif nout[i] != nout[i + 1]:
             kind, frac = _classify(mu[i], mu[i + 1])
@@ -447,12 +457,26 @@ def _assemble(prob, pts, tans, data, param, status, tol):
             if np.isfinite(f0):
                 ds = float(np.dot(tans[i], X[i + 1] - X[i]))
                 p_c, a_c = _refine_crossing(
-                    prob, jnp.asarray(X[i]), jnp.asarray(tans[i]), ds, kind, f0, tol
+                    fam, jnp.asarray(X[i]), jnp.asarray(tans[i]), ds, kind, f0, tol
                 )
             reliable = bool(good[i] and good[i + 1])
             bifs.append(
                 {"type": kind, "p": p_c, "amplitude": a_c, "index": i, "reliable": reliable}
             )
+    return bifs
+
+
+def _assemble(fam, pts, tans, data, param, status, tol):
+    """The [`Branch`][] of the points found, with its stability and bifurcations."""
+    X = np.array(pts)
+    Z = X * np.asarray(fam.scale)
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(X, axis=0), axis=1))]
+    amp = np.array([float(a) for a, _ in data])
+    mu = np.array([np.asarray(m) for _, m in data])
+    nout = np.array([np.sum(np.abs(_nontrivial(m)) > 1.0) for m in mu])
+    triv = np.array([float(np.min(np.abs(np.asarray(m) - 1.0))) for m in mu])
+    good = triv <= TRIVIAL_TOL
+    bifs = _crossings(fam, X, tans, amp, mu, nout, good, tol)
     warns = []
     if not good.all():
         bad = np.nonzero(~good)[0]
@@ -472,242 +496,10 @@ def _assemble(prob, pts, tans, data, param, status, tol):
         y0=Z[:, :-2],
         amplitude=amp,
         multipliers=mu,
-        stable=stable,
+        stable=nout == 0,
         bifurcations=bifs,
         param=param,
         status=status,
         trivial_error=triv,
         warnings=warns,
     )
-
-
-@dataclasses.dataclass(frozen=True)
-class _HarvesterArgs:
-    """`make_args` for the harvester: the vector field's args at parameter value `p`."""
-
-    param: str
-
-    def __call__(self, p, base):
-        model, table, U = base
-        if self.param == "U":
-            U = p
-        else:
-            model = model.set(self.param, p)
-        return (model, model.modal(), table, table.interpolator(), jnp.asarray(U, dtype=float))
-
-
-def harvester_continuation(
-    model,
-    table,
-    p_range,
-    *,
-    param="U",
-    U=None,
-    n_steps: int = 96,
-    amplitude_scale=5e-3,
-    eps=1e-4,
-    ds=0.05,
-    ds_max=0.5,
-    max_points: int = 150,
-    rest_points: int = 401,
-    start: str = "eigenvector",
-) -> Branch:
-    """The harvester's branch of limit cycles in `param` over `p_range` (`(start, stop)`).
-
-    Starts at the first destabilising Hopf point of the rest branch in the range, or else
-    from an orbit seeded by a transient at the range's start. At a Hopf point, `start`
-    chooses the first orbit: `"eigenvector"` (default) an orbit of tip amplitude `eps` m
-    along the critical eigenvector at the point, or `"normal_form"` the cycle that
-    [`hopf_normal_form`][] predicts 1 % of the range past the point, on its side (falling
-    back to the eigenvector where the first Lyapunov coefficient is not finite or its cycle
-    does not exist). Both give the same branch; on the Parkinson-Smith harvester the normal
-    form's amplitude 2.2 % past the Hopf point is half the orbit's (3.2e-5 against 6.2e-5 m;
-    the table is a cubic spline, whose third derivative is only piecewise constant), so the
-    default starts at a fixed small amplitude instead. `Branch.status` says which was used.
-    The rest branch's Hopf and divergence points are added to `Branch.bifurcations`
-    (amplitude 0).
-
-    **Arguments:** `model`, `table`; `p_range` (m/s for `param="U"`, else the path's SI
-    unit); `param` "U" or a params.json path (with `U` the fixed speed, m/s); `n_steps` steps
-    per period; `amplitude_scale` the tip amplitude (m) that scales the state in the
-    arclength; `ds`, `ds_max`, `max_points` as in [`continuation`][].
-
-    **Returns:** a [`Branch`][] whose `amplitude` is the tip's half peak to peak (m).
-    """
-    from ._model import vector_field
-    from ._orbit import harvester_orbit, orbit_guess
-    from ._sweep import rest_bifurcations
-
-    if param != "U" and U is None:
-        raise ValueError(f"continuation in {param!r} needs the fixed flow speed U (m/s)")
-    if start not in ("normal_form", "eigenvector"):
-        raise ValueError(f"start must be 'normal_form' or 'eigenvector', got {start!r}")
-    if param != "U":
-        model.get(param)  # names a wrong path early
-    lo, hi = sorted(float(v) for v in p_range)
-    rest = rest_bifurcations(model, table, lo, hi, param=param, U=U, n=rest_points)
-    n = model.n_modes
-    z = np.asarray(model.modal().z_tip)
-    extra = np.zeros(model.n_state - 2 * n)  # the voltage of an electrical block
-    c = np.r_[np.zeros(n), z, extra]
-    o = np.r_[z, np.zeros(n), extra]
-    forward = float(p_range[1]) >= float(p_range[0])
-    hopfs = [b for b in rest if b["type"] == "hopf" and b["direction"] == "destabilising"]
-    if not forward:
-        hopfs = hopfs[::-1]
-    base = (model, table, 0.0 if U is None else float(U))
-    kw = dict(
-        p_range=p_range,
-        base=base,
-        make_args=_HarvesterArgs(param),
-        section=c,
-        observable=o,
-        n_steps=n_steps,
-        ds=ds,
-        ds_max=ds_max,
-        max_points=max_points,
-        param=param,
-    )
-    if hopfs:
-        h = hopfs[0]
-        om = h["omega_rad_s"]
-        a_modal = amplitude_scale / abs(z[0])
-        kw["y_scale"] = np.r_[np.full(n, a_modal), np.full(n, om * a_modal), extra + 1.0]
-        rest_state = np.zeros(model.n_state)
-        used, hopf = "eigenvector", (h["eigenvector"], om, eps / abs(z[0]))
-        if start == "normal_form":
-            nf = hopf_normal_form(
-                vector_field, rest_state, h["p"], make_args=_HarvesterArgs(param), base=base
-            )
-            dp = 0.01 * (hi - lo)
-            if np.isfinite(nf["l1"]) and nf["l1"] != 0:
-                side = _cycle_side(nf)
-                if hopf_cycle(nf, rest_state, side * dp, section=c) is not None:
-                    used, hopf = f"normal_form ({nf['criticality']})", dict(nf, dp=dp)
-        br = continuation(
-            vector_field,
-            rest_state,
-            None,
-            h["p"],
-            hopf=hopf,
-            min_amplitude=0.1 * eps,
-            **kw,
-        )
-        br.status = f"{br.status}; started from the Hopf point by {used}"
-    else:
-        p0 = float(p_range[0])
-        m0, U0 = (model, p0) if param == "U" else (model.set(param, p0), U)
-        g = orbit_guess(m0, table, U0)
-        if g is None:
-            return _empty(param, "no Hopf point in range and no oscillation at its start")
-        orb = harvester_orbit(m0, U0, table, y0=g[0], T=g[1], n_steps=n_steps)
-        a_modal = max(float(orb.amplitude_m), 1e-6) / abs(z[0])
-        om = 2 * np.pi / float(orb.T)
-        kw["y_scale"] = np.r_[np.full(n, a_modal), np.full(n, a_modal * om), extra + 1.0]
-        br = continuation(vector_field, orb.y0, orb.T, p0, **kw)
-    br.bifurcations = sorted(
-        br.bifurcations
-        + [{"type": b["type"], "p": b["p"], "amplitude": 0.0, "index": -1} for b in rest],
-        key=lambda b: b["p"],
-    )
-    return br
-
-
-def _multilinear(F, x0, vecs):
-    """The symmetric multilinear form $D^kF(x_0)[v_1, ..., v_k]$ by nested forward mode,
-    extended to complex vectors by multilinearity (real and imaginary parts)."""
-
-    def derivative(g, v):
-        return lambda x: jax.jvp(g, (x,), (v,))[1]
-
-    def real_form(vs):
-        g = F
-        for v in vs:
-            g = derivative(g, v)
-        return g(x0)
-
-    out = 0.0
-    parts = [(np.real(v), np.imag(v)) for v in vecs]
-    for pick in itertools.product((0, 1), repeat=len(vecs)):
-        vs = [jnp.asarray(parts[i][k]) for i, k in enumerate(pick)]
-        out = out + (1j ** sum(pick)) * np.asarray(real_form(vs))
-    return out
-
-
-def hopf_normal_form(f, x0, p, make_args=None, base=None, dp=None):
-    """The Hopf normal form at an equilibrium `x0` of `f(t, x, make_args(p, base))` with a
-    pair of eigenvalues $\\pm i\\omega$ (Kuznetsov, *Elements of Applied Bifurcation Theory*,
-    3rd ed., Eq. 3.20):
-
-    $$l_1 = \\frac{1}{2\\omega}\\,\\mathrm{Re}\\Big(\\langle p, C(q,q,\\bar q)\\rangle
-    - 2\\langle p, B(q, A^{-1}B(q,\\bar q))\\rangle
-    + \\langle p, B(\\bar q, (2i\\omega - A)^{-1}B(q,q))\\rangle\\Big),$$
-
-    with $Aq = i\\omega q$, $A^Tp = -i\\omega p$, $|q| = 1$, $\\langle p, q\\rangle = \\bar p^Tq = 1$,
-    and $B$, $C$ the second and third derivatives of $f$ (nested `jax.jvp`). With
-    $\\sigma' = d\\,\\mathrm{Re}\\lambda/dp$ (central difference of step `dp`), the cycle born at
-    the Hopf point has $x \\approx 2\\,\\mathrm{Re}(z\\,q)$, $|z|^2 = -\\sigma'\\Delta p/(\\omega l_1)$,
-    on the side of $p$ where this is positive: `"supercritical"` ($l_1 < 0$: a stable cycle
-    where the rest is unstable) or `"subcritical"` ($l_1 > 0$).
-
-    **Returns:** `{"omega", "l1", "dsigma_dp", "q", "criticality"}`.
-    """
-    make_args = _default_args if make_args is None else make_args
-    x0 = jnp.asarray(x0, dtype=float)
-
-    def jac(p):
-        return np.asarray(jax.jacfwd(lambda x: f(0.0, x, make_args(p, base)))(x0))
-
-    A = jac(p)
-    lam, V = np.linalg.eig(A)
-    k = int(np.argmin(np.abs(lam.real) + 1e9 * (lam.imag <= 0)))
-    om, q = float(lam[k].imag), V[:, k] / np.linalg.norm(V[:, k])
-    mu, W = np.linalg.eig(A.T)
-    pv = W[:, int(np.argmin(np.abs(mu + 1j * om)))]
-    pv = pv / np.conj(np.vdot(pv, q))  # <p, q> = 1
-    F = lambda x: f(0.0, x, make_args(p, base))  # noqa: E731
-    n = A.shape[0]
-    B = lambda a, b: _multilinear(F, x0, [a, b])  # noqa: E731
-    c3 = _multilinear(F, x0, [q, q, np.conj(q)])
-    t1 = np.linalg.solve(A, B(q, np.conj(q)))
-    t2 = np.linalg.solve(2j * om * np.eye(n) - A, B(q, q))
-    l1 = float(
-        np.real(np.vdot(pv, c3) - 2 * np.vdot(pv, B(q, t1)) + np.vdot(pv, B(np.conj(q), t2)))
-        / (2 * om)
-    )
-    h = dp if dp is not None else 1e-6 * max(abs(float(p)), 1.0)
-
-    def sigma(pp):
-        ev = np.linalg.eigvals(jac(pp))
-        return float(ev[np.argmin(np.abs(ev - lam[k]))].real)
-
-    ds = (sigma(p + h) - sigma(p - h)) / (2 * h)
-    return {
-        "omega": om,
-        "l1": l1,
-        "dsigma_dp": ds,
-        "q": q,
-        "criticality": "supercritical" if l1 < 0 else "subcritical",
-    }
-
-
-def _cycle_side(nf) -> float:
-    """The side of the Hopf point (+1 or -1 in p) where the normal form's cycle exists."""
-    return 1.0 if -nf["dsigma_dp"] / (nf["omega"] * nf["l1"]) > 0 else -1.0
-
-
-def hopf_cycle(nf, x0, dp, section=None):
-    """The normal-form cycle of [`hopf_normal_form`][] at `dp` past the Hopf point:
-    `(y0, T, radius)`: the state $x_0 + 2|z|\\,\\mathrm{Re}(q e^{i\\theta})$ with the phase
-    $\\theta$ on the section $c\\cdot y = 0$ (`section`, default the last component), the period
-    $2\\pi/\\omega$ and $|z|$; `None` when no cycle exists on that side
-    ($-\\sigma'\\Delta p/(\\omega l_1) \\le 0$)."""
-    r2 = -nf["dsigma_dp"] * dp / (nf["omega"] * nf["l1"])
-    if not r2 > 0:
-        return None
-    r = float(np.sqrt(r2))
-    q = nf["q"]
-    c = np.eye(q.shape[0])[-1] if section is None else np.asarray(section, dtype=float)
-    th = np.pi / 2 - np.angle(c @ q)  # c . q e^{i th} is imaginary: on the section
-    y0 = np.asarray(x0, dtype=float) + 2 * r * np.real(q * np.exp(1j * th))
-    return y0, 2 * np.pi / nf["omega"], r

@@ -30,7 +30,7 @@ import numpy as np
 from ._force_table import ForceTable
 from ._model import Harvester
 from ._simulate import simulate
-from ._sweep import _margins
+from ._stability import rest_margins
 
 __all__ = [
     "DesignSettings",
@@ -98,7 +98,7 @@ def transient_steady_state(model: Harvester, table: ForceTable, U, s: DesignSett
     hann = jnp.where(late, jnp.sin(jnp.pi * (ts - (s.t1 - s.window)) / s.window) ** 2, 0.0)
     mean = lambda x: jnp.sum(hann * x) / jnp.sum(hann)
     peak = lambda x: jnp.max(jnp.where(late, jnp.abs(x), 0.0))
-    _, static = _margins(model, table, U)
+    _, static = rest_margins(model, table, U)
     return {
         "P_el": mean(tr.out["P_el"]),
         "max_alpha_r": peak(tr.out["alpha_r"]),

@@ -27,6 +27,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._defaults import OLD_ORDER, entry_table
+from ._model import observe, vector_field
+from ._simulate import simulate
+
 __all__ = [
     "Orbit",
     "flow_map",
@@ -61,11 +65,6 @@ class Orbit(eqx.Module):
         return self.result == 0
 
     @property
-    def frequency(self):
-        """1/T (Hz)."""
-        return 1.0 / self.T
-
-    @property
     def phases(self):
         """$s_k = t_k/T$ of the samples `ys`."""
         return jnp.linspace(0.0, 1.0, self.ys.shape[-2])
@@ -84,6 +83,7 @@ class Orbit(eqx.Module):
 
     @property
     def frequency_Hz(self):
+        """1/T (Hz)."""
         return 1.0 / self.T
 
     def harmonics_m(self, n: int = 5):
@@ -333,14 +333,16 @@ def harvester_section(model):
     return jnp.concatenate([jnp.zeros(n), z, jnp.zeros(model.n_state - 2 * n)])
 
 
-def orbit_guess(model, table, U, *, t1=20.0, dt=5e-3, w0=1e-3):
+def orbit_guess(model, U, table=None, *, t1=20.0, dt=5e-3, w0=1e-3):
     """A starting guess `(y0, T)` from a fixed-step transient of `t1` s (m/s, s, m): the state
     at the last crossing of the phase section (tip velocity from + to -, a maximum of the
     tip displacement), interpolated linearly between the samples so that it lies on the
     section, and the mean spacing of the last crossings. Host-side; returns NumPy arrays, or
-    `None` when no oscillation is seen."""
-    from ._simulate import simulate
+    `None` when no oscillation is seen.
 
+    **Raises:** `TypeError` for the old order `(model, table, U)`.
+    """
+    table = entry_table("orbit_guess", model, U, table, old=OLD_ORDER)
     traj = simulate(model, U, table, t1=t1, fs=1.0 / dt, w0=w0, adaptive=False, dt=dt, throw=False)
     w, y = np.asarray(traj.w), np.asarray(traj.y)
     if not np.all(np.isfinite(y)):
@@ -368,8 +370,6 @@ def _harvester_orbit_impl(
 ):
     """The harvester's orbit, unjitted: inside a caller's `vmap` a nested jit would be
     batched again at every level, which multiplies the tracing time."""
-    from ._model import observe, vector_field
-
     args = _harvester_args(model, table, U)
     c = harvester_section(model)
     orb = _solve_orbit_impl(
@@ -409,11 +409,9 @@ def harvester_orbit(
     `harmonics_m()`, `mean("P_f_to_VI")`, `multipliers`, `stable`, `converged`. Gradients
     with respect to `model`, `table` and `U` use the implicit function theorem.
     """
-    from ._defaults import entry_table
-
     table = entry_table("harvester_orbit", model, U, table)
     if y0 is None or T is None:
-        g = orbit_guess(model, table, float(U))
+        g = orbit_guess(model, float(U), table)
         if g is None:
             raise ValueError(f"no oscillation to start from at U = {float(U)} m/s; give y0 and T")
         y0 = g[0] if y0 is None else y0

@@ -10,10 +10,11 @@ import numpy as np
 
 from ._defaults import PAPER, U_DEFAULT, default_model, default_table, reconstructed_record
 from ._equivalent_beam import EquivalentBeamProblem, equivalent_beam
+from ._fit_validity import check_fit
 from ._power import power_balance
 from ._simulate import simulate
 from ._spectra import dominant_harmonic, oscillation
-from ._validity import check_fit, check_run
+from ._validity import check_run
 
 __all__ = ["reproduce", "format_table"]
 
@@ -52,7 +53,7 @@ def reproduce(
 
     log(f"[3/5] simulating {t1:g} s at U = {U_DEFAULT} m/s, paper's gamma and beta")
     traj = simulate(model, U_DEFAULT, table, t1=t1, fs=fs, w0=1e-3, check=False)
-    issues = check_run(model, table, traj, where="paper's model")
+    issues = check_run(model, traj, table, where="paper's model")
     if int(traj.result) != 0:
         raise RuntimeError(f"the default simulation failed (diffrax result {int(traj.result)})")
     osc = oscillation(traj)
@@ -78,7 +79,7 @@ def reproduce(
             start, record, free=("gamma", "beta"), table=table, log=log, progress=progress
         )
         r0 = cr.records[0]
-        issues += check_fit(cr.model, table, record)
+        issues += check_fit(cr.model, record, table)
         calib = {
             "start": {"gamma": g0, "beta": b0},
             "gamma": cr.parameters["gamma"],

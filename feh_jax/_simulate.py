@@ -20,6 +20,8 @@ from ._compile import bucket, errors_as_nan, exported, float_array
 from ._defaults import entry_table
 from ._force_table import ForceTable
 from ._model import Harvester, observe, vector_field
+from ._stability import static_divergence
+from ._validity import check_run, warn
 
 __all__ = [
     "Trajectory",
@@ -300,9 +302,7 @@ def simulate(
     # model or the trajectory is traced (the integer result code may still be concrete).
     leaves = jax.tree.leaves((model, table, U, tr.w))
     if check and _n is None and all(map(_concrete, leaves)):
-        from ._validity import check_run, warn
-
-        warn(check_run(model, table, tr), stacklevel=2)
+        warn(check_run(model, tr, table), stacklevel=2)
     return tr
 
 
@@ -370,9 +370,7 @@ def _check_size(ts, model, max_steps, dt):
 def _explain_failure(model, table, U, err):
     """Re-raise a solver failure past static divergence as what it is."""
     try:
-        from ._validity import static_divergence
-
-        d = static_divergence(model, table, float(U)) if float(U) > 0 else {"past": False}
+        d = static_divergence(model, float(U), table) if float(U) > 0 else {"past": False}
     except Exception:  # the explanation must never hide the original error
         return
     if d["past"]:

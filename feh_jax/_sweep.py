@@ -1,19 +1,16 @@
-"""Vectorised parameter sweeps (vmap), linear stability, and sharding across devices.
+"""Vectorised parameter sweeps (vmap) and sharding across devices.
 
 `sweep(model, U, table)` runs one simulation per lane in a single `vmap`: over flow
 speeds, over any other parameter, or over the grid of several. Each lane reports its steady
 amplitude and frequency, the mean power terms, max |alpha_r| and a status, with
-`throw=False` so that one failing lane never fails the batch or fills it with NaN.
+`throw=False` so that one failing lane never fails the batch or fills it with NaN. The
+status `static_divergence`, each lane's growth rate and the onset and divergence velocities
+come from the rest position's linear stability (`feh_jax._stability`); with
+`method="orbit"` each oscillating lane is refined to its periodic orbit (`feh_jax._orbit`).
 
 When several devices exist, the lanes are sharded over a 1-D `jax.sharding.Mesh` of all of
 them (`NamedSharding(mesh, PartitionSpec("lanes"))`); the results are identical to the
 single-device sweep.
-
-**Linear stability.** The Jacobian of the vector field at rest (`jax.jacfwd`) gives the
-eigenvalues at each speed: an eigenvalue with a positive real part means motion grows from
-rest (the onset velocity is where the largest real part crosses zero); a negative
-eigenvalue of the static stiffness block means static divergence (the divergence velocity
-is where it crosses zero).
 """
 
 from __future__ import annotations
@@ -21,7 +18,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
-import threading
 
 import equinox as eqx
 import jax
@@ -29,178 +25,28 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ._compile import bucket, errors_as_nan, exported, float_array
+from ._beside_lanes import start_beside_lanes
+from ._compile import bucket, errors_as_nan, exported
 from ._defaults import entry_table
 from ._fit import SimSettings, simulate_record
 from ._force_table import ForceTable
-from ._model import Harvester, rest_jacobian
+from ._model import Harvester
+from ._orbit import (
+    _differentiable,
+    _harvester_orbit_impl,
+    half_peak_to_peak,
+    harvester_section,
+    seed_from_samples,
+)
 from ._power import power_balance
 from ._simulate import Trajectory
 from ._spectra import oscillation
+from ._stability import critical_velocities, rest_margins, static_divergence
+from ._validity import check_values, deflection_limit
 
-__all__ = [
-    "STATUS",
-    "SweepResult",
-    "sweep",
-    "rest_eigenvalues",
-    "critical_velocities",
-    "rest_bifurcations",
-]
+__all__ = ["STATUS", "SweepResult", "sweep"]
 
 STATUS = ("ok", "decayed", "static_divergence", "left_table", "solver_failure")
-
-
-def rest_eigenvalues(model: Harvester, table: ForceTable, U):
-    """Eigenvalues (1/s) of the Jacobian of the vector field at rest, at speed `U` (m/s)."""
-    return jnp.linalg.eigvals(rest_jacobian(model, table, U)[0])
-
-
-def _margins(model, table, U):
-    """(growth, static): the largest real part of the rest eigenvalues (> 0: motion grows
-    from rest), and minus the smallest eigenvalue of the static stiffness
-    $S = -\\partial\\ddot{\\mathbf A}/\\partial\\mathbf A$ (> 0: static divergence)."""
-    n = model.n_modes
-    J, modal = rest_jacobian(model, table, U)
-    if model.electrical is not None:
-        J = _open_circuit_reduced(model, modal, J)
-    growth = jnp.max(jnp.linalg.eigvals(J).real)
-    # M S is symmetric for the conservative part; its eigenvalues' signs are S's.
-    S = -J[n : 2 * n, :n]
-    static = -jnp.min(jnp.linalg.eigvals(modal.M @ S).real)
-    return growth, static
-
-
-_margins_jit = exported(_margins)
-
-
-def _open_circuit_reduced(model, modal, J):
-    """The rest Jacobian with a patch. With a finite load it is `J` itself (at rest the
-    charge leaks away, so the static stiffness is the short-circuit one). In open circuit
-    the charge $C_pV - \\boldsymbol\\theta\\cdot\\mathbf A$ is conserved (a zero eigenvalue);
-    at zero charge $V = \\boldsymbol\\theta\\cdot\\mathbf A/C_p$, and the reduced $2N$ Jacobian
-    carries the open-circuit stiffening. It is padded with a decoupled -1e9 1/s on the voltage
-    row so that both branches have one shape."""
-    n = model.n_modes
-    el = model.electrical
-    reduced = J.at[n : 2 * n, :n].add(jnp.outer(J[n : 2 * n, 2 * n], modal.theta / el.C_p))
-    reduced = reduced.at[2 * n, :].set(0.0).at[:, 2 * n].set(0.0).at[2 * n, 2 * n].set(-1e9)
-    return jnp.where(el.open_circuit, reduced, J)
-
-
-def critical_velocities(model, table, U_min, U_max, n=401):
-    """Onset (galloping from rest) and static-divergence velocities in `[U_min, U_max]`
-    (m/s), from the rest branch's bifurcations ([`rest_bifurcations`][]).
-
-    The onset is the first destabilising Hopf point: a complex pair crossing into the right
-    half plane. A real eigenvalue turning positive (strong negative damping, or divergence)
-    is not an onset of galloping.
-
-    **Returns:** `{"onset_velocity", "divergence_velocity", "onset_below_range",
-    "crossings"}`: the velocities (`None` where no crossing lies in the range),
-    `onset_below_range` True when the rest position already has a growing mode at `U_min`,
-    and `crossings` every rest bifurcation `{type, U, direction}`, in increasing U.
-    """
-    bifs = rest_bifurcations(model, table, U_min, U_max, n=n)
-    hopf = [b["p"] for b in bifs if b["type"] == "hopf" and b["direction"] == "destabilising"]
-    div = [b["p"] for b in bifs if b["type"] == "divergence" and b["direction"] == "destabilising"]
-    g0 = float(_margins_jit(model, table, float_array(U_min))[0])
-    return {
-        "onset_velocity": hopf[0] if hopf else None,
-        "divergence_velocity": div[0] if div else None,
-        "onset_below_range": bool(g0 > 0),
-        "crossings": [{"type": b["type"], "U": b["p"], "direction": b["direction"]} for b in bifs],
-    }
-
-
-def _with_param(model, param, p, U):
-    """(model, U) at parameter value `p`: `param` is "U" or a params.json path."""
-    if param == "U":
-        return model, p
-    return model.set(param, p), U
-
-
-def _rest_counts(model, table, param, p, U):
-    """(complex pairs with Re > 0, static margin, rest Jacobian) at `p`."""
-    m, u = _with_param(model, param, p, U)
-    J, modal = rest_jacobian(m, table, u)
-    lam = jnp.linalg.eigvals(J)
-    osc = jnp.abs(lam.imag) > 1e-9 * jnp.maximum(jnp.abs(lam), 1e-300)
-    n_unstable = jnp.sum(osc & (lam.real > 0))
-    n = model.n_modes
-    static = -jnp.min(jnp.linalg.eigvals(modal.M @ (-J[n : 2 * n, :n])).real)
-    return n_unstable, static, J
-
-
-@exported
-def _rest_scan(model, table, param, ps, U):
-    """[`_rest_counts`][] at every `ps` in one vmap (module-level with traced `ps` and `U`:
-    repeated scans and refinements of one model structure compile once)."""
-    return jax.vmap(lambda p: _rest_counts(model, table, param, p, U))(ps)
-
-
-def rest_bifurcations(model, table, p_min, p_max, *, param="U", U=None, n=401):
-    """Bifurcations of the rest position between `p_min` and `p_max`: Hopf points (a complex
-    pair of the rest Jacobian crossing the imaginary axis) and static divergence (an
-    eigenvalue of the static stiffness crossing zero). Each crossing of the `n`-point scan is
-    refined by rescanning its bracket with `n` points, five times (to about
-    $(p_{max}-p_{min})/n^6$), so every call reuses one compiled program.
-
-    **Arguments:** `param` "U" (m/s) or a params.json path (then `U` is the fixed speed);
-    `n` the scan's points.
-
-    **Returns:** a list, in increasing `p`, of `{"type": "hopf" | "divergence", "p",
-    "direction": "destabilising" | "restabilising", "omega_rad_s" (Hopf only),
-    "eigenvector" (Hopf only, complex state vector)}`.
-    """
-    U_arg = None if U is None else float_array(U)
-
-    def scan(ps):
-        cnt, stat, J = _rest_scan(model, table, param, float_array(ps), U_arg)
-        return np.asarray(cnt), np.asarray(stat) > 0, np.asarray(J)
-
-    def refine(lo, hi, which, side0):
-        """The bracket's last point on `side0` and first past it, after five rescans."""
-        for _ in range(5):
-            qs = np.linspace(lo, hi, n)
-            v = scan(qs)[which]
-            k = int(np.argmax(v != side0))
-            if k == 0:  # no change inside (it sits at lo to rounding)
-                break
-            lo, hi = qs[k - 1], qs[k]
-        return 0.5 * (lo + hi), scan(np.full(n, 0.5 * (lo + hi)))[2][0]
-
-    ps = np.linspace(p_min, p_max, n)
-    cnt, stat, _ = scan(ps)
-    out = []
-    for i in range(n - 1):
-        if cnt[i] != cnt[i + 1]:
-            p, J = refine(ps[i], ps[i + 1], 0, cnt[i])
-            lam, vec = np.linalg.eig(J)
-            k = int(np.argmin(np.abs(lam.real) + 1e9 * (lam.imag <= 0)))
-            if not (
-                lam[k].imag > 1e-6 * np.abs(lam).max() and abs(lam[k].real) < 1e-6 * abs(lam[k])
-            ):
-                # A complex pair meeting on the real axis (Re > 0 on both sides): not a Hopf.
-                continue
-            out.append(
-                {
-                    "type": "hopf",
-                    "p": float(p),
-                    "direction": "destabilising" if cnt[i + 1] > cnt[i] else "restabilising",
-                    "omega_rad_s": float(lam[k].imag),
-                    "eigenvector": vec[:, k],
-                }
-            )
-        if stat[i] != stat[i + 1]:
-            p, _ = refine(ps[i], ps[i + 1], 1, stat[i])
-            out.append(
-                {
-                    "type": "divergence",
-                    "p": float(p),
-                    "direction": "destabilising" if stat[i + 1] else "restabilising",
-                }
-            )
-    return sorted(out, key=lambda b: b["p"])
 
 
 @dataclasses.dataclass
@@ -268,6 +114,8 @@ class SweepResult:
 
 
 def _lane_model(model, names, values):
+    """The model of one lane: `model` with the lane's `values` of the axes `names` (U is
+    not a model parameter and is skipped)."""
     m = model
     for name, v in zip(names, values, strict=True):
         if name == "rho_f":
@@ -275,23 +123,6 @@ def _lane_model(model, names, values):
         elif name != "U":
             m = m.set(m.resolve(name), v)
     return m
-
-
-# Host work to run in a background thread while the next sweep's lanes compute.
-_BESIDE: list = []
-
-
-def beside_lanes(fn) -> None:
-    """Run `fn()` in a background thread once the next [`sweep`][] has dispatched its lanes,
-    so that host work that needs no result overlaps their computation instead of following
-    it: the CLI's import of matplotlib for the sweep figure (0.3 s; XLA computes the lanes
-    on one core, with Python's lock released). An exception in `fn` stays in its thread."""
-    _BESIDE.append(fn)
-
-
-def _start_beside():
-    while _BESIDE:
-        threading.Thread(target=_BESIDE.pop(0), daemon=True).start()
 
 
 @exported
@@ -303,21 +134,126 @@ def _run_lanes(model, table, x, names, ts, n, dt, w0, max_steps):
         m = _lane_model(model, names, values)
         U = values[names.index("U")] if "U" in names else None
         traj = simulate_record(m, table, U, w0, ts, SimSettings(), n=n, max_steps=max_steps, dt=dt)
-        growth, static = _margins(m, table, U)
+        growth, static = rest_margins(m, table, U)
         return traj, growth, static
 
     return jax.vmap(lane)(x)
 
 
+def _grid(model, U, params):
+    """The sweep's axes `{name: values}` (checked) and the lanes' values in C order."""
+    if U is None:
+        raise ValueError("sweep needs U (m/s): an array of speeds or one speed")
+    axes = {"U": np.atleast_1d(np.asarray(U, dtype=float))}
+    for k, v in params.items():
+        model.resolve(k)  # a ValueError naming the closest valid parameter
+        axes[k] = np.atleast_1d(np.asarray(v, dtype=float))
+    for k, v in axes.items():
+        if v.ndim != 1 or v.size == 0:
+            raise ValueError(f"sweep axis {k!r} must be a 1-D array of values")
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"sweep axis {k!r} has non-finite values")
+    if np.any(axes["U"] <= 0):
+        raise ValueError("sweep: every U must be > 0 m/s")
+    return axes, np.array(list(itertools.product(*axes.values())), dtype=float)
+
+
+def _dispatch(model, table, values, names, devices, t1, fs, dt, w0):
+    """Run every lane (padded, sharded over `devices`) and bring the real lanes back to the
+    host: `(x, traj, growth, static)`, `x` the padded lanes on the devices."""
+    lanes, nd = len(values), len(devices)
+    # Lanes and samples are padded to size buckets, so that a new number of lanes or a new
+    # t1 or fs compiles once per bucket; the padding lanes repeat the last one.
+    size = bucket(lanes, minimum=8)
+    pad = size + (-size) % nd - lanes
+    padded = np.concatenate([values, np.repeat(values[-1:], pad, axis=0)]) if pad else values
+    # device_put, not jnp.asarray: the same arrays (weak types kept), without the small
+    # program jnp.asarray compiles or loads for each new shape (a warm CLI call pays each).
+    x = jax.device_put(padded)
+    if nd > 1:
+        mesh = Mesh(np.array(devices), ("lanes",))
+        x = jax.device_put(x, NamedSharding(mesh, PartitionSpec("lanes")))
+    n = int(round(float(t1) * float(fs))) + 1
+    ts = np.arange(n) / float(fs)
+    ts = np.concatenate([ts, np.full(bucket(n) - n, ts[-1])])
+    max_steps = bucket(2 * int(np.ceil(float(t1) / float(dt))) + 16)
+    put = jax.device_put
+    with errors_as_nan():
+        traj, growth, static = _run_lanes(
+            model, table, x, names, put(ts), put(n), put(float(dt)), put(float(w0)), max_steps
+        )
+    start_beside_lanes()  # the lanes are dispatched, not yet computed
+    samples = traj.t.shape[1]
+
+    def real(a):
+        a = np.asarray(a)
+        return a[:lanes, :n] if a.ndim > 1 and a.shape[1] == samples else a[:lanes]
+
+    traj = jax.tree.map(real, traj)
+    return x, traj, np.asarray(growth)[:lanes], np.asarray(static)[:lanes]
+
+
+def _lane(traj, i) -> Trajectory:
+    """Lane `i` of the host copy of the lanes' trajectories."""
+    return Trajectory(
+        t=traj.t[i],
+        y=traj.y[i],
+        out={k: v[i] for k, v in traj.out.items()},
+        result=traj.result[i],
+        fraction_outside_table=traj.fraction_outside_table[i],
+        max_abs_alpha_r=traj.max_abs_alpha_r[i],
+        U=traj.U[i],
+    )
+
+
+def _transient_results(model, table, traj, static, w0, discard):
+    """Each lane's status and steady results from its transient: `(status, columns)`,
+    `columns` the arrays `amplitude_m, frequency_Hz, P_f_to_VI_W, P_f_to_b_W,
+    max_abs_alpha_r_deg, P_el_W, V_amplitude_V` (NaN where a lane has none)."""
+    lanes = len(static)
+    amp, freq, pvi, pfb, amax, pel, vamp = cols = tuple(np.full(lanes, np.nan) for _ in range(7))
+    status = []
+    for i in range(lanes):
+        tr = _lane(traj, i)
+        w = np.asarray(tr.w)
+        if static[i] > 0:
+            # The rest position is statically unstable: the tip settles away from it or
+            # escapes; the linear analysis says which regime this is, whatever the solver did.
+            status.append("static_divergence")
+            continue
+        if int(tr.result) != 0 or not np.all(np.isfinite(w)):
+            # A tip that ran beyond the tabulated angles before the solve broke escaped the
+            # table (linear growth without static divergence); anything else is a failure.
+            a = np.asarray(tr.out["alpha_r"])
+            a = np.abs(a[np.isfinite(a)])
+            escaped = a.size and a.max() > table.edges()[2]
+            status.append("left_table" if escaped else "solver_failure")
+            continue
+        amax[i] = np.rad2deg(float(tr.max_abs_alpha_r))
+        o = oscillation(tr, discard)
+        tail = w[int(len(w) * 0.9) :]
+        if np.ptp(tail) < 1e-2 * w0:
+            status.append("decayed")
+            amp[i] = 0.5 * np.ptp(tail)
+            continue
+        status.append("left_table" if float(tr.fraction_outside_table) > 0.01 else "ok")
+        amp[i], freq[i] = o["amplitude_m"], o["frequency_Hz"]
+        bal = power_balance(tr, discard)
+        pvi[i], pfb[i] = bal["P_f_to_VI_W"], bal["P_f_to_b_W"]
+        if model.electrical is not None:
+            pel[i] = bal["P_el_W"]
+            V = np.asarray(tr.out["V"])[int(len(w) * discard) :]
+            vamp[i] = 0.5 * np.ptp(V)
+    return status, cols
+
+
 def _lane_warnings(model, table, names, values, traj, static):
     """Validity warnings of every lane, from the numbers the lanes already carry."""
-    from ._validity import check_values, deflection_limit, static_divergence
-
     # With U the only axis the model is the same in every lane, so one divergence speed
     # serves all; along other axes only "past divergence" (static > 0) is known per lane.
     U_div = None
     if names == ("U",):
-        U_div = static_divergence(model, table, float(values[:, 0].max()))["velocity"]
+        U_div = static_divergence(model, float(values[:, 0].max()), table)["velocity"]
     w_limit = deflection_limit(model)
     out = []
     for i, v in enumerate(values):
@@ -348,8 +284,6 @@ def _lane_warnings(model, table, names, values, traj, static):
 def _orbit_lanes(model, table, x, names, y0s, Ts, n_steps):
     """The periodic orbit of every lane in one vmap (module-level: compiled once, and stored
     for the next process, `feh_jax._compile.exported`)."""
-    from ._orbit import _differentiable, _harvester_orbit_impl, half_peak_to_peak
-
     # Forward mode only (no gradients through a sweep): the plain stage loop traces faster.
     solver = _differentiable(None, "lax")
 
@@ -380,14 +314,12 @@ def _orbit_lanes(model, table, x, names, y0s, Ts, n_steps):
     return jax.vmap(lane)(x, y0s, Ts)
 
 
-def _refine_by_orbits(res, model, table, traj, x, names, lanes, fs, n_steps):
-    """Replace each oscillating lane's transient estimate by its periodic orbit."""
-    y0s = np.zeros((x.shape[0], model.n_state))
-    Ts = np.ones(x.shape[0])
-    seeded = np.zeros(x.shape[0], bool)
-    from ._orbit import harvester_section, seed_from_samples
-
-    xv = np.asarray(x)
+def _orbit_seeds(res, model, traj, xv, names, fs):
+    """Each oscillating lane's orbit guess from its transient: `(y0s, Ts, seeded)`."""
+    lanes = len(res.status)
+    y0s = np.zeros((xv.shape[0], model.n_state))
+    Ts = np.ones(xv.shape[0])
+    seeded = np.zeros(xv.shape[0], bool)
     c = np.asarray(harvester_section(model))
     for i in range(lanes):
         if res.status[i] not in ("ok", "left_table"):
@@ -397,6 +329,13 @@ def _refine_by_orbits(res, model, table, traj, x, names, lanes, fs, n_steps):
         g = seed_from_samples(np.asarray(traj.y[i]), np.asarray(traj.out["w"][i]), c, 1.0 / fs)
         if g is not None:
             y0s[i], Ts[i], seeded[i] = g[0], g[1], True
+    return y0s, Ts, seeded
+
+
+def _refine_by_orbits(res, model, table, traj, x, names, fs, n_steps):
+    """Replace each oscillating lane's transient estimate by its periodic orbit."""
+    lanes = len(res.status)
+    y0s, Ts, seeded = _orbit_seeds(res, model, traj, np.asarray(x), names, fs)
     res.stable = [None] * lanes
     res.method_used = ["transient"] * lanes
     if not seeded.any():
@@ -416,6 +355,15 @@ def _refine_by_orbits(res, model, table, traj, x, names, lanes, fs, n_steps):
             res.P_el_W[i], res.V_amplitude_V[i] = pel[i], vamp[i]
         res.stable[i] = bool(stable[i])
         res.method_used[i] = "orbit"
+
+
+def _efficiency(res, model):
+    """$\\eta = \\overline P_{el}/(\\tfrac12\\rho_f U^3 D\\,s)$ of every lane."""
+    lane = {k: np.asarray(v) for k, v in res.axes.items()}
+    rho_f = lane.get("rho_f", float(model.fluid.rho_f))
+    D = lane.get("vi.D", float(model.vi.D))
+    span = lane.get("vi.span", float(model.vi.span))
+    return res.P_el_W / (0.5 * rho_f * lane["U"] ** 3 * D * span)
 
 
 def sweep(
@@ -459,112 +407,14 @@ def sweep(
     **Returns:** a [`SweepResult`][].
     """
     table = entry_table("sweep", model, U, table)
-    if U is None:
-        raise ValueError("sweep needs U (m/s): an array of speeds or one speed")
-    axes = {"U": np.atleast_1d(np.asarray(U, dtype=float))}
-    for k, v in params.items():
-        model.resolve(k)  # a ValueError naming the closest valid parameter
-        axes[k] = np.atleast_1d(np.asarray(v, dtype=float))
-    for k, v in axes.items():
-        if v.ndim != 1 or v.size == 0:
-            raise ValueError(f"sweep axis {k!r} must be a 1-D array of values")
-        if not np.all(np.isfinite(v)):
-            raise ValueError(f"sweep axis {k!r} has non-finite values")
-    if np.any(axes["U"] <= 0):
-        raise ValueError("sweep: every U must be > 0 m/s")
+    if method not in ("transient", "orbit"):
+        raise ValueError(f"method must be 'transient' or 'orbit', got {method!r}")
+    axes, values = _grid(model, U, params)
     names = tuple(axes)
-    grid = list(itertools.product(*axes.values()))
-    values = np.array(grid, dtype=float)
-    shape = tuple(len(v) for v in axes.values())
-    lanes = len(values)
-
     devices = jax.devices() if devices is None else list(devices)
-    nd = len(devices)
-    # Lanes and samples are padded to size buckets, so that a new number of lanes or a new
-    # t1 or fs compiles once per bucket; the padding lanes repeat the last one.
-    size = bucket(lanes, minimum=8)
-    pad = size + (-size) % nd - lanes
-    padded = np.concatenate([values, np.repeat(values[-1:], pad, axis=0)]) if pad else values
-    # device_put, not jnp.asarray: the same arrays (weak types kept), without the small
-    # program jnp.asarray compiles or loads for each new shape (a warm CLI call pays each).
-    x = jax.device_put(padded)
-    if nd > 1:
-        mesh = Mesh(np.array(devices), ("lanes",))
-        x = jax.device_put(x, NamedSharding(mesh, PartitionSpec("lanes")))
-    n = int(round(float(t1) * float(fs))) + 1
-    ts = np.arange(n) / float(fs)
-    ts = np.concatenate([ts, np.full(bucket(n) - n, ts[-1])])
-    max_steps = bucket(2 * int(np.ceil(float(t1) / float(dt))) + 16)
-    with errors_as_nan():
-        traj, growth, static = _run_lanes(
-            model,
-            table,
-            x,
-            names,
-            jax.device_put(ts),
-            jax.device_put(n),
-            jax.device_put(float(dt)),
-            jax.device_put(float(w0)),
-            max_steps,
-        )
-    _start_beside()  # the lanes are dispatched, not yet computed
-    samples = traj.t.shape[1]
-    traj = jax.tree.map(
-        lambda a: (
-            np.asarray(a)[:lanes, :n]
-            if a.ndim > 1 and a.shape[1] == samples
-            else np.asarray(a)[:lanes]
-        ),
-        traj,
-    )
-    growth = np.asarray(growth)[:lanes]
-    static = np.asarray(static)[:lanes]
-
-    amp, freq, pvi, pfb, amax, pel, vamp = (np.full(lanes, np.nan) for _ in range(7))
-    status = []
-    for i in range(lanes):
-        tr = Trajectory(
-            t=traj.t[i],
-            y=traj.y[i],
-            out={k: v[i] for k, v in traj.out.items()},
-            result=traj.result[i],
-            fraction_outside_table=traj.fraction_outside_table[i],
-            max_abs_alpha_r=traj.max_abs_alpha_r[i],
-            U=traj.U[i],
-        )
-        w = np.asarray(tr.w)
-        if static[i] > 0:
-            # The rest position is statically unstable: the tip settles away from it or
-            # escapes; the linear analysis says which regime this is, whatever the solver did.
-            status.append("static_divergence")
-            continue
-        if int(tr.result) != 0 or not np.all(np.isfinite(w)):
-            # A tip that ran beyond the tabulated angles before the solve broke escaped the
-            # table (linear growth without static divergence); anything else is a failure.
-            a = np.asarray(tr.out["alpha_r"])
-            a = np.abs(a[np.isfinite(a)])
-            escaped = a.size and a.max() > table.edges()[2]
-            status.append("left_table" if escaped else "solver_failure")
-            continue
-        amax[i] = np.rad2deg(float(tr.max_abs_alpha_r))
-        o = oscillation(tr, discard)
-        tail = w[int(len(w) * 0.9) :]
-        if np.ptp(tail) < 1e-2 * w0:
-            status.append("decayed")
-            amp[i] = 0.5 * np.ptp(tail)
-            continue
-        elif float(tr.fraction_outside_table) > 0.01:
-            status.append("left_table")
-        else:
-            status.append("ok")
-        amp[i], freq[i] = o["amplitude_m"], o["frequency_Hz"]
-        bal = power_balance(tr, discard)
-        pvi[i], pfb[i] = bal["P_f_to_VI_W"], bal["P_f_to_b_W"]
-        if model.electrical is not None:
-            pel[i] = bal["P_el_W"]
-            V = np.asarray(tr.out["V"])[int(len(w) * discard) :]
-            vamp[i] = 0.5 * np.ptp(V)
-
+    x, traj, growth, static = _dispatch(model, table, values, names, devices, t1, fs, dt, w0)
+    status, cols = _transient_results(model, table, traj, static, w0, discard)
+    amp, freq, pvi, pfb, amax, pel, vamp = cols
     res = SweepResult(
         axes=dict(zip(names, values.T, strict=True)),
         amplitude_m=amp,
@@ -574,26 +424,18 @@ def sweep(
         max_abs_alpha_r_deg=amax,
         status=status,
         growth_rate=growth,
-        grid_shape=shape,
-        n_devices=nd,
+        grid_shape=tuple(len(v) for v in axes.values()),
+        n_devices=len(devices),
     )
     if model.electrical is not None:
         res.P_el_W, res.V_amplitude_V = pel, vamp
     if method == "orbit":
-        _refine_by_orbits(res, model, table, traj, x, names, lanes, float(fs), int(n_steps))
-    elif method != "transient":
-        raise ValueError(f"method must be 'transient' or 'orbit', got {method!r}")
+        _refine_by_orbits(res, model, table, traj, x, names, float(fs), int(n_steps))
     res.warnings = _lane_warnings(model, table, names, values, traj, static)
     if model.electrical is not None:
-        pel = res.P_el_W
-        lane = {k: np.asarray(v) for k, v in res.axes.items()}
-        U_l = lane["U"]
-        rho_f = lane.get("rho_f", float(model.fluid.rho_f))
-        D = lane.get("vi.D", float(model.vi.D))
-        span = lane.get("vi.span", float(model.vi.span))
-        res.efficiency = pel / (0.5 * rho_f * U_l**3 * D * span)
-    if critical and names == ("U",) and lanes > 1:
-        c = critical_velocities(model, table, float(axes["U"].min()), float(axes["U"].max()))
+        res.efficiency = _efficiency(res, model)
+    if critical and names == ("U",) and len(values) > 1:
+        c = critical_velocities(model, float(axes["U"].min()), float(axes["U"].max()), table)
         res.onset_velocity = c["onset_velocity"]
         res.divergence_velocity = c["divergence_velocity"]
         res.onset_below_range = c["onset_below_range"]

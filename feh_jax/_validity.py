@@ -25,22 +25,20 @@ import warnings
 
 import numpy as np
 
-from ._compile import exported, float_array
+from ._compile import exported
+from ._defaults import OLD_ORDER, entry_table
+from ._stability import linear_frequency, static_divergence
 
 __all__ = [
     "ValidityWarning",
     "ValidityIssue",
-    "static_divergence",
     "check_values",
     "check_run",
     "validity",
-    "check_fit",
-    "linear_frequency",
     "deflection_limit",
     "check_record",
     "check_campaign",
     "warn",
-    "strings",
 ]
 
 FRACTION_OUTSIDE_LIMIT = 0.01
@@ -70,52 +68,10 @@ class ValidityIssue:
         return dataclasses.asdict(self)
 
 
-def strings(issues) -> list[str]:
-    """The issues as the strings the JSON outputs record."""
-    return [str(i) for i in issues]
-
-
 def warn(issues, stacklevel: int = 2) -> None:
     """Emit each issue as a [`ValidityWarning`][]."""
     for i in issues:
         warnings.warn(str(i), ValidityWarning, stacklevel=stacklevel + 1)
-
-
-@exported
-def _static(model, table, U):
-    from ._sweep import _margins  # _sweep imports the simulation stack; keep this module light
-
-    return _margins(model, table, U)[1]
-
-
-def static_divergence(model, table, U) -> dict:
-    """The static-divergence speed seen from speed `U` (m/s).
-
-    The smallest eigenvalue $s(U)$ of $\\mathbf M S$ (the static stiffness of the rest
-    Jacobian, [`feh_jax.critical_velocities`][]) falls from its still-water value $s(0)$
-    as the fluid's stiffness terms, all proportional to $U^2$ (Eq. 14's $\\kappa$ and the
-    table's dynamic pressure), grow. A secant in $U^2$ finds $s(U_{div}) = 0$; it is exact
-    in one step for pure $U^2$ scaling (the default: 0.6608 m/s, as the sweep finds).
-
-    **Returns:** `{"velocity": U_div or None (no divergence: the fluid stiffens),
-    "stiffness_fraction": s(U)/s(0), "past": s(U) <= 0}`.
-    """
-    U = float(U)
-    s = lambda u: -float(_static(model, table, float_array(u)))
-    s0, sU = s(1e-6 * U), s(U)
-    frac = sU / s0
-    if frac >= 1.0:
-        return {"velocity": None, "stiffness_fraction": frac, "past": False}
-    u2_a, s_a, u2_b, s_b = 0.0, s0, U * U, sU
-    for _ in range(4):
-        u2 = u2_b - s_b * (u2_b - u2_a) / (s_b - s_a)
-        if not (np.isfinite(u2) and u2 > 0):
-            break
-        s_new = s(np.sqrt(u2))
-        u2_a, s_a, u2_b, s_b = u2_b, s_b, u2, s_new
-        if abs(s_new) < 1e-9 * abs(s0):
-            break
-    return {"velocity": float(np.sqrt(u2_b)), "stiffness_fraction": frac, "past": sU <= 0}
 
 
 @exported
@@ -132,6 +88,33 @@ def _tip_ratio(model) -> float:
 def deflection_limit(model) -> float:
     """The |w|/L at which mode 1 turns the tip by `ROTATION_LIMIT_DEG`."""
     return float(np.deg2rad(ROTATION_LIMIT_DEG)) / _tip_ratio(model)
+
+
+def _divergence_issues(U, divergence_velocity, past_divergence, diverged, where):
+    """The `diverged`, `past_divergence` or `near_divergence` issue of a run at `U` (m/s)."""
+    if past_divergence:
+        Ud = "" if divergence_velocity is None else f" at U = {divergence_velocity:.4g} m/s"
+        if diverged:
+            msg = f"{where}: the tip diverged (static divergence{Ud}; this run has U = {U:.4g} m/s)"
+        else:
+            msg = (
+                f"{where}: U = {U:.4g} m/s is past static divergence{Ud}: the rest position "
+                f"is statically unstable"
+            )
+        limit = np.nan if divergence_velocity is None else divergence_velocity
+        return [ValidityIssue("diverged" if diverged else "past_divergence", msg, U, limit)]
+    if divergence_velocity is not None and U > (1 - DIVERGENCE_MARGIN) * divergence_velocity:
+        return [
+            ValidityIssue(
+                "near_divergence",
+                f"{where}: U = {U:.4g} m/s is within {DIVERGENCE_MARGIN:.0%} of static "
+                f"divergence at U = {divergence_velocity:.4g} m/s; a small error in U changes "
+                f"the result entirely",
+                U / divergence_velocity,
+                1 - DIVERGENCE_MARGIN,
+            )
+        ]
+    return []
 
 
 def check_values(
@@ -172,34 +155,7 @@ def check_values(
         )
     big_w = max_abs_w is not None and np.isfinite(max_abs_w) and max_abs_w > L
     diverged = past_divergence and (big_w or not solver_ok)
-    if past_divergence:
-        Ud = "" if divergence_velocity is None else f" at U = {divergence_velocity:.4g} m/s"
-        if diverged:
-            msg = f"{where}: the tip diverged (static divergence{Ud}; this run has U = {U:.4g} m/s)"
-        else:
-            msg = (
-                f"{where}: U = {U:.4g} m/s is past static divergence{Ud}: the rest position "
-                f"is statically unstable"
-            )
-        out.append(
-            ValidityIssue(
-                "diverged" if diverged else "past_divergence",
-                msg,
-                U,
-                np.nan if divergence_velocity is None else divergence_velocity,
-            )
-        )
-    elif divergence_velocity is not None and U > (1 - DIVERGENCE_MARGIN) * divergence_velocity:
-        out.append(
-            ValidityIssue(
-                "near_divergence",
-                f"{where}: U = {U:.4g} m/s is within {DIVERGENCE_MARGIN:.0%} of static "
-                f"divergence at U = {divergence_velocity:.4g} m/s; a small error in U changes "
-                f"the result entirely",
-                U / divergence_velocity,
-                1 - DIVERGENCE_MARGIN,
-            )
-        )
+    out += _divergence_issues(U, divergence_velocity, past_divergence, diverged, where)
     if not solver_ok and not diverged:
         out.append(
             ValidityIssue(
@@ -243,14 +199,17 @@ def check_values(
     return out
 
 
-def check_run(model, table, traj, where="run", divergence: dict | None = None):
-    """All checks on one [`Trajectory`][] of `model` (a [`Harvester`][]) on `table`.
+def check_run(model, traj, table=None, where="run", divergence: dict | None = None):
+    """All checks on one [`Trajectory`][] `traj` of `model` (a [`Harvester`][]) on `table`
+    (a [`ForceTable`][]; default: the embedded one).
 
     `divergence` is [`static_divergence`][]'s answer when already computed.
     **Returns:** a list of [`ValidityIssue`][] (empty when the run is within the model).
+    **Raises:** `TypeError` for the old order `(model, table, traj)`.
     """
+    table = entry_table("check_run", model, traj, table, args="traj", old=OLD_ORDER)
     U = float(traj.U)
-    d = static_divergence(model, table, U) if divergence is None else divergence
+    d = static_divergence(model, U, table) if divergence is None else divergence
     w = np.asarray(traj.w)
     rot = np.asarray(traj.out["rotation"])
     finite = np.isfinite(w)
@@ -269,31 +228,18 @@ def check_run(model, table, traj, where="run", divergence: dict | None = None):
     )
 
 
-validity = check_run  # the public name: fj.validity(model, table, traj)
+validity = check_run  # the public name: fj.validity(model, traj, table)
 
 
-def linear_frequency(model, table, U):
-    """The model's linear frequency (Hz) at `U` (m/s): the damped frequency of the rest
-    eigenvalues' oscillating pair, else the undamped one from the static stiffness; None
-    when the rest position is statically divergent."""
-    from ._model import rest_jacobian
-
-    J, _ = rest_jacobian(model, table, float_array(U))
-    J = np.asarray(J)
-    n = model.n_modes
-    ev = np.linalg.eigvals(J)
-    osc = ev[np.abs(ev.imag) > 1e-9]
-    if osc.size:
-        return float(np.abs(osc.imag).min() / (2 * np.pi))
-    s = np.linalg.eigvals(-J[n : 2 * n, :n]).real
-    return float(np.sqrt(s.min()) / (2 * np.pi)) if s.min() > 0 else None
-
-
-def check_record(model, table, record, where=None, frequency=True) -> list[ValidityIssue]:
+def check_record(model, record, table=None, where=None, frequency=True) -> list[ValidityIssue]:
     """Whether a [`Record`][] lies within what `model` can produce at the record's U:
     its amplitude against the beam length (small-deflection limit, and L itself), and,
     with `frequency`, its frequency against the model's linear frequency (a factor of
-    `FREQUENCY_FACTOR`)."""
+    `FREQUENCY_FACTOR`) on `table` (a [`ForceTable`][]; default: the embedded one).
+
+    **Raises:** `TypeError` for the old order `(model, table, record)`.
+    """
+    table = entry_table("check_record", model, record, table, args="record", old=OLD_ORDER)
     where = where or f"record {record.name!r}"
     L = float(model.beam.L)
     t, w = record.steady()
@@ -319,7 +265,7 @@ def check_record(model, table, record, where=None, frequency=True) -> list[Valid
         )
     if frequency:
         f_rec = record.harmonic()["frequency_Hz"]
-        f_lin = linear_frequency(model, table, record.U)
+        f_lin = linear_frequency(model, record.U, table)
         if f_lin is not None and not (1 / FREQUENCY_FACTOR <= f_rec / f_lin <= FREQUENCY_FACTOR):
             out.append(
                 ValidityIssue(
@@ -334,24 +280,11 @@ def check_record(model, table, record, where=None, frequency=True) -> list[Valid
     return out
 
 
-def check_campaign(model, table, campaign, frequency=True) -> list[ValidityIssue]:
-    """[`check_record`][] for every record of a [`Campaign`][] (or one [`Record`][])."""
+def check_campaign(model, campaign, table=None, frequency=True) -> list[ValidityIssue]:
+    """[`check_record`][] for every record of a [`Campaign`][] (or one [`Record`][]).
+
+    **Raises:** `TypeError` for the old order `(model, table, campaign)`.
+    """
+    table = entry_table("check_campaign", model, campaign, table, args="campaign", old=OLD_ORDER)
     recs = getattr(campaign, "records", (campaign,))
-    return [i for r in recs for i in check_record(model, table, r, frequency=frequency)]
-
-
-def check_fit(model, table, campaign, window=20.0, fs=50.0) -> list[ValidityIssue]:
-    """The checks on a fitted `model` at each record's U: a run from the record's amplitude
-    ([`check_run`][]) and the record against what the model produces ([`check_record`][]).
-    What the CLI's `calibrate` and `diagnose` report on their final model."""
-    from ._simulate import simulate
-
-    out = []
-    recs = getattr(campaign, "records", (campaign,))
-    for r in recs:
-        a = float(r.harmonic()["amplitude_m"])
-        tr = simulate(model, r.U, table, t1=window, fs=fs, w0=a, throw=False, check=False)
-        where = f"final model at record {r.name!r} (U = {r.U:.4g} m/s)"
-        out += check_run(model, table, tr, where=where)
-        out += check_record(model, table, r)
-    return out
+    return [i for r in recs for i in check_record(model, r, table, frequency=frequency)]

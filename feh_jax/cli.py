@@ -140,7 +140,8 @@ def defaults(out):
 def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out, strict):
     """Simulate one run; write t,w (s, m) and the other sampled outputs as CSV."""
     from ._simulate import simulate as sim
-    from ._validity import check_run, static_divergence
+    from ._stability import static_divergence
+    from ._validity import check_run
 
     try:
         if not U > 0:
@@ -162,7 +163,7 @@ def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out, strict):
     except ValueError as e:
         _fail(e)
     if int(traj.result) != 0:
-        d = static_divergence(model, tb, U)
+        d = static_divergence(model, U, tb)
         if d["past"]:
             at = "" if d["velocity"] is None else f" at U = {d['velocity']:.4g} m/s"
             _fail(f"the tip diverged (static divergence{at}; --U is {U:g} m/s)")
@@ -180,7 +181,7 @@ def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out, strict):
         "samples": int(len(traj.t)),
         "fraction_outside_table": float(traj.fraction_outside_table),
         "max_abs_alpha_r_deg": float(np.rad2deg(traj.max_abs_alpha_r)),
-        "warnings": [str(i) for i in check_run(model, tb, traj)],
+        "warnings": [str(i) for i in check_run(model, traj, tb)],
     }
     _warnings(summary["warnings"], strict, out)
     click.echo(json.dumps(summary))
@@ -209,7 +210,7 @@ def _campaign(path, model, table, resample, max_gap):
     for r in camp.records:
         if r.filled_fraction > 0:
             _log(f"{r.name}: {r.filled_fraction:.2%} of the samples filled by interpolation")
-    early = [str(i) for i in check_campaign(model, table, camp, frequency=False)]
+    early = [str(i) for i in check_campaign(model, camp, table, frequency=False)]
     for m in early:
         _log(f"warning: {m}")
     return camp, early
@@ -259,8 +260,8 @@ def calibrate(
 ):
     """Calibrate FREE parameters on a campaign; write calibration.json and figures."""
     from ._calibrate import calibrate as run
+    from ._fit_validity import check_fit
     from ._params import save_params
-    from ._validity import check_fit
 
     try:
         model, tb = _load(params, table)
@@ -277,7 +278,7 @@ def calibrate(
     except ValueError as e:
         _fail(e)
     os.makedirs(out, exist_ok=True)
-    msgs = list(dict.fromkeys(early + [str(i) for i in check_fit(res.model, tb, camp)]))
+    msgs = list(dict.fromkeys(early + [str(i) for i in check_fit(res.model, camp, tb)]))
     res.save(os.path.join(out, "calibration.json"))
     _add_warnings(os.path.join(out, "calibration.json"), msgs)
     save_params(res.model, os.path.join(out, "params.json"))
@@ -342,7 +343,7 @@ def _import_figure_backend():
 @_STRICT
 def sweep(params, table, U, t1, method, out, no_figures, strict):
     """Sweep the flow speed (vmap, sharded over all devices); write sweep.json, sweep.npz."""
-    from ._sweep import beside_lanes
+    from ._beside_lanes import beside_lanes
     from ._sweep import sweep as run
 
     Us = _parse_U(U)
@@ -428,8 +429,8 @@ def diagnose(
     """Find the effects the model lacks; write diagnosis.json, params.json and figures."""
     from ._diagnose import DiagnoseSettings
     from ._diagnose import diagnose as run
+    from ._fit_validity import check_fit
     from ._params import save_params
-    from ._validity import check_fit
 
     def split(x):
         return None if x is None else [f.strip() for f in x.split(",") if f.strip()]
@@ -455,7 +456,7 @@ def diagnose(
     except ValueError as e:
         _fail(e)
     os.makedirs(out, exist_ok=True)
-    fit = check_fit(d.model, tb, camp, window=window + transient)
+    fit = check_fit(d.model, camp, tb, window=window + transient)
     msgs = list(dict.fromkeys(early + [str(i) for i in fit]))
     d.save(os.path.join(out, "diagnosis.json"))
     _add_warnings(os.path.join(out, "diagnosis.json"), msgs)
@@ -495,7 +496,7 @@ def diagnose(
 @click.option("--no-figures", is_flag=True)
 def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, out, no_figures):
     """Continue the branch of limit cycles; write branch.json and bifurcation.png."""
-    from ._continuation import harvester_continuation
+    from ._harvester_continuation import harvester_continuation
 
     def span(spec, what):
         try:
@@ -520,8 +521,8 @@ def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, o
         model, tb = _load(params, table)
         br = harvester_continuation(
             model,
-            tb,
             rng,
+            tb,
             param=param,
             U=U_fixed,
             n_steps=n_steps,

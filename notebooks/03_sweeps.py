@@ -40,7 +40,7 @@ plots.sweep_figure(res); plt.show()
 
 # %%
 Us = np.linspace(0.5, 0.7, 41)
-ev = np.array([np.asarray(fj.rest_eigenvalues(model, table, U)) for U in Us])
+ev = np.array([np.asarray(fj.rest_eigenvalues(model, U, table)) for U in Us])
 fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
 ax[0].plot(Us, ev.real, "k."); ax[0].set_ylabel("Re (1/s)")
 ax[1].plot(Us, np.abs(ev.imag) / (2 * np.pi), "k."); ax[1].set_ylabel("|Im| / 2 pi (Hz)")

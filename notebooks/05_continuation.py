@@ -112,7 +112,7 @@ show(fig)
 ps_model = fj.Harvester(beam=model.beam, vi=model.vi, fluid=model.fluid,
                         effects=(fj.StructuralDamping(0.2),))
 ps_table = fj.parkinson_smith_table()
-br = fj.harvester_continuation(ps_model, ps_table, (0.2, 0.8), n_steps=64 if FAST else 96,
+br = fj.harvester_continuation(ps_model, (0.2, 0.8), ps_table, n_steps=64 if FAST else 96,
                                ds_max=0.08)
 for b in br.bifurcations:
     print(f'{b["type"]:12s} U = {b["p"]:.4f} m/s   a = {1e3 * b["amplitude"]:.3f} mm')

@@ -112,14 +112,14 @@ if sys.argv[1] == "1":  # another history of allocations before the functions ar
     import matplotlib.pyplot
 import jax.numpy as jnp, numpy as np
 import feh_jax as fj
-from feh_jax import _compile, _sweep
+from feh_jax import _compile, _stability, _sweep
 m, tb = fj.default_model(), fj.default_table()
 x = jnp.asarray(np.linspace(0.55, 0.7, 8)[:, None])
 ts = jnp.asarray(np.arange(64) / 50.0)
 calls = [
     (_sweep._run_lanes, (m, tb, x, ("U",), ts, jnp.asarray(60), jnp.asarray(0.01),
                          jnp.asarray(1e-3), 512)),
-    (_sweep._rest_scan, (m, tb, "U", jnp.linspace(0.5, 0.7, 5), None)),
+    (_stability._rest_scan, (m, tb, "U", jnp.linspace(0.5, 0.7, 5), None)),
 ]
 print(" ".join(_compile._program_key(f.__wrapped__, a)[0] for f, a in calls))
 """

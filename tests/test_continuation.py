@@ -204,7 +204,7 @@ def test_hopf_normal_form_stuart_landau():
     """With x = 2 Re(z q), |q| = 1, Stuart-Landau's z_SL = x + iv has |z_SL|^2 = 2|z|^2, so
     its normal form is z' = i om z - 2(1 + ic)|z|^2 z: l1 = Re(c1)/om = -2/om, supercritical;
     the predicted cycle is the exact one, r = sqrt(mu)."""
-    from feh_jax._continuation import hopf_cycle, hopf_normal_form
+    from feh_jax._hopf import hopf_cycle, hopf_normal_form
 
     for om, c in ((2.0, 0.5), (3.0, -1.0)):
         nf = hopf_normal_form(stuart_landau, np.zeros(2), 0.0, base=(om, c))
@@ -222,7 +222,7 @@ def test_hopf_normal_form_stuart_landau():
 def test_hopf_normal_form_subcritical():
     """r' = mu r + r^3 - r^5: l1 = 2/om > 0, subcritical; the cycle lies at mu < 0 with
     r^2 = (1 - sqrt(1 + 4 mu))/2 = -mu + O(mu^2), and Newton from the prediction finds it."""
-    from feh_jax._continuation import hopf_cycle, hopf_normal_form
+    from feh_jax._hopf import hopf_cycle, hopf_normal_form
 
     om, b = 1.5, 0.3
     nf = hopf_normal_form(subcritical, np.zeros(2), 0.0, base=(om, b))

@@ -15,15 +15,15 @@ from feh_jax.cli import main
 def test_rest_branch_hopf_and_divergence(model, table):
     """Default: the complex pair turns real (no Hopf) and divergence follows; with
     zeta_s = 0.2 a destabilising Hopf appears near 0.545 m/s at the rest eigenfrequency."""
-    b = fj.rest_bifurcations(model, table, 0.5, 0.7, n=101)
+    b = fj.rest_bifurcations(model, 0.5, 0.7, table, n=101)
     assert [x["type"] for x in b] == ["divergence"]
     assert b[0]["p"] == pytest.approx(0.6608, abs=2e-4) and b[0]["direction"] == "destabilising"
     damped = model.with_effect(fj.StructuralDamping(0.2))
-    b = fj.rest_bifurcations(damped, table, 0.5, 0.7, n=101)
+    b = fj.rest_bifurcations(damped, 0.5, 0.7, table, n=101)
     hopf = [x for x in b if x["type"] == "hopf"]
     assert hopf[0]["direction"] == "destabilising"
     assert hopf[0]["p"] == pytest.approx(0.545, abs=2e-3)
-    lam = np.asarray(fj.rest_eigenvalues(damped, table, hopf[0]["p"]))
+    lam = np.asarray(fj.rest_eigenvalues(damped, hopf[0]["p"], table))
     k = int(np.argmax(lam.imag))
     assert abs(lam[k].real) < 1e-6 * abs(lam[k])
     assert hopf[0]["omega_rad_s"] == pytest.approx(float(lam[k].imag), rel=1e-9)
@@ -36,10 +36,10 @@ def test_restabilising_hopf_is_not_an_onset(model, table):
     is the root of the line through two speeds. The sweep reports no onset (the old rule gave
     the divergence speed) and both crossings with their types."""
     fl = eqx.tree_at(lambda t: t.F_L, table, -table.F_L)
-    b = fj.rest_bifurcations(model, fl, 0.05, 0.9, n=101)
+    b = fj.rest_bifurcations(model, 0.05, 0.9, fl, n=101)
     kinds = [(x["type"], x["direction"]) for x in b]
     assert kinds == [("hopf", "restabilising"), ("divergence", "destabilising")]
-    r1, r2 = (float(np.max(np.asarray(fj.rest_eigenvalues(model, fl, U)).real)) for U in (0.1, 0.2))
+    r1, r2 = (float(np.max(np.asarray(fj.rest_eigenvalues(model, U, fl)).real)) for U in (0.1, 0.2))
     assert r1 < 0 and b[0]["p"] == pytest.approx(0.1 - 0.1 * r1 / (r2 - r1), rel=1e-8)
     res = fj.sweep(model, U=[0.05, 0.9], table=fl, t1=5.0)
     assert res.onset_velocity is None and res.onset_below_range
@@ -49,11 +49,11 @@ def test_restabilising_hopf_is_not_an_onset(model, table):
 
 def test_rest_bifurcations_compile_once(model, table, compiles):
     """Repeated scans (new ranges, new parameter values, refinements) reuse one program."""
-    fj.rest_bifurcations(model, table, 0.5, 0.7, n=101)
+    fj.rest_bifurcations(model, 0.5, 0.7, table, n=101)
     with compiles() as c:
         for k in range(3):
             m = model.set("effects.fluid_beam_position.beta", 3.0 + 0.1 * k)
-            b = fj.rest_bifurcations(m, table, 0.45 + 0.01 * k, 0.75, n=101)
+            b = fj.rest_bifurcations(m, 0.45 + 0.01 * k, 0.75, table, n=101)
             assert [x["type"] for x in b] == ["divergence"]
     assert c.count() == 0, c.names
 
@@ -137,10 +137,10 @@ def test_normal_form_start_and_multiplier_accuracy(model):
     the branch says so: a warning, and the crossings beside those points marked not reliable;
     at 96 steps it stays within the tolerance."""
     ps, tb = _ps_model(model), fj.parkinson_smith_table()
-    a = fj.harvester_continuation(ps, tb, (0.2, 0.8), n_steps=64, ds_max=0.08)
-    b = fj.harvester_continuation(ps, tb, (0.2, 0.8), n_steps=64, ds_max=0.08, start="normal_form")
-    c = fj.harvester_continuation(ps, tb, (0.2, 0.8), n_steps=96, ds_max=0.08)
-    d = fj.harvester_continuation(ps, tb, (0.2, 0.8))  # the library's defaults (ds_max 0.5)
+    a = fj.harvester_continuation(ps, (0.2, 0.8), tb, n_steps=64, ds_max=0.08)
+    b = fj.harvester_continuation(ps, (0.2, 0.8), tb, n_steps=64, ds_max=0.08, start="normal_form")
+    c = fj.harvester_continuation(ps, (0.2, 0.8), tb, n_steps=96, ds_max=0.08)
+    d = fj.harvester_continuation(ps, (0.2, 0.8), tb)  # the library's defaults (ds_max 0.5)
     assert "by eigenvector" in a.status and "by normal_form (supercritical)" in b.status
     folds = [sorted(x["p"] for x in br.of_type("fold")) for br in (a, b, c, d)]
     assert len(folds[0]) == 2
@@ -159,6 +159,8 @@ def test_normal_form_start_and_multiplier_accuracy(model):
     assert (c.trivial_error < tol).all() and c.warnings == []
 
 
-def test_continuation_bad_start(model, table):
+def test_continuation_bad_start_and_old_order(model, table):
     with pytest.raises(ValueError, match="start must be 'normal_form' or 'eigenvector'"):
-        fj.harvester_continuation(model, table, (0.5, 0.7), start="hopf")
+        fj.harvester_continuation(model, (0.5, 0.7), table, start="hopf")
+    with pytest.raises(TypeError, match=r"harvester_continuation\(model, p_range, table\)"):
+        fj.harvester_continuation(model, table, (0.5, 0.7))

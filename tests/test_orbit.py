@@ -167,3 +167,10 @@ def test_harvester_orbit_gradients_match_finite_differences(model, table):
     )
     np.testing.assert_allclose(np.asarray(g), np.asarray(fd), rtol=1e-6)
     assert abs(float(g[0])) > 0.1  # the amplitude grows with U: a gradient that can fail
+
+
+def test_orbit_guess_old_order_is_a_type_error(model, table):
+    from feh_jax._orbit import orbit_guess
+
+    with pytest.raises(TypeError, match=r"orbit_guess\(model, U, table\)"):
+        orbit_guess(model, table, 0.63)

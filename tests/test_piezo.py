@@ -51,7 +51,7 @@ def test_erturk_inman_benchmark_constants():
     assert f_oc == pytest.approx(48.82, abs=5e-3)  # paper: 48.82 Hz
     # The same frequencies from the vector field's Jacobian (R -> 0 and R = inf).
     for R, f in ((1e-3, f_sc), (np.inf, f_oc)):
-        ev = np.asarray(fj.rest_eigenvalues(model.set("electrical.R", R), zero_table(), 1.0))
+        ev = np.asarray(fj.rest_eigenvalues(model.set("electrical.R", R), 1.0, zero_table()))
         osc = ev[np.abs(ev.imag) > 1.0]
         assert np.abs(osc.imag).max() / (2 * np.pi) == pytest.approx(f, rel=1e-6)
 
@@ -71,7 +71,7 @@ def test_open_circuit_stiffening_three_modes():
     md = model.modal()
     Koc = np.asarray(md.K) + np.outer(md.theta, md.theta) / c["C_p"]
     want = np.sort(np.sqrt(np.linalg.eigvals(np.linalg.solve(md.M, Koc)).real))
-    ev = np.asarray(fj.rest_eigenvalues(model, zero_table(), 1.0))
+    ev = np.asarray(fj.rest_eigenvalues(model, 1.0, zero_table()))
     got = np.sort(ev.imag[ev.imag > 1.0])
     np.testing.assert_allclose(got, want, rtol=1e-9)
     # The stiffening is not diagonal: it is not the one-mode value for each mode.
@@ -215,9 +215,9 @@ def test_electrical_damping_moves_the_galloping_onset():
     simulations on each side of the new onset decay or grow as linear stability says."""
     tb = fj.default_table()
     mech = fj.default_model().with_effect(fj.StructuralDamping(zeta_s=0.2))
-    c0 = fj.critical_velocities(mech, tb, 0.5, 0.65)
+    c0 = fj.critical_velocities(mech, 0.5, 0.65, tb)
     pm = patched_default(1.0 / (2 * np.pi * 3.6 * 8.9e-8), zeta_s=0.2, Gamma=5e-5)
-    c1 = fj.critical_velocities(pm, tb, 0.5, 0.65)
+    c1 = fj.critical_velocities(pm, 0.5, 0.65, tb)
     assert c0["onset_velocity"] is not None and c1["onset_velocity"] is not None
     assert c1["onset_velocity"] > c0["onset_velocity"] + 1e-3
     U_mid = 0.5 * (c0["onset_velocity"] + c1["onset_velocity"])

@@ -42,7 +42,7 @@ def test_linear_divergence_velocity_matches_the_sweep(swept):
 
 def test_onset_velocity_with_structural_damping(model, table):
     damped = model.with_effect(fj.StructuralDamping(zeta_s=0.2))
-    c = fj.critical_velocities(damped, table, 0.3, 0.66)
+    c = fj.critical_velocities(damped, 0.3, 0.66, table)
     Uo = c["onset_velocity"]
     assert Uo is not None and 0.3 < Uo < 0.66
     # A small start: above the linear onset the nonlinear system may hold a limit cycle.
@@ -120,7 +120,7 @@ def test_new_lane_count_and_values_do_not_recompile(model, table, compiles):
 def test_beside_lanes_runs_once_in_a_thread_after_dispatch(model, table, monkeypatch):
     import threading
 
-    from feh_jax import _sweep
+    from feh_jax import _beside_lanes, _sweep
 
     seen = []
     dispatched = _sweep._run_lanes
@@ -137,10 +137,28 @@ def test_beside_lanes_runs_once_in_a_thread_after_dispatch(model, table, monkeyp
         seen.append(threading.current_thread() is threading.main_thread())
         done.set()
 
-    _sweep.beside_lanes(work)
+    _beside_lanes.beside_lanes(work)
     fj.sweep(model, [0.62], table, t1=4.0, critical=False)
     assert done.wait(10.0)
     assert seen == ["dispatched", False]  # after the lanes' dispatch, off the main thread
-    assert _sweep._BESIDE == []
+    assert _beside_lanes._BESIDE == []
     fj.sweep(model, [0.62], table, t1=4.0, critical=False)
     assert seen == ["dispatched", False, "dispatched"]  # once: not run by the next sweep
+
+
+def test_open_circuit_patch_lane_status_agrees_with_rest_bifurcations(table):
+    """A patch in open circuit stiffens the beam by theta theta^T / C_p: the sweep's lane
+    status, its divergence velocity, static_divergence and rest_bifurcations all carry the
+    stiffening (one margin formula, feh_jax._stability) and agree on one divergence speed,
+    0.683 m/s against the short-circuit 0.661 m/s."""
+    pm = fj.default_piezo_model()  # R = None: open circuit
+    assert bool(pm.electrical.open_circuit)
+    U_div = fj.static_divergence(pm, 0.63, table)["velocity"]
+    short = fj.static_divergence(fj.default_model(), 0.63, table)["velocity"]
+    assert U_div > short + 0.01
+    bifs = fj.rest_bifurcations(pm, 0.6, 0.75, table, n=61)
+    assert [b["p"] for b in bifs if b["type"] == "divergence"] == [pytest.approx(U_div, rel=1e-6)]
+    # Lanes between the short- and the open-circuit divergence speeds tell them apart.
+    res = fj.sweep(pm, [short + 0.005, U_div - 0.005, U_div + 0.005], table, t1=2.0)
+    assert res.divergence_velocity == pytest.approx(U_div, rel=1e-6)
+    assert [s == "static_divergence" for s in res.status] == [False, False, True]

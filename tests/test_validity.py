@@ -19,13 +19,13 @@ def _codes(issues):
 
 def test_static_divergence_matches_the_eigenvalue_bisection(model, table):
     # Independent: the sweep's bisection on the sign of the rest eigenvalues.
-    ref = fj.critical_velocities(model, table, 0.55, 0.70, n=61)["divergence_velocity"]
-    d = fj.static_divergence(model, table, 0.63)
+    ref = fj.critical_velocities(model, 0.55, 0.70, table, n=61)["divergence_velocity"]
+    d = fj.static_divergence(model, 0.63, table)
     assert d["velocity"] == pytest.approx(ref, rel=1e-6) and not d["past"]
     assert 0 < d["stiffness_fraction"] < 1
     stiff = model.set("effects.fluid_beam_position.beta", 5.0)
-    ref5 = fj.critical_velocities(stiff, table, 0.3, 0.63, n=61)["divergence_velocity"]
-    d5 = fj.static_divergence(stiff, table, 0.63)
+    ref5 = fj.critical_velocities(stiff, 0.3, 0.63, table, n=61)["divergence_velocity"]
+    d5 = fj.static_divergence(stiff, 0.63, table)
     assert d5["past"] and d5["velocity"] == pytest.approx(ref5, rel=1e-6)
 
 
@@ -61,7 +61,7 @@ def test_simulate_warns_outside_the_table_and_not_inside(model, table):
     with warnings.catch_warnings():
         warnings.simplefilter("error", fj.ValidityWarning)
         tr = fj.simulate(model, 0.63, table, t1=5.0, fs=50.0)
-    assert fj.validity(model, table, tr) == []
+    assert fj.validity(model, tr, table) == []
     with pytest.warns(fj.ValidityWarning, match="U = 0.3 m/s lies outside the force table"):
         fj.simulate(model, 0.3, table, t1=2.0, fs=50.0)
 
@@ -77,18 +77,18 @@ def test_a_solver_failure_past_divergence_says_so(model, table):
 def test_records_the_model_cannot_produce(model, table):
     t = np.arange(0, 120, 1 / 60)
     slow = fj.Record(t=t, w=0.075 * np.sin(2 * np.pi * 0.2 * t), U=0.63, name="tunnel")
-    issues = fj.check_record(model, table, slow)
+    issues = fj.check_record(model, slow, table)
     assert _codes(issues) == ["record_amplitude", "record_frequency"]
     assert "an amplitude of 0.075 m against a beam of L = 0.108 m" in issues[0].message
     # The model's linear frequency, independently: the rest eigenvalues' imaginary part.
     f_lin = np.abs(np.linalg.eigvals(np.asarray(fj._model.rest_jacobian(model, table, 0.63)[0])))
-    assert fj.linear_frequency(model, table, 0.63) == pytest.approx(
+    assert fj.linear_frequency(model, 0.63, table) == pytest.approx(
         np.abs(np.imag(np.linalg.eigvals(fj._model.rest_jacobian(model, table, 0.63)[0])))[0]
         / (2 * np.pi)
     )
     assert f_lin.size == 2
     t, w = fj.reconstructed_record()
-    assert fj.check_record(model, table, fj.Record(t=t, w=w, U=0.63)) == []
+    assert fj.check_record(model, fj.Record(t=t, w=w, U=0.63), table) == []
 
 
 def test_sweep_lanes_carry_their_warnings(model, table):
@@ -136,3 +136,30 @@ def test_cli_calibrate_says_a_water_tunnel_record_is_outside_the_model(tmp_path)
     d = json.loads((out / "calibration.json").read_text())
     codes = [m.split(":")[0] for m in d["warnings"]]
     assert "record_amplitude" in codes and "record_frequency" in codes
+
+
+def test_old_argument_order_is_a_type_error(model, table):
+    """(model, what varies, table=None): the order before it, (model, table, ...), is a
+    TypeError naming the new order, raised before any work."""
+    t = np.arange(0, 20, 1 / 60)
+    rec = fj.Record(t=t, w=0.0089 * np.sin(2 * np.pi * 3.6 * t), U=0.63)
+    old = [
+        (fj.static_divergence, (0.63,), r"static_divergence\(model, U, table\)"),
+        (fj.linear_frequency, (0.63,), r"linear_frequency\(model, U, table\)"),
+        (fj.rest_eigenvalues, (0.63,), r"rest_eigenvalues\(model, U, table\)"),
+        (fj.critical_velocities, (0.5, 0.7), r"critical_velocities\(model, U_min, U_max, table\)"),
+        (fj.rest_bifurcations, (0.5, 0.7), r"rest_bifurcations\(model, p_min, p_max, table\)"),
+        (fj.check_run, (None,), r"check_run\(model, traj, table\)"),
+        (fj.validity, (None,), r"check_run\(model, traj, table\)"),
+        (fj.check_record, (rec,), r"check_record\(model, record, table\)"),
+        (fj.check_campaign, (rec,), r"check_campaign\(model, campaign, table\)"),
+        (fj.check_fit, (rec,), r"check_fit\(model, campaign, table\)"),
+    ]
+    for fn, args, match in old:
+        with pytest.raises(TypeError, match=match):
+            fn(model, table, *args)
+    with pytest.raises(TypeError, match="versions up to 0.2 took"):
+        fj.static_divergence(model, table, 0.63)
+    # The table is optional: the embedded one.
+    assert fj.static_divergence(model, 0.63) == fj.static_divergence(model, 0.63, table)
+    assert fj.check_record(model, rec) == fj.check_record(model, rec, table)
