@@ -23,8 +23,8 @@ both refined by secant iterations on the log-modulus of the crossing multiplier.
 A branch can start from an orbit (for instance one seeded by a transient) or from a Hopf
 point of the rest branch: either at a small fixed amplitude along the critical eigenvector
 ($y \\approx \\varepsilon\\,\\mathrm{Re}(v e^{i\\theta})$, $T \\approx 2\\pi/\\omega$), or from
-the normal form ([`feh_jax.hopf_normal_form`][]: the first Lyapunov coefficient gives the side of the
-Hopf point where the cycle lies and its amplitude $\\propto\\sqrt{|\\Delta p/l_1|}$).
+the normal form ([`feh_jax.hopf_normal_form`][]: the first Lyapunov coefficient gives the side
+of the Hopf point where the cycle lies and its amplitude $\\propto\\sqrt{|\\Delta p/l_1|}$).
 """
 
 from __future__ import annotations

@@ -67,9 +67,10 @@ def harvester_continuation(
     (amplitude 0).
 
     **Arguments:** `model` the [`Harvester`][]; `p_range` (m/s for `param="U"`, else the
-    path's SI unit); `table` the [`ForceTable`][] (default: the embedded one); `param` "U" or a params.json path (with `U` the fixed speed, m/s); `n_steps` steps
-    per period; `amplitude_scale` the tip amplitude (m) that scales the state in the
-    arclength; `ds`, `ds_max`, `max_points` as in [`continuation`][].
+    path's SI unit); `table` the [`ForceTable`][] (default: the embedded one); `param` "U"
+    or a params.json path (with `U` the fixed speed, m/s); `n_steps` steps per period;
+    `amplitude_scale` the tip amplitude (m) that scales the state in the arclength; `ds`,
+    `ds_max`, `max_points` as in [`continuation`][].
 
     **Returns:** a [`Branch`][] whose `amplitude` is the tip's half peak to peak (m).
 

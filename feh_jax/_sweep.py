@@ -390,7 +390,8 @@ def sweep(
     - `U`: flow speeds (m/s); a scalar keeps U fixed while other axes vary.
     - `table`: the [`ForceTable`][] (default: the embedded one).
     - `**params`: other axes by params.json key (`beta=[...]`, `m=[...]`, `rho_f=[...]`) or
-      by params.json path (`**{"electrical.R": [...]}`); several axes make a full grid (lanes in C order over `U` then the others).
+      by params.json path (`**{"electrical.R": [...]}`); several axes make a full grid
+      (lanes in C order over `U` then the others).
     - `t1`, `fs`, `dt`, `w0`: each lane's run (s, Hz, fixed Tsit5 step s, initial tip m);
       at dt = 10 ms the limit cycle is within 5e-6 in f and 4e-6 in a of a tight adaptive
       solve (`benchmarks/run.py`).
