@@ -3,6 +3,9 @@
 Every check returns [`ValidityIssue`][]s (code, message, value, limit). The Python API
 emits them as [`ValidityWarning`][]s; the CLI prints them to stderr, records them as strings
 in its JSON (`"warnings": [...]`) and, with `--strict`, turns any of them into an error.
+These checks read numbers already computed, so [`feh_jax.simulate`][] runs them on its own
+result; the check of a fitted model, which simulates, is [`feh_jax.check_fit`][]
+(`feh_jax._fit_validity`, above the simulation).
 
 The limits, and why:
 
