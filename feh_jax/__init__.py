@@ -128,6 +128,7 @@ from ._simulate import sample_times as sample_times
 from ._simulate import simulate as simulate
 from ._spectra import amplitude_spectrum as amplitude_spectrum
 from ._spectra import dominant_harmonic as dominant_harmonic
+from ._spectra import noise_variance as noise_variance
 from ._spectra import oscillation as oscillation
 from ._spectra import steady_part as steady_part
 from ._spectra import whole_periods as whole_periods

@@ -54,6 +54,7 @@ from ._compile import exported
 from ._coordinates import Chart
 from ._coordinates import chart as make_chart
 from ._data import Campaign, Record, as_campaign
+from ._defaults import model_table
 from ._fit import (
     FAILED,
     SimSettings,
@@ -77,6 +78,7 @@ from ._loss import (
 from ._model import Harvester
 from ._params import model_from_dict, model_to_dict
 from ._progress import Progress
+from ._signatures import record_signature, signature_program
 from ._spectra import dominant_harmonic
 
 __all__ = ["CalibrationResult", "calibrate"]
@@ -405,8 +407,6 @@ def calibrate(
 
     **Returns:** a [`CalibrationResult`][].
     """
-    from ._defaults import model_table
-
     t_start = time.perf_counter()
     log = log or (lambda s: None)
     table = model_table("calibrate", model, table)
@@ -706,8 +706,6 @@ def _adequacy(campaign, w_fit, ts, mask, sim, settings, n_params):
     [`feh_jax.diagnose`][]), which holds the noise and the leakage of a finite window.
 
     **Returns:** an [`Adequacy`][], or None when a record holds fewer than two windows."""
-    from ._signatures import record_signature, signature_program
-
     mus, sds, sims, names = [], [], [], []
     for i, r in enumerate(campaign.records):
         h = r.harmonic()

@@ -27,12 +27,19 @@ import time
 
 import numpy as np
 
-from ._defaults import PAPER, U_DEFAULT, coefficient_table
+from ._defaults import PAPER, U_DEFAULT, coefficient_table, default_model
 from ._effects import AxialTipForce, FluidBeamPosition, FluidBeamVelocity
 from ._equivalent_beam import EquivalentBeamProblem, equivalent_beam, infer_beam_width
 from ._jsonio import write_json
 from ._model import Fluid, Harvester, VibrationInducer
 from ._params import save_params
+from ._piezo import (
+    Electrical,
+    coupling_vector,
+    patch_coupling,
+    plane_stress_constants,
+    unimorph_section,
+)
 from ._simulate import simulate
 from ._spectra import oscillation
 
@@ -202,8 +209,6 @@ def _patch(h_p, L=0.108, b_p=0.05, beam_L=None):
     """The patch of thickness `h_p` (m): length from the 2.05-g mass over the width `b_p`,
     Gamma and C_p from lamination theory on the steel, and the static tip deflection of the
     steel-plus-patch cantilever under the Appendix A load (patch at the clamp)."""
-    from ._piezo import patch_coupling, plane_stress_constants, unimorph_section
-
     k = plane_stress_constants(PIC255["d31"], PIC255["s11E"], PIC255["eps33T_rel"])
     length = PATCH_MASS / (PIC255["rho"] * b_p * h_p)
     sec = unimorph_section(STEEL["h"], STEEL["E"], h_p, k["Y_p"], b_p)
@@ -241,9 +246,6 @@ def infer_patch(model=None, out_dir=None, amplitude_m=None, update_provenance=Fa
     `update_provenance`, adds the `electrical` entry of `provenance.json`.
     **Returns:** that entry.
     """
-    from ._defaults import PAPER, default_model
-    from ._piezo import Electrical, coupling_vector
-
     model = default_model() if model is None else model
     amplitude_m = PAPER["amplitude_m"] if amplitude_m is None else amplitude_m
     L = float(model.beam.L)

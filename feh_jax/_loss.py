@@ -42,6 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._compile import exported
+from ._spectra import noise_variance, windows
 
 __all__ = [
     "LossSettings",
@@ -163,14 +164,12 @@ def make_target(record, settings: LossSettings, window: float | None = None) -> 
     for the measurement noise's share of the variance, $A^2 - 2\\sigma_n^2$, with $\\sigma_n^2$
     from the periodogram's median ([`feh_jax.noise_variance`][], which, unlike the residual
     of a harmonic fit, leaves the harmonics in, as the simulation has them)."""
-    from ._signatures import _windows, noise_variance
-
     t, w = record.steady()
     h = record.harmonic()
     nv = noise_variance(t, w)
     fs = (len(t) - 1) / (t[-1] - t[0])
     if window is not None and 0 < int(round(window * fs)) <= len(t):
-        tw, ww = _windows(t, w, window, minimum=1)
+        tw, ww = windows(t, w, window, minimum=1)
     else:
         tw, ww = t[None], w[None]
     k = tw.shape[0]

@@ -42,7 +42,7 @@ import numpy as np
 
 from ._compile import exported
 from ._loss import LossSettings, spectral_features
-from ._spectra import amplitude_spectrum
+from ._spectra import amplitude_spectrum, noise_variance, windows
 
 __all__ = [
     "FEATURES",
@@ -144,40 +144,6 @@ def _refine_line(t, w, f_bin, df, n_grid=41):
     return {"frequency_Hz": float(f_pk), "amplitude_m": float(amp)}
 
 
-def noise_variance(t, w):
-    """Variance (m^2) of the white measurement noise of a record, from the median of its
-    Hann periodogram over the band: robust to the lines, which fill few bins.
-
-    The periodogram of white noise is exponential with mean $\\sigma^2\\sum h_n^2$ (in
-    $|X|^2$), and the median of an exponential is $\\ln 2$ times its mean.
-    """
-    t, w = np.asarray(t, float), np.asarray(w, float)
-    _, amp = amplitude_spectrum(t, w)
-    h = np.hanning(len(w))
-    # amplitude_spectrum returns 2|X| / sum(h); back to |X|^2, then to the variance.
-    X2 = (amp[1:] * h.sum() / 2.0) ** 2
-    return float(np.median(X2) / np.log(2.0) / np.sum(h**2))
-
-
-_COUNT = {1: "one", 2: "two"}
-
-
-def _windows(t, w, length, minimum=2):
-    """Non-overlapping windows of `length` (s): `(t_win, w_win)` arrays `(n_win, n)`, at
-    least `minimum` of them."""
-    fs = (len(t) - 1) / (t[-1] - t[0])
-    n = int(round(length * fs))
-    k = len(t) // n
-    if k < minimum:
-        raise ValueError(
-            f"a record of {t[-1] - t[0]:.3g} s holds fewer than {_COUNT.get(minimum, minimum)} windows of "
-            f"{length:g} s; "
-            "the scatter of its signature cannot be measured (record longer, or shorten the "
-            "simulation window)"
-        )
-    return t[: k * n].reshape(k, n), w[: k * n].reshape(k, n)
-
-
 @exported
 def _window_pair(tw, ww, lines, a_ref, settings, nv):
     """[`signature`][] of each window with and without the noise correction, one compiled
@@ -196,7 +162,7 @@ def _window_signatures(record, lines, a_ref, window, settings):
     """The signature of every window of `window` s of a record, with and without the noise
     correction: `(corrected, raw)`, arrays `(n_windows, 5 + L)`."""
     t, w = record.steady()
-    tw, ww = _windows(t, w, window)
+    tw, ww = windows(t, w, window)
     nv = noise_variance(t, w)
     sig, raw = _window_pair(
         jnp.asarray(tw),

@@ -1,8 +1,10 @@
 """Spectra and harmonic analysis of tip-displacement records (host-side, NumPy).
 
-These functions analyse finished records for reporting: the steady part, the amplitude
-spectrum, the dominant harmonic (frequency, amplitude, offset) and windows that hold a whole
-number of periods. The differentiable spectral loss used for calibration lives in
+These functions analyse finished records: the steady part, the amplitude spectrum, the
+dominant harmonic (frequency, amplitude, offset), windows that hold a whole number of
+periods, non-overlapping windows of a given length and the white-noise variance of a record
+(what the targets of calibration and the scatter of a signature are measured on). The
+differentiable spectral loss used for calibration lives in
 `feh_jax._loss`.
 
 **Steady part.** The transient is discarded by time: everything before
@@ -13,7 +15,14 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["steady_part", "amplitude_spectrum", "dominant_harmonic", "whole_periods"]
+__all__ = [
+    "steady_part",
+    "amplitude_spectrum",
+    "dominant_harmonic",
+    "whole_periods",
+    "windows",
+    "noise_variance",
+]
 
 
 def steady_part(t, w, discard: float = 0.5):
@@ -125,3 +134,39 @@ def oscillation(traj, discard: float = 0.5) -> dict:
     )
     h["max_abs_alpha_r_deg"] = float(np.rad2deg(np.abs(np.asarray(traj.out["alpha_r"])[sel]).max()))
     return h
+
+
+def noise_variance(t, w):
+    """Variance (m^2) of the white measurement noise of a record, from the median of its
+    Hann periodogram over the band: robust to the lines, which fill few bins.
+
+    The periodogram of white noise is exponential with mean $\\sigma^2\\sum h_n^2$ (in
+    $|X|^2$), and the median of an exponential is $\\ln 2$ times its mean.
+    """
+    t, w = np.asarray(t, float), np.asarray(w, float)
+    _, amp = amplitude_spectrum(t, w)
+    h = np.hanning(len(w))
+    # amplitude_spectrum returns 2|X| / sum(h); back to |X|^2, then to the variance.
+    X2 = (amp[1:] * h.sum() / 2.0) ** 2
+    return float(np.median(X2) / np.log(2.0) / np.sum(h**2))
+
+
+_COUNT = {1: "one", 2: "two"}
+
+
+def windows(t, w, length, minimum=2):
+    """Non-overlapping windows of `length` (s) of a uniformly sampled record `t` (s), `w`:
+    `(t_win, w_win)` arrays `(n_win, n)`, the tail that fills no window dropped.
+
+    **Raises:** `ValueError` when the record holds fewer than `minimum` windows."""
+    fs = (len(t) - 1) / (t[-1] - t[0])
+    n = int(round(length * fs))
+    k = len(t) // n
+    if k < minimum:
+        raise ValueError(
+            f"a record of {t[-1] - t[0]:.3g} s holds fewer than {_COUNT.get(minimum, minimum)} windows of "
+            f"{length:g} s; "
+            "the scatter of its signature cannot be measured (record longer, or shorten the "
+            "simulation window)"
+        )
+    return t[: k * n].reshape(k, n), w[: k * n].reshape(k, n)

@@ -9,7 +9,7 @@ import pytest
 
 import feh_jax as fj
 from feh_jax._diagnose import _shedding_starts
-from feh_jax._signatures import noise_variance
+from feh_jax._spectra import noise_variance
 
 T, FS = 20.0, 60.0
 t = np.arange(int(T * FS)) / FS
