@@ -35,9 +35,11 @@ import optimistix as optx
 
 import feh_jax as fj
 from feh_jax import _calibrate as C
+from feh_jax._coordinates import chart as make_chart
 from feh_jax._fit import StopRule, levenberg_marquardt
 
 RTOL = ATOL = 1e-6
+GAMMA, BETA = "effects.fluid_beam_velocity.gamma", "effects.fluid_beam_position.beta"
 
 
 def calibration_problem():
@@ -49,7 +51,8 @@ def calibration_problem():
     g0, b0 = 1.5 * 0.0626, 0.5 * 3.11
     model = eqx.tree_at(lambda h: (h.effects[1].gamma, h.effects[2].beta), model, (g0, b0))
     ts, mask = sim.times()
-    prob = C._Problem(
+    chart = make_chart(model, [GAMMA, BETA], table, 0.63, centre=False)
+    prob = C._Objective(
         model=model,
         table=table,
         U=jnp.asarray([0.63]),
@@ -58,25 +61,21 @@ def calibration_problem():
         targets=C.stack_targets([target]),
         ts=ts,
         mask=mask,
-        starts={"gamma": jnp.asarray(g0), "beta": jnp.asarray(b0)},
-        scales={"gamma": g0, "beta": b0},
+        chart=chart,
         settings=settings,
         sim=sim,
         free=("gamma", "beta"),
-        paths=("effects.fluid_beam_velocity.gamma", "effects.fluid_beam_position.beta"),
-        kinds=("signed", "softening"),
         table_reg=(0.0, 0.0),
         forward=True,
         weights=jnp.ones((1, 3)),
     )
-    bdiv = float(fj.divergence_beta(model, table, 0.63))
-    theta = {"gamma": jnp.asarray(0.0), "beta": jnp.asarray(np.log(1.0 - b0 / bdiv))}
+    theta = {"gamma": jnp.asarray(chart.start[0]), "beta": jnp.asarray(chart.start[1])}
     return prob, theta
 
 
 def physical(prob, x, unravel):
     m, _ = prob.physical(unravel(jnp.asarray(x)))
-    return [float(m.get(p)) for p in prob.paths]
+    return [float(m.get(p)) for p in prob.chart.paths]
 
 
 def bench_calibration(repeats):

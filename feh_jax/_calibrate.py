@@ -4,23 +4,14 @@
 a campaign at once: the records are simulated in one `vmap` over their flow speeds (and
 fluid densities), and the losses of [`feh_jax.spectral_loss`][] are summed.
 
-**Parameter transforms.** The optimiser works on unconstrained, O(1) coordinates, as each
-parameter's owner class declares it (its [`Coefficient`][]; see `feh_jax._fit`):
-
-- positive parameters with a positive start (`m`, `St`) through their logarithm;
-- signed ones (`gamma`, `k3`, `F_0`, `zeta_s`, `m_a`, `c_q`, `F_v`, any user coefficient)
-  scaled by the start's magnitude or a typical one;
-- `beta` through the *softening coordinate* $u$, with $\\beta = \\beta_{div}(1 - e^u)$.
-  $\\beta_{div}$ is the value at which the rest position loses its static stability (from
-  the Jacobian of the vector field at rest, at the campaign's largest $U$, recomputed as
-  the other parameters move). Then $\\beta < \\beta_{div}$ for every $u$: the optimiser cannot
-  step into divergence. Near divergence the linear frequency obeys
-  $\\omega^2 \\propto \\beta_{div} - \\beta = \\beta_{div}e^u$, so $\\log f$ is nearly linear in
-  $u$: this removes the bad conditioning of $f$ in $\\beta$. A start beyond divergence is
-  moved to $0.99\\,\\beta_{div}$ with a message.
-- force-table corrections (`table`) as a smooth correction field of the force coefficients
-  $\\Delta C_D$, $\\Delta C_L$ on the $(U, \\alpha)$ grid (lift corrections vanish at
-  $\\alpha = 0$, by symmetry), with a regulariser on their second differences and size.
+**Coordinates.** The optimiser works on unconstrained, O(1) coordinates, as each
+parameter's owner class declares it (its [`Coefficient`][]), through the one map of
+`feh_jax._coordinates`: log for positive parameters, signed ones scaled by their start,
+`beta` through the softening coordinate $\\beta = \\beta_{div}(1 - e^u)$, below static
+divergence at the campaign's largest $U$ for every $u$. Force-table corrections (`table`)
+are a smooth correction field of the force coefficients $\\Delta C_D$, $\\Delta C_L$ on the
+$(U, \\alpha)$ grid (lift corrections vanish at $\\alpha = 0$, by symmetry), with a
+regulariser on their second differences and size.
 
 **Weights.** The Gauss-Newton fit runs in two stages: equal weights find the basin, then
 the frequency, amplitude and offset residuals of each record are weighted by the inverse
@@ -28,19 +19,14 @@ of their standard deviations ([`feh_jax._loss.noise_weights`][]), so that the op
 the weighted least-squares one that the adequacy test checks. The targets are the
 features of windows of the simulation's length (`make_target(..., window=sim.window)`).
 
-**Failure.** A simulation that fails (solver status, or a non-finite loss) gives a finite
-penalty with a zero gradient, so a line search backs off; it never produces NaN.
-
-**Uncertainty.** At the optimum, the Gauss-Newton approximation of the covariance,
-$(J^TJ)^{-1}$, with $J$ the Jacobian of the per-record frequency and amplitude residuals
-divided by their Cramer-Rao standard deviations for the record's noise (raised to the
-scatter of the window mean where larger).
+**Failure.** A record whose simulation fails gets the one failure rule of `feh_jax._fit`
+(a finite residual with a zero gradient, so a step into failure is refused); a NaN never
+reaches the optimiser. **Uncertainty** and the adequacy test: `feh_jax._calibration_report`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 
 import equinox as eqx
@@ -49,24 +35,28 @@ import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 
-from ._adequacy import adequacy, shrunk_scatter
+from ._calibration_report import (
+    CalibrationResult,
+    fit_adequacy,
+    parameter_uncertainty,
+    record_report,
+    table_dict,
+)
 from ._compile import exported
 from ._coordinates import Chart
 from ._coordinates import chart as make_chart
 from ._data import Campaign, Record, as_campaign
 from ._defaults import model_table
+from ._first_order import first_order
 from ._fit import (
-    FAILED,
     SimSettings,
     StopRule,
-    gauss_newton_cov,
     levenberg_marquardt,
     penalise_failures,
     resolve_free,
     simulate_records,
 )
 from ._force_table import ForceTable
-from ._jsonio import write_json
 from ._loss import (
     LossSettings,
     make_target,
@@ -76,95 +66,14 @@ from ._loss import (
     stack_targets,
 )
 from ._model import Harvester
-from ._params import model_from_dict, model_to_dict
+from ._params import model_to_dict
 from ._progress import Progress
-from ._signatures import record_signature, signature_program
-from ._spectra import dominant_harmonic
 
 __all__ = ["CalibrationResult", "calibrate"]
 
 # A loss at or above PENALTY is a failed simulation (one failed record of R costs
 # 3 FAILED^2 / R, see feh_jax._fit) or a non-finite one.
 PENALTY = 1e4
-
-
-@dataclasses.dataclass
-class CalibrationResult:
-    """What [`calibrate`][] found. Saves to and loads from JSON.
-
-    **Fields:** `parameters` {name: value} (SI); `uncertainty` {name: std};
-    `correlation` (names, matrix); `loss_initial`, `loss_final`; `history` (loss per
-    iteration); `records` (per record: `U`, `frequency_measured_Hz`, `frequency_model_Hz`,
-    `amplitude_measured_m`, `amplitude_model_m`, and the relative errors); `wall_time_s`;
-    `iterations`; `converged` (the optimiser met its stopping criterion; a local minimum,
-    a flat penalty or the iteration limit give False); `message` (why it stopped, and the
-    adequacy verdict); `params` (the fitted params.json dict); `table` (the fitted table
-    as {U, alpha_deg, F_D, F_L} lists, when corrected); `adequacy` (the goodness-of-fit
-    test of each record's log frequency and log amplitude against their scatter between
-    windows: `chi2`, `dof`, `p_value`, `explained`, `unexplained`, `verdict`, see
-    [`feh_jax.adequacy`][]; None when a record holds fewer than two windows);
-    `uncertainty_inflation` (the factor $\\sqrt{\\max(1, \\chi^2/\\nu)}$ already applied to
-    `uncertainty`); `unidentifiable` (parameters the data do not determine, from a
-    degenerate Jacobian: their uncertainty is infinite); `warnings`
-    (validity warnings, written by the CLI).
-    """
-
-    parameters: dict
-    uncertainty: dict
-    correlation: dict
-    loss_initial: float
-    loss_final: float
-    history: list
-    records: list
-    wall_time_s: float
-    iterations: int
-    converged: bool
-    message: str
-    params: dict
-    table: dict | None = None
-    adequacy: dict | None = None
-    uncertainty_inflation: float = 1.0
-    unidentifiable: list = dataclasses.field(default_factory=list)
-    warnings: list = dataclasses.field(default_factory=list)
-
-    @property
-    def model(self) -> Harvester:
-        return model_from_dict(self.params, source="calibration result")
-
-    def force_table(self, fallback: ForceTable | None = None) -> ForceTable | None:
-        if self.table is None:
-            return fallback
-        t = self.table
-        return ForceTable(
-            np.array(t["U"]),
-            np.deg2rad(np.array(t["alpha_deg"])),
-            np.array(t["F_D"]),
-            np.array(t["F_L"]),
-        )
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    def save(self, path) -> None:
-        """Write the result as strict JSON: an infinite or undetermined value is `null`."""
-        write_json(path, self.to_dict())
-
-    @classmethod
-    def load(cls, path) -> CalibrationResult:
-        with open(path) as fh:
-            d = json.load(fh)
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - names
-        if unknown:
-            raise ValueError(f"{path}: not a calibration.json, unknown keys {sorted(unknown)}")
-        # Strict JSON writes inf and NaN as null: an unidentifiable parameter's uncertainty
-        # is infinite, any other null one undetermined.
-        bad = set(d.get("unidentifiable", ()))
-        d["uncertainty"] = {
-            k: (np.inf if k in bad else np.nan) if v is None else v
-            for k, v in d.get("uncertainty", {}).items()
-        }
-        return cls(**d)
 
 
 def _q_area(model: Harvester, table: ForceTable):
@@ -199,7 +108,7 @@ def _sanitize_bwd(_, g):
 _sanitize.defvjp(_sanitize_fwd, _sanitize_bwd)
 
 
-class _Problem(eqx.Module):
+class _Objective(eqx.Module):
     """The calibration objective as a pytree: everything the jitted loss needs.
 
     `free` names the coordinates (the keys of `theta`); `chart` maps the scalar ones (in
@@ -348,22 +257,6 @@ def _levenberg_marquardt(problem, theta, max_iter, rule, bar):
     return unravel(jnp.asarray(res.theta[0])), res
 
 
-def _make_optimizer(optimizer, learning_rate):
-    # optax only for the first-order options: its import is 0.1-0.2 s of every CLI call.
-    import optax
-
-    if isinstance(optimizer, optax.GradientTransformation):
-        return optimizer, False
-    if optimizer == "adam":
-        return optax.adam(learning_rate), False
-    if optimizer == "lbfgs":
-        return optax.lbfgs(), True
-    raise ValueError(
-        f"optimizer must be 'gauss-newton', 'adam', 'lbfgs' or an optax transformation, "
-        f"got {optimizer!r}"
-    )
-
-
 def calibrate(
     model: Harvester,
     campaign: Campaign | Record,
@@ -411,21 +304,54 @@ def calibrate(
     log = log or (lambda s: None)
     table = model_table("calibrate", model, table)
     campaign = as_campaign("calibrate", campaign)
+    free, found = _checked_free(model, free)
+    settings = LossSettings() if settings is None else settings
+    sim = SimSettings() if sim is None else sim
+    messages = []
+
+    def note(msg):
+        messages.append(msg)
+        log(msg)
+
+    gauss_newton = optimizer == "gauss-newton"
+    problem, theta, targets = _objective(
+        model, campaign, table, free, found, settings, sim, gauss_newton, table_reg, note
+    )
+    unravel = jax.flatten_util.ravel_pytree(theta)[1]
+    if gauss_newton:
+        # The same compiled pass as the Levenberg-Marquardt steps (no second compile).
+        loss_fn = lambda prob, th: float(
+            np.sum(np.asarray(_eval(prob, jax.flatten_util.ravel_pytree(th)[0], unravel)[1]) ** 2)
+        )
+    else:
+        loss_fn = _loss
+    theta, loss0 = _bounded_start(problem, theta, found, loss_fn, note)
+    bar = Progress(max_iter, "calibrate", enabled=progress)
+    if gauss_newton:
+        fit = _fit_gauss_newton(problem, theta, targets, loss_fn, max_iter, tol, patience, bar)
+    else:
+        fit = _fit_first_order(
+            problem, theta, loss0, loss_fn, optimizer, learning_rate, max_iter, tol, patience, bar
+        )
+    bar.close(fit.message)
+    return _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start)
+
+
+def _checked_free(model, free):
+    """`(free, found)`: the names of `free` as a tuple, and the params.json path of each
+    scalar one (all but `table`)."""
     free = (free,) if isinstance(free, str) else tuple(free)
     if not free:
         raise ValueError("free must name at least one parameter")
     if len(set(free)) != len(free):
         raise ValueError(f"free names a parameter twice: {free}")
-    found = dict(
-        zip(
-            [k for k in free if k != "table"],
-            resolve_free(model, [k for k in free if k != "table"]),
-            strict=True,
-        )
-    )
-    settings = LossSettings() if settings is None else settings
-    sim = SimSettings() if sim is None else sim
+    scalar = [k for k in free if k != "table"]
+    return free, dict(zip(scalar, resolve_free(model, scalar), strict=True))
 
+
+def _objective(model, campaign, table, free, found, settings, sim, forward, table_reg, note):
+    """`(objective, theta, targets)`: the calibration objective of `campaign`, its start
+    coordinates and the records' targets."""
     # The targets are the features of windows of the simulation's length, so that both
     # sides carry the same leakage (the adequacy test compares the same windows).
     targets = [make_target(r, settings, window=sim.window) for r in campaign.records]
@@ -434,14 +360,6 @@ def calibrate(
     rho = jnp.asarray(
         [float(model.fluid.rho_f) if r.rho_f is None else r.rho_f for r in campaign.records]
     )
-    w0 = jnp.asarray([float(t.amplitude) for t in targets])
-
-    messages = []
-
-    def note(msg):
-        messages.append(msg)
-        log(msg)
-
     scalar = [k for k in free if k != "table"]
     # Calibration measures the softening coordinate from divergence (centre=False): its
     # stopping rule's rtol |x| was set on that coordinate.
@@ -450,13 +368,12 @@ def calibrate(
     theta = {k: jnp.asarray(start[i]) for i, k in enumerate(scalar)}
     if "table" in free:
         theta["table"] = jnp.zeros((2, table.U.shape[0], table.alpha.shape[0]))
-    soft = [k for k, kind in zip(scalar, chart.kinds, strict=True) if kind == "softening"]
-    problem = _Problem(
+    objective = _Objective(
         model=model,
         table=table,
         U=U,
         rho_f=rho,
-        w0=w0,
+        w0=jnp.asarray([float(t.amplitude) for t in targets]),
         targets=stack_targets(targets),
         ts=ts,
         mask=mask,
@@ -465,18 +382,22 @@ def calibrate(
         sim=sim,
         free=free,
         table_reg=tuple(table_reg),
-        forward=optimizer == "gauss-newton",
+        forward=forward,
         weights=jnp.ones((len(targets), 3)),
     )
+    return objective, theta, targets
 
-    _, unravel = jax.flatten_util.ravel_pytree(theta)
-    if optimizer == "gauss-newton":
-        # The same compiled pass as the Levenberg-Marquardt steps (no second compile).
-        loss_fn = lambda prob, th: float(
-            np.sum(np.asarray(_eval(prob, jax.flatten_util.ravel_pytree(th)[0], unravel)[1]) ** 2)
-        )
-    else:
-        loss_fn = _loss
+
+def _bounded_start(problem, theta, found, loss_fn, note):
+    """`(theta, loss)`: a start whose records all oscillate boundedly, beta backed off
+    toward rest when the given one escapes.
+
+    **Raises:** `ValueError` when no such start is found."""
+    soft = [
+        k
+        for k, kind in zip(problem.scalars(), problem.chart.kinds, strict=True)
+        if kind == "softening"
+    ]
     loss0 = float(loss_fn(problem, theta))
     # A start whose simulation escapes (no bounded oscillation: typical just below static
     # divergence) has no gradient; back beta off, doubling its margin to divergence.
@@ -487,126 +408,123 @@ def calibrate(
         tries += 1
     if tries:
         b_now = float(problem.physical(theta)[0].get(found[soft[0]]))
-        msg = (
+        note(
             f"the start gave no bounded oscillation (the tip escaped); beta backed off "
             f"{tries} time(s) to {b_now:.4g}"
         )
-        note(msg)
     if loss0 >= PENALTY:
         raise ValueError(
             "the starting model gives no bounded oscillation for at least one record "
             "(solver failure or escape); start closer to the data"
             + ("" if soft else ", or free beta")
         )
+    return theta, loss0
+
+
+@dataclasses.dataclass
+class _Fit:
+    """Where an optimiser stopped: the `objective` (in the weights of the result), its
+    coordinates `theta`, `loss0` (at the start) and `best`, the loss `history`,
+    `iterations`, the stop `message` and whether it `converged`; `Jfr` the covariance rows'
+    Jacobian and `w_fit` the simulated records there."""
+
+    objective: _Objective
+    theta: dict
+    loss0: float
+    best: float
+    history: list
+    iterations: int
+    message: str
+    converged: bool
+    Jfr: np.ndarray
+    w_fit: np.ndarray
+
+
+def _fit_gauss_newton(problem, theta, targets, loss_fn, max_iter, tol, patience, bar) -> _Fit:
+    """Levenberg-Marquardt in two stages (equal weights, then the noise weights)."""
     theta_start = theta
-    bar = Progress(max_iter, "calibrate", enabled=progress)
-    if optimizer == "gauss-newton":
-        # Two stages: equal weights find the basin (with the noise weights, 2e-3 on an
-        # amplitude, a start 30 % off in gamma follows the frequencies into gamma < 0),
-        # then the noise weights move to the weighted least-squares optimum, the one the
-        # adequacy test checks (a few steps; the same compiled evaluation).
-        # The basin needs no tight criterion; the reported stage is converged when its
-        # Gauss-Newton step is below 1e-6 of the O(1) coordinates (far below their
-        # uncertainty), and `patience` steps without a 2 % gain are a stall, not convergence.
-        basin = StopRule(rel_gain=2e-2, patience=2, tol=tol, rtol=1e-3, atol=1e-3)
-        theta, lm1 = _levenberg_marquardt(problem, theta, max_iter, basin, bar)
-        problem = dataclasses.replace(problem, weights=jnp.asarray(noise_weights(targets)))
-        rule = StopRule(rel_gain=2e-2, patience=patience, tol=tol)
-        theta, lm = _levenberg_marquardt(
-            problem, theta, max(max_iter - lm1.iterations, 1), rule, bar
-        )
-        loss0 = float(loss_fn(problem, theta_start))  # in the weights of the result
-        history = [loss0] + lm.history[0]
-        k, message = lm1.iterations + lm.iterations, lm.message()
-        Jfr, w_fit, fr_fit = lm.aux[0][0], lm.aux[1][0], lm.aux[2][0]
-        best = history[-1]
-        converged = lm.converged()
-    else:
-        import optax
+    # Two stages: equal weights find the basin (with the noise weights, 2e-3 on an
+    # amplitude, a start 30 % off in gamma follows the frequencies into gamma < 0),
+    # then the noise weights move to the weighted least-squares optimum, the one the
+    # adequacy test checks (a few steps; the same compiled evaluation).
+    # The basin needs no tight criterion; the reported stage is converged when its
+    # Gauss-Newton step is below 1e-6 of the O(1) coordinates (far below their
+    # uncertainty), and `patience` steps without a 2 % gain are a stall, not convergence.
+    basin = StopRule(rel_gain=2e-2, patience=2, tol=tol, rtol=1e-3, atol=1e-3)
+    theta, lm1 = _levenberg_marquardt(problem, theta, max_iter, basin, bar)
+    problem = dataclasses.replace(problem, weights=jnp.asarray(noise_weights(targets)))
+    rule = StopRule(rel_gain=2e-2, patience=patience, tol=tol)
+    theta, lm = _levenberg_marquardt(problem, theta, max(max_iter - lm1.iterations, 1), rule, bar)
+    loss0 = float(loss_fn(problem, theta_start))  # in the weights of the result
+    history = [loss0] + lm.history[0]
+    return _Fit(
+        objective=problem,
+        theta=theta,
+        loss0=loss0,
+        best=history[-1],
+        history=history,
+        iterations=lm1.iterations + lm.iterations,
+        message=lm.message(),
+        converged=lm.converged(),
+        Jfr=lm.aux[0][0],
+        w_fit=lm.aux[1][0],
+    )
 
-        opt, is_lbfgs = _make_optimizer(optimizer, learning_rate)
 
-        @eqx.filter_jit
-        def step(prob, opt, theta, state):
-            if is_lbfgs:
-                value, grad = optax.value_and_grad_from_state(prob.loss)(theta, state=state)
-                updates, state = opt.update(
-                    grad, state, theta, value=value, grad=grad, value_fn=prob.loss
-                )
-            else:
-                value, grad = jax.value_and_grad(prob.loss)(theta)
-                updates, state = opt.update(grad, state, theta)
-            return optax.apply_updates(theta, updates), state
+def _fit_first_order(
+    problem, theta, loss0, loss_fn, optimizer, learning_rate, max_iter, tol, patience, bar
+) -> _Fit:
+    """An optax optimiser on the loss (`feh_jax._first_order`); the best point is kept."""
+    run = first_order(
+        problem,
+        theta,
+        loss0,
+        loss_fn,
+        optimizer,
+        learning_rate,
+        max_iter=max_iter,
+        tol=tol,
+        patience=patience,
+        penalty=PENALTY,
+        bar=bar,
+    )
+    fwd = dataclasses.replace(problem, forward=True)
+    flat, unravel = jax.flatten_util.ravel_pytree(run.theta)
+    J, r_, _, w_fit = _eval(fwd, flat, unravel)
+    Jfr = np.asarray(J)[len(r_) :]
+    return _Fit(
+        problem,
+        run.theta,
+        loss0,
+        run.best,
+        run.history,
+        run.iterations,
+        run.message,
+        run.converged,
+        Jfr,
+        w_fit,
+    )
 
-        state = opt.init(theta)
-        history = [loss0]
-        best, best_theta, stall = loss0, theta, 0
-        converged, message = False, "max_iter reached"
-        k = 0
-        for k in range(1, max_iter + 1):
-            new_theta, new_state = step(problem, opt, theta, state)
-            value = float(loss_fn(problem, new_theta))
-            if not np.isfinite(value) or value >= PENALTY:
-                message = "a step failed (solver or non-finite loss); kept the best point"
-                if optimizer != "adam":  # a user's transformation is never swapped for Adam
-                    break
-                learning_rate *= 0.5
-                opt, _ = _make_optimizer("adam", learning_rate)
-                state, theta = opt.init(best_theta), best_theta
-                continue
-            theta, state = new_theta, new_state
-            history.append(value)
-            bar.update(k, loss=value)
-            stall = 0 if value < best * (1 - 1e-3) else stall + 1
-            if value < best:
-                best, best_theta = value, theta
-            if value < tol:
-                converged, message = True, f"loss below tol = {tol:g}"
-                break
-            if stall >= patience:
-                # A stall is not a met criterion (first-order steps stall short of a minimum).
-                message = f"not converged: no relative improvement above 1e-3 for {patience} steps"
-                break
-        theta = best_theta
-        fwd = dataclasses.replace(problem, forward=True)
-        J, r_, fr_fit, w_fit = _eval(fwd, jax.flatten_util.ravel_pytree(theta)[0], unravel)
-        Jfr = np.asarray(J)[len(r_) :]
-    bar.close(message)
+
+def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start):
+    """The [`CalibrationResult`][] of a finished fit: records, adequacy, uncertainty."""
+    problem, theta = fit.objective, fit.theta
     model_fit, table_fit = problem.physical(theta)
-    flat_fit = jax.flatten_util.ravel_pytree(theta)[0]
-
-    # Per-record frequencies and amplitudes of the fitted model, by harmonic fit.
-    w_fit = np.asarray(w_fit)
-    ts_np, mask_np = np.asarray(ts), np.asarray(mask) > 0
-    records = []
-    for i, r in enumerate(campaign.records):
-        hm = r.harmonic()
-        w = w_fit[i]
-        if np.all(np.isfinite(w)) and np.std(w[mask_np]) > 0:
-            hs = dominant_harmonic(ts_np[mask_np], w[mask_np])
-        else:
-            hs = {"frequency_Hz": float("nan"), "amplitude_m": float("nan")}
-        records.append(
-            {
-                "name": r.name,
-                "U": r.U,
-                "frequency_measured_Hz": hm["frequency_Hz"],
-                "frequency_model_Hz": hs["frequency_Hz"],
-                "amplitude_measured_m": hm["amplitude_m"],
-                "amplitude_model_m": hs["amplitude_m"],
-                "frequency_error": abs(hs["frequency_Hz"] / hm["frequency_Hz"] - 1),
-                "amplitude_error": abs(hs["amplitude_m"] / hm["amplitude_m"] - 1),
-            }
-        )
-
+    flat_fit, unravel = jax.flatten_util.ravel_pytree(theta)
+    scalar = problem.scalars()
+    w_fit = np.asarray(fit.w_fit)
+    records = record_report(campaign, w_fit, problem.ts, problem.mask)
     params = {k: float(model_fit.get(found[k])) for k in scalar}
     n_fit = int(flat_fit.shape[0])
-    fit_test = _adequacy(campaign, w_fit, ts_np, mask, sim, settings, n_fit)
+    fit_test = fit_adequacy(
+        campaign, w_fit, np.asarray(problem.ts), problem.mask, sim, settings, n_fit
+    )
     if fit_test is None:
         messages.append(
             f"the fit cannot be tested: a record is shorter than two windows of {sim.window:g} s"
         )
-    if not converged:
+    message = fit.message
+    if not fit.converged:
         message += "; the parameters are not a converged fit"
     unc, corr = {k: float("nan") for k in scalar}, {"names": scalar, "matrix": None}
     unident = []
@@ -614,32 +532,12 @@ def calibrate(
         # Covariance in the optimiser's coordinates, mapped to the physical parameters.
         idx = unravel(jnp.arange(flat_fit.shape[0], dtype=float))
         cols = [int(idx[k]) for k in scalar]
-        Jt = np.where(np.isfinite(Jfr), Jfr, 0.0)[:, cols]
         D = np.asarray(_physical_jac(problem, flat_fit, unravel))[:, cols]
-        try:
-            cov, std = gauss_newton_cov(Jt, D)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                corr["matrix"] = (cov / np.outer(std, std)).tolist()
-            scale = [max(abs(params[k]), model.info(found[k]).typical(params[k])) for k in scalar]
-            unident = [k for k in unidentifiable(Jt, D, scalar) if k in scalar] + [
-                k for k, s, sc in zip(scalar, std, scale, strict=True) if s < 1e-10 * sc
-            ]
-            unident = list(dict.fromkeys(unident))
-            # Never below what the data support: inflated by sqrt(reduced chi2).
-            if fit_test is not None and np.isfinite(fit_test.inflation):
-                std = std * fit_test.inflation
-            unc = {
-                k: (float("inf") if k in unident else float(s))
-                for k, s in zip(scalar, std, strict=True)
-            }
-        except np.linalg.LinAlgError:
-            unident = list(scalar)
-            unc = {k: float("inf") for k in scalar}
-        if unident:
-            messages.append(
-                f"not identifiable from these data (degenerate Jacobian): {', '.join(unident)}; "
-                "their uncertainty is reported as infinite"
-            )
+        typical = [c.typical(params[k]) for c, k in zip(problem.chart.info, scalar, strict=True)]
+        unc, corr, unident, said = parameter_uncertainty(
+            np.asarray(fit.Jfr)[:, cols], D, scalar, params, typical, fit_test
+        )
+        messages.extend(said)
     if fit_test is not None and not fit_test.explained:
         messages.append(
             fit_test.verdict
@@ -649,98 +547,22 @@ def calibrate(
                 else "; the uncertainties are not meaningful (nothing left to test them on)"
             )
         )
-
-    table_out = None
-    if "table" in free:
-        table_out = {
-            "U": np.asarray(table_fit.U).tolist(),
-            "alpha_deg": np.asarray(table_fit.alpha_deg).round(10).tolist(),
-            "F_D": np.asarray(table_fit.F_D).tolist(),
-            "F_L": np.asarray(table_fit.F_L).tolist(),
-        }
+    inflated = fit_test is not None and np.isfinite(fit_test.inflation) and uncertainty
     return CalibrationResult(
         parameters=params,
         uncertainty=unc,
         correlation=corr,
-        loss_initial=loss0,
-        loss_final=float(best),
-        history=[float(h) for h in history],
+        loss_initial=fit.loss0,
+        loss_final=float(fit.best),
+        history=[float(h) for h in fit.history],
         records=records,
         wall_time_s=time.perf_counter() - t_start,
-        iterations=k,
-        converged=converged,
+        iterations=fit.iterations,
+        converged=fit.converged,
         message="; ".join([message] + messages),
         params=model_to_dict(model_fit),
-        table=table_out,
+        table=table_dict(table_fit) if "table" in problem.free else None,
         adequacy=None if fit_test is None else fit_test.to_dict() | {"verdict": fit_test.verdict},
-        uncertainty_inflation=(
-            fit_test.inflation
-            if fit_test is not None and np.isfinite(fit_test.inflation) and uncertainty
-            else 1.0
-        ),
+        uncertainty_inflation=fit_test.inflation if inflated else 1.0,
         unidentifiable=unident,
     )
-
-
-def unidentifiable(J, D, names, rel=1e-8):
-    """The parameters of `names` that the data do not determine: those with a loading above
-    0.1 on a direction of the free coordinates whose singular value of `J` (n, p) is below
-    `rel` times the largest, or whose row of `D` (q, p) (the chart's Jacobian) vanishes."""
-    J = np.where(np.isfinite(J), np.asarray(J, float), 0.0)
-    _, s, Vt = np.linalg.svd(J, full_matrices=True)
-    s = np.concatenate([s, np.zeros(Vt.shape[0] - s.size)])
-    null = Vt[s <= rel * max(float(s.max(initial=0.0)), 1e-300)]
-    out = []
-    D = np.asarray(D, float)
-    for i, k in enumerate(names):
-        load = np.abs(null @ D[i]) if null.size else np.zeros(1)
-        if np.all(D[i] == 0) or np.max(load) > 0.1 * np.linalg.norm(D[i]):
-            out.append(k)
-    return out
-
-
-def _adequacy(campaign, w_fit, ts, mask, sim, settings, n_params):
-    """The goodness-of-fit test of the fitted records: the log frequency and log amplitude
-    of each simulated window against the record's, over the record's own scatter between
-    windows of the simulation's length (shrunk half-way to the pooled scatter, as in
-    [`feh_jax.diagnose`][]), which holds the noise and the leakage of a finite window.
-
-    **Returns:** an [`Adequacy`][], or None when a record holds fewer than two windows."""
-    mus, sds, sims, names = [], [], [], []
-    for i, r in enumerate(campaign.records):
-        h = r.harmonic()
-        lines = np.array([0.5 * h["frequency_Hz"]])  # unused: only features 0 and 1 count
-        try:
-            mu, sd, _ = record_signature(r, lines, h["amplitude_m"], sim.window, settings)
-        except ValueError:
-            return None
-        w = np.asarray(w_fit[i])
-        s = np.asarray(
-            signature_program(
-                jnp.asarray(ts),
-                jnp.asarray(w),
-                jnp.asarray(lines),
-                jnp.asarray(float(h["amplitude_m"])),
-                settings,
-                mask,
-                0.0,
-            )
-        )
-        mus.append(mu[:2])
-        sds.append(sd[:2])
-        sims.append(s[:2] if np.all(np.isfinite(w)) else np.full(2, np.inf))
-        names.append(r.name)
-    mu, sd, sm = np.array(mus), np.array(sds), np.array(sims)
-    if not np.all(np.isfinite(sd)):
-        return None
-    sigma = shrunk_scatter(sd) + 1e-12
-    z = np.where(np.isfinite(sm), (sm - mu) / sigma, FAILED).ravel()
-    labels = (["log_frequency", "log_amplitude"] * len(names), [n for n in names for _ in (0, 1)])
-    test = adequacy(z, *labels, n_params)
-    if test.dof <= 0:
-        # As many parameters as residuals: a right model meets the data (chi2 near 0), so
-        # a chi2 that fails even on one degree of freedom shows that it cannot.
-        floor = adequacy(z, *labels, z.size - 1)
-        if not floor.explained:
-            return floor
-    return test

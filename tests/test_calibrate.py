@@ -116,7 +116,7 @@ def test_loss_gradient_matches_finite_differences(model, table, clean):
     assert float(ch.scale[0]) == GAMMA
     ch = eqx.tree_at(lambda c: c.v0, ch, jax.numpy.zeros(1))
     ts, mask = sim.times()
-    prob = C._Problem(
+    prob = C._Objective(
         model=model,
         table=table,
         U=jax.numpy.asarray([0.63]),
@@ -164,3 +164,24 @@ def test_right_model_is_explained_and_recovered(model, table):
     for k, truth in (("gamma", GAMMA), ("beta", BETA)):
         sigma = res.uncertainty[k] / res.uncertainty_inflation
         assert abs(res.parameters[k] - truth) < 3 * sigma, (k, res.parameters[k], sigma)
+
+
+def test_first_order_optimizers_lower_the_loss_and_report(model, table, clean):
+    """The optax path (feh_jax._first_order): Adam lowers the loss from a start 20 % off in
+    gamma, keeps its best point and reports a not-converged stop; a bad name is refused."""
+    m0 = start(model, 1.2 * GAMMA, BETA)
+    res = fj.calibrate(
+        m0,
+        clean,
+        table=table,
+        free=("gamma",),
+        optimizer="adam",
+        learning_rate=0.05,
+        max_iter=4,
+        progress=False,
+        uncertainty=False,
+    )
+    assert res.loss_final <= res.loss_initial and res.loss_final == min(res.history)
+    assert not res.converged and 1 <= res.iterations <= 4
+    with pytest.raises(ValueError, match="optimizer must be"):
+        fj.calibrate(m0, clean, table=table, free=("gamma",), optimizer="sgd", progress=False)

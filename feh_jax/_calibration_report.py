@@ -1,0 +1,250 @@
+"""What a calibration reports: the result, per-record frequencies and amplitudes, the
+adequacy test of the fit, and the parameters' uncertainty and identifiability.
+
+**Uncertainty.** At the optimum, the Gauss-Newton approximation of the covariance,
+$(J^TJ)^{-1}$, with $J$ the Jacobian of the per-record frequency and amplitude residuals
+divided by their Cramer-Rao standard deviations for the record's noise (raised to the
+scatter of the window mean where larger), mapped to the physical parameters by the chart's
+Jacobian $D$ ([`gauss_newton_cov`][feh_jax._fit.gauss_newton_cov]) and inflated by
+$\\sqrt{\\max(1, \\chi^2/\\nu)}$ of the adequacy test when the fit is worse than the scatter.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import jax.numpy as jnp
+import numpy as np
+
+from ._adequacy import adequacy, shrunk_scatter
+from ._fit import FAILED, gauss_newton_cov
+from ._force_table import ForceTable
+from ._jsonio import write_json
+from ._model import Harvester
+from ._params import model_from_dict
+from ._signatures import record_signature, signature_program
+from ._spectra import dominant_harmonic
+
+__all__ = ["CalibrationResult", "fit_adequacy", "parameter_uncertainty", "unidentifiable"]
+
+
+@dataclasses.dataclass
+class CalibrationResult:
+    """What [`calibrate`][] found. Saves to and loads from JSON.
+
+    **Fields:** `parameters` {name: value} (SI); `uncertainty` {name: std};
+    `correlation` (names, matrix); `loss_initial`, `loss_final`; `history` (loss per
+    iteration); `records` (per record: `U`, `frequency_measured_Hz`, `frequency_model_Hz`,
+    `amplitude_measured_m`, `amplitude_model_m`, and the relative errors); `wall_time_s`;
+    `iterations`; `converged` (the optimiser met its stopping criterion; a local minimum,
+    a flat penalty or the iteration limit give False); `message` (why it stopped, and the
+    adequacy verdict); `params` (the fitted params.json dict); `table` (the fitted table
+    as {U, alpha_deg, F_D, F_L} lists, when corrected); `adequacy` (the goodness-of-fit
+    test of each record's log frequency and log amplitude against their scatter between
+    windows: `chi2`, `dof`, `p_value`, `explained`, `unexplained`, `verdict`, see
+    [`feh_jax.adequacy`][]; None when a record holds fewer than two windows);
+    `uncertainty_inflation` (the factor $\\sqrt{\\max(1, \\chi^2/\\nu)}$ already applied to
+    `uncertainty`); `unidentifiable` (parameters the data do not determine, from a
+    degenerate Jacobian: their uncertainty is infinite); `warnings`
+    (validity warnings, written by the CLI).
+    """
+
+    parameters: dict
+    uncertainty: dict
+    correlation: dict
+    loss_initial: float
+    loss_final: float
+    history: list
+    records: list
+    wall_time_s: float
+    iterations: int
+    converged: bool
+    message: str
+    params: dict
+    table: dict | None = None
+    adequacy: dict | None = None
+    uncertainty_inflation: float = 1.0
+    unidentifiable: list = dataclasses.field(default_factory=list)
+    warnings: list = dataclasses.field(default_factory=list)
+
+    @property
+    def model(self) -> Harvester:
+        return model_from_dict(self.params, source="calibration result")
+
+    def force_table(self, fallback: ForceTable | None = None) -> ForceTable | None:
+        if self.table is None:
+            return fallback
+        t = self.table
+        return ForceTable(
+            np.array(t["U"]),
+            np.deg2rad(np.array(t["alpha_deg"])),
+            np.array(t["F_D"]),
+            np.array(t["F_L"]),
+        )
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def save(self, path) -> None:
+        """Write the result as strict JSON: an infinite or undetermined value is `null`."""
+        write_json(path, self.to_dict())
+
+    @classmethod
+    def load(cls, path) -> CalibrationResult:
+        with open(path) as fh:
+            d = json.load(fh)
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"{path}: not a calibration.json, unknown keys {sorted(unknown)}")
+        # Strict JSON writes inf and NaN as null: an unidentifiable parameter's uncertainty
+        # is infinite, any other null one undetermined.
+        bad = set(d.get("unidentifiable", ()))
+        d["uncertainty"] = {
+            k: (np.inf if k in bad else np.nan) if v is None else v
+            for k, v in d.get("uncertainty", {}).items()
+        }
+        return cls(**d)
+
+
+def record_report(campaign, w_fit, ts, mask) -> list:
+    """Per record: the measured and fitted frequency (Hz) and amplitude (m), by harmonic
+    fit of the compared window (`mask`) of the simulated `w_fit` (R, n) at times `ts` (s),
+    and their relative errors."""
+    w_fit = np.asarray(w_fit)
+    ts, mask = np.asarray(ts), np.asarray(mask) > 0
+    records = []
+    for i, r in enumerate(campaign.records):
+        hm = r.harmonic()
+        w = w_fit[i]
+        if np.all(np.isfinite(w)) and np.std(w[mask]) > 0:
+            hs = dominant_harmonic(ts[mask], w[mask])
+        else:
+            hs = {"frequency_Hz": float("nan"), "amplitude_m": float("nan")}
+        records.append(
+            {
+                "name": r.name,
+                "U": r.U,
+                "frequency_measured_Hz": hm["frequency_Hz"],
+                "frequency_model_Hz": hs["frequency_Hz"],
+                "amplitude_measured_m": hm["amplitude_m"],
+                "amplitude_model_m": hs["amplitude_m"],
+                "frequency_error": abs(hs["frequency_Hz"] / hm["frequency_Hz"] - 1),
+                "amplitude_error": abs(hs["amplitude_m"] / hm["amplitude_m"] - 1),
+            }
+        )
+    return records
+
+
+def parameter_uncertainty(Jfr, D, names, values, typical, fit_test):
+    """The uncertainty of the scalar parameters `names` at their fitted `values`.
+
+    **Arguments:** `Jfr` (n, p) the Jacobian of the covariance rows in their coordinates;
+    `D` (p, p) the chart's Jacobian; `typical` per name the scale below which a deviation
+    counts as zero; `fit_test` the [`Adequacy`][] of the fit, or None.
+
+    **Returns:** `(uncertainty {name: std}, correlation {names, matrix}, unidentifiable
+    [names], messages)`: an unidentifiable parameter's uncertainty is inf.
+    """
+    unc, corr = {k: float("nan") for k in names}, {"names": names, "matrix": None}
+    Jt = np.where(np.isfinite(Jfr), Jfr, 0.0)
+    try:
+        cov, std = gauss_newton_cov(Jt, D)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            corr["matrix"] = (cov / np.outer(std, std)).tolist()
+        scale = [max(abs(values[k]), t) for k, t in zip(names, typical, strict=True)]
+        unident = [k for k in unidentifiable(Jt, D, names) if k in names] + [
+            k for k, s, sc in zip(names, std, scale, strict=True) if s < 1e-10 * sc
+        ]
+        unident = list(dict.fromkeys(unident))
+        # Never below what the data support: inflated by sqrt(reduced chi2).
+        if fit_test is not None and np.isfinite(fit_test.inflation):
+            std = std * fit_test.inflation
+        unc = {
+            k: (float("inf") if k in unident else float(s)) for k, s in zip(names, std, strict=True)
+        }
+    except np.linalg.LinAlgError:
+        unident = list(names)
+        unc = {k: float("inf") for k in names}
+    messages = []
+    if unident:
+        messages.append(
+            f"not identifiable from these data (degenerate Jacobian): {', '.join(unident)}; "
+            "their uncertainty is reported as infinite"
+        )
+    return unc, corr, unident, messages
+
+
+def table_dict(table: ForceTable) -> dict:
+    """A force table as the JSON lists `{U, alpha_deg, F_D, F_L}` of a result."""
+    return {
+        "U": np.asarray(table.U).tolist(),
+        "alpha_deg": np.asarray(table.alpha_deg).round(10).tolist(),
+        "F_D": np.asarray(table.F_D).tolist(),
+        "F_L": np.asarray(table.F_L).tolist(),
+    }
+
+
+def unidentifiable(J, D, names, rel=1e-8):
+    """The parameters of `names` that the data do not determine: those with a loading above
+    0.1 on a direction of the free coordinates whose singular value of `J` (n, p) is below
+    `rel` times the largest, or whose row of `D` (q, p) (the chart's Jacobian) vanishes."""
+    J = np.where(np.isfinite(J), np.asarray(J, float), 0.0)
+    _, s, Vt = np.linalg.svd(J, full_matrices=True)
+    s = np.concatenate([s, np.zeros(Vt.shape[0] - s.size)])
+    null = Vt[s <= rel * max(float(s.max(initial=0.0)), 1e-300)]
+    out = []
+    D = np.asarray(D, float)
+    for i, k in enumerate(names):
+        load = np.abs(null @ D[i]) if null.size else np.zeros(1)
+        if np.all(D[i] == 0) or np.max(load) > 0.1 * np.linalg.norm(D[i]):
+            out.append(k)
+    return out
+
+
+def fit_adequacy(campaign, w_fit, ts, mask, sim, settings, n_params):
+    """The goodness-of-fit test of the fitted records: the log frequency and log amplitude
+    of each simulated window against the record's, over the record's own scatter between
+    windows of the simulation's length (shrunk half-way to the pooled scatter, as in
+    [`feh_jax.diagnose`][]), which holds the noise and the leakage of a finite window.
+
+    **Returns:** an [`Adequacy`][], or None when a record holds fewer than two windows."""
+    mus, sds, sims, names = [], [], [], []
+    for i, r in enumerate(campaign.records):
+        h = r.harmonic()
+        lines = np.array([0.5 * h["frequency_Hz"]])  # unused: only features 0 and 1 count
+        try:
+            mu, sd, _ = record_signature(r, lines, h["amplitude_m"], sim.window, settings)
+        except ValueError:
+            return None
+        w = np.asarray(w_fit[i])
+        s = np.asarray(
+            signature_program(
+                jnp.asarray(ts),
+                jnp.asarray(w),
+                jnp.asarray(lines),
+                jnp.asarray(float(h["amplitude_m"])),
+                settings,
+                mask,
+                0.0,
+            )
+        )
+        mus.append(mu[:2])
+        sds.append(sd[:2])
+        sims.append(s[:2] if np.all(np.isfinite(w)) else np.full(2, np.inf))
+        names.append(r.name)
+    mu, sd, sm = np.array(mus), np.array(sds), np.array(sims)
+    if not np.all(np.isfinite(sd)):
+        return None
+    sigma = shrunk_scatter(sd) + 1e-12
+    z = np.where(np.isfinite(sm), (sm - mu) / sigma, FAILED).ravel()
+    labels = (["log_frequency", "log_amplitude"] * len(names), [n for n in names for _ in (0, 1)])
+    test = adequacy(z, *labels, n_params)
+    if test.dof <= 0:
+        # As many parameters as residuals: a right model meets the data (chi2 near 0), so
+        # a chi2 that fails even on one degree of freedom shows that it cannot.
+        floor = adequacy(z, *labels, z.size - 1)
+        if not floor.explained:
+            return floor
+    return test
