@@ -129,17 +129,29 @@ def _embedded_table() -> ForceTable:
     return default_table()
 
 
-def entry_table(where: str, model, U, table) -> ForceTable:
-    """The force table of an entry point called as `where(model, U, table)`: `table`, or
-    the embedded one when it is None (see [`model_table`][]).
+# The versions that took (model, table, ...) in the entry points reordered after 0.2, named
+# by the TypeError of the old order.
+OLD_ORDER = "up to 0.2"
 
-    **Raises:** `TypeError` when a [`ForceTable`][] is passed as `U` (the argument order
-    before 0.2 was `(model, table, U)`), or as [`model_table`][] does.
+
+def entry_table(
+    where: str, model, U, table, *, args: str = "U", old: str = "before 0.2"
+) -> ForceTable:
+    """The force table of an entry point called as `where(model, <args>, table)`: `table`,
+    or the embedded one when it is None (see [`model_table`][]).
+
+    **Arguments:** `U` the first argument after the model; `args` the names of the
+    arguments between the model and the table (`"U"`, `"p_min, p_max"`, ...); `old` the
+    versions that took `(model, table, <args>)`.
+
+    **Raises:** `TypeError` when a [`ForceTable`][] is passed as the first of `args` (the
+    old argument order), or as [`model_table`][] does.
     """
     if isinstance(U, ForceTable):
+        first = args.split(",")[0]
         raise TypeError(
-            f"{where}(model, U, table): a ForceTable was passed as U; the speed comes "
-            "before the table (versions before 0.2 took (model, table, U))"
+            f"{where}(model, {args}, table): a ForceTable was passed as {first}; the table "
+            f"comes after {args} (versions {old} took (model, table, {args}))"
         )
     return model_table(where, model, table)
 

@@ -8,13 +8,15 @@ with $\\overline P_{el}$ the Hann-weighted mean of $V^2/R$ over the last `window
 transient ([`transient_steady_state`][]), $\\alpha_{max}$ the table's last angle (the
 quasi-steady data end there), $\\vartheta_L$ the tip rotation (small-deflection limit) and
 $s_{static}$ the smallest eigenvalue of the static stiffness $\\mathbf M S$ over $K_{11}$
-(the margin to static divergence). Positive parameters are optimised in log coordinates,
-the others scaled by their start. Constraints enter as quadratic exterior penalties and
+(the margin to static divergence). Each parameter moves in the coordinates its class
+declares (log for a positive one, signed ones scaled by their start: the map of calibration,
+`feh_jax._coordinates`). Constraints enter as quadratic exterior penalties and
 each one's activity is reported.
 
-**The steady-state evaluator is one function** (`evaluator=`): a transient today; the
-periodic-orbit solver of issue 10 (implicit gradients of the steady state) can replace it
-without touching the optimiser, as long as it returns the same dict of traced scalars.
+**The steady-state evaluator is one function** (`evaluator(model, U, settings, table)`): a
+transient by default; another (for example one built on the periodic orbit of
+[`feh_jax.harvester_orbit`][], with implicit gradients of the steady state) can replace it without
+touching the optimiser, as long as it returns the same dict of traced scalars.
 """
 
 from __future__ import annotations
@@ -27,11 +29,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._coordinates import chart
+from ._defaults import OLD_ORDER, entry_table
 from ._force_table import ForceTable
 from ._jsonio import write_json
 from ._model import Harvester
 from ._simulate import simulate
-from ._sweep import _margins
+from ._sweep import _margins, sweep
 
 __all__ = [
     "DesignSettings",
@@ -72,12 +75,21 @@ class DesignSettings:
     grid_rtol: float = 1e-3
 
 
-def transient_steady_state(model: Harvester, table: ForceTable, U, s: DesignSettings) -> dict:
-    """Steady-state measures of one design at speed `U` (m/s), through a transient.
+def transient_steady_state(
+    model: Harvester, U, settings: DesignSettings | None = None, table: ForceTable | None = None
+) -> dict:
+    """Steady-state measures of one design at speed `U` (m/s), through a transient of
+    `settings` ([`DesignSettings`][]) on `table` (default: the embedded one).
 
     **Returns:** traced scalars `P_el` (W, mean $V^2/R$ over the window), `max_alpha_r`
     (rad), `max_rotation` (rad), `static_margin` (dimensionless) and `ok` (solver status).
+
+    **Raises:** `TypeError` for the order of versions up to 0.2, `(model, table, U, settings)`.
     """
+    table = entry_table(
+        "transient_steady_state", model, U, table, args="U, settings", old=OLD_ORDER
+    )
+    s = DesignSettings() if settings is None else settings
     ts = jnp.asarray(np.arange(int(round(s.t1 / s.dt)) + 1) * s.dt)
     tr = simulate(
         model,
@@ -135,9 +147,9 @@ class DesignResult:
 
 def optimize_design(
     model: Harvester,
-    table: ForceTable,
     U,
     free,
+    table: ForceTable | None = None,
     objective: str = "power",
     settings: DesignSettings | None = None,
     evaluator=transient_steady_state,
@@ -145,14 +157,18 @@ def optimize_design(
 ) -> DesignResult:
     """Maximise the mean electrical power by gradient over the params.json paths `free`.
 
-    **Arguments:** `model` (with an `electrical` block and a finite load R); `table`; `U` one
+    **Arguments:** `model` (with an `electrical` block and a finite load R); `U` one
     speed or several (m/s; the objective is the mean log power over them); `free`, e.g.
-    `["electrical.R", "vi.m"]`; `objective` (only `"power"`); `settings`
-    ([`DesignSettings`][]); `evaluator` the steady-state function (module docstring).
+    `["electrical.R", "vi.m"]`; `table` (default: the embedded one); `objective` (only
+    `"power"`); `settings` ([`DesignSettings`][]); `evaluator(model, U, settings, table)`
+    the steady-state function (module docstring).
 
     **Returns:** a [`DesignResult`][] with the optimum, the start (`baseline_W`), each
     constraint's value, bound and activity, and a local grid check per free parameter.
+
+    **Raises:** `TypeError` for the order of versions up to 0.2, `(model, table, U, free)`.
     """
+    table = entry_table("optimize_design", model, U, table, args="U, free", old=OLD_ORDER)
     if objective != "power":
         raise ValueError(f"objective must be 'power', got {objective!r}")
     if model.electrical is None:
@@ -167,35 +183,61 @@ def optimize_design(
     ch = chart(model, free, table, float(jnp.max(Us)))
     alpha_max = table.edges()[2]
     rot_max = np.deg2rad(s.rotation_max_deg)
+    build = lambda u: ch.to_model(model, u, table)
 
-    def build(u):
-        return ch.to_model(model, u, table)
-
-    def measures(u):
+    def loss(u):
         m = build(u)
-        r = jax.vmap(lambda U_: evaluator(m, table, U_, s))(Us)
+        r = jax.vmap(lambda U_: evaluator(m, U_, s, table))(Us)
         g = {
             "max_abs_alpha_r": jnp.max(r["max_alpha_r"]) / alpha_max - 1.0,
             "tip_rotation": jnp.max(r["max_rotation"]) / rot_max - 1.0,
             "static_divergence_margin": 1.0 - jnp.min(r["static_margin"]) / s.static_margin_min,
         }
-        return r, g
-
-    def loss(u):
-        r, g = measures(u)
         obj = jnp.mean(jnp.log(jnp.maximum(r["P_el"], 1e-30)))
         pen = sum(jnp.maximum(v, 0.0) ** 2 for v in g.values())
         return -obj + s.penalty * pen, (r, g)
 
-    vg = eqx.filter_jit(jax.value_and_grad(loss, has_aux=True))
     u0 = jnp.asarray(ch.start)
-    # Monotone coordinate steps guided by the gradient's sign, one trust radius per
-    # coordinate: a step that does not lower the loss (or blows up, e.g. escapes the table)
-    # is tried the other way, then refused with the radius halved; an accepted one grows
-    # it. The transient objective has cliffs (loss of the limit cycle) and coordinates of
-    # very different sensitivity, where one joint step (and Adam's momentum) failed.
-    n = len(free)
-    u, delta = u0, np.full(n, s.learning_rate)
+    u_best, history = _coordinate_search(loss, u0, s, build, free, log)
+    f = eqx.filter_jit(loss)
+
+    def summary(u_):
+        val, (r, g) = f(u_)
+        return (
+            float(val),
+            {k: np.asarray(v) for k, v in r.items()},
+            {k: float(v) for k, v in g.items()},
+        )
+
+    _, r_best, g_best = summary(u_best)
+    _, r0, _ = summary(u0)
+    m_best = build(u_best)
+    return DesignResult(
+        parameters={p: float(m_best.get(p)) for p in free},
+        start={p: float(model.get(p)) for p in free},
+        objective_W=float(np.mean(r_best["P_el"])),
+        baseline_W=float(np.mean(r0["P_el"])),
+        per_U=[
+            {"U": float(Ui), "P_el_W": float(P), "P_el_start_W": float(P0)}
+            for Ui, P, P0 in zip(np.asarray(Us), r_best["P_el"], r0["P_el"], strict=True)
+        ],
+        constraints=_constraints(r_best, g_best, alpha_max, s),
+        grid_check=_grid_check(summary, build, u_best, free, ch.kinds, s),
+        history=history,
+        model=m_best,
+    )
+
+
+def _coordinate_search(loss, u0, s: DesignSettings, build, free, log):
+    """`(u, history)`: monotone coordinate steps on `loss(u) -> (value, aux)` from `u0`.
+
+    Guided by the gradient's sign, one trust radius per coordinate: a step that does not
+    lower the loss (or blows up, e.g. escapes the table) is tried the other way, then
+    refused with the radius halved; an accepted one grows it. The transient objective has
+    cliffs (loss of the limit cycle) and coordinates of very different sensitivity, where
+    one joint step (and Adam's momentum) failed."""
+    vg = eqx.filter_jit(jax.value_and_grad(loss, has_aux=True))
+    u, delta = u0, np.full(len(free), s.learning_rate)
     (val, (r, _)), grad = vg(u)
     val = float(val)
     if not (np.isfinite(val) and np.all(np.isfinite(np.asarray(grad)))):
@@ -230,31 +272,22 @@ def optimize_design(
                 break
         if not accepted:
             delta[i] *= 0.5
-    u_best = u
-    f = eqx.filter_jit(loss)
+    return u, history
 
-    def summary(u_):
-        val, (r, g) = f(u_)
-        return (
-            float(val),
-            {k: np.asarray(v) for k, v in r.items()},
-            {k: float(v) for k, v in g.items()},
-        )
 
-    val_best, r_best, g_best = summary(u_best)
-    _, r0, _ = summary(u0)
-    # Local grid check: each free coordinate alone, the others at the optimum.
+def _grid_check(summary, build, u_best, free, kinds, s: DesignSettings) -> dict:
+    """Local grid check: each free coordinate alone, the others at the optimum."""
     offsets = np.linspace(-s.grid_halfwidth, s.grid_halfwidth, s.grid_points)
     grid = {}
     for i, p in enumerate(free):
-        vals, P = [], []
+        vals, P, losses = [], [], []
         for d in offsets:
             ui = u_best.at[i].add(d)
             v, r_i, _ = summary(ui)
             vals.append(float(build(ui).get(p)))
             P.append(float(np.mean(r_i["P_el"])))
-            grid.setdefault(f"{p}_loss", []).append(v)
-        losses = np.nan_to_num(np.array(grid.pop(f"{p}_loss")), nan=np.inf).tolist()
+            losses.append(v)
+        losses = np.nan_to_num(np.array(losses), nan=np.inf).tolist()
         grid[p] = {
             "values": vals,
             "P_el_W": P,
@@ -265,8 +298,13 @@ def optimize_design(
             # when no grid point beats the optimum by more than `grid_rtol` in log power.
             "confirmed": bool(losses[len(offsets) // 2] <= min(losses) + s.grid_rtol),
             "best_grid_gain": float(np.exp(losses[len(offsets) // 2] - min(losses))),
-            "coordinate": {"signed": "linear"}.get(ch.kinds[i], ch.kinds[i]),
+            "coordinate": {"signed": "linear"}.get(kinds[i], kinds[i]),
         }
+    return grid
+
+
+def _constraints(r_best, g_best, alpha_max, s: DesignSettings) -> dict:
+    """Each constraint's value, bound, unit, violation measure `g` and activity."""
     bounds = {
         "max_abs_alpha_r": (
             np.rad2deg(np.max(r_best["max_alpha_r"])),
@@ -280,7 +318,7 @@ def optimize_design(
             "lambda_min(M S)/K11 >=",
         ),
     }
-    constraints = {
+    return {
         k: {
             "value": float(bounds[k][0]),
             "bound": float(bounds[k][1]),
@@ -291,34 +329,21 @@ def optimize_design(
         }
         for k in g_best
     }
-    m_best = build(u_best)
-    return DesignResult(
-        parameters={p: float(m_best.get(p)) for p in free},
-        start={p: float(model.get(p)) for p in free},
-        objective_W=float(np.mean(r_best["P_el"])),
-        baseline_W=float(np.mean(r0["P_el"])),
-        per_U=[
-            {"U": float(Ui), "P_el_W": float(P), "P_el_start_W": float(P0)}
-            for Ui, P, P0 in zip(np.asarray(Us), r_best["P_el"], r0["P_el"], strict=True)
-        ],
-        constraints=constraints,
-        grid_check=grid,
-        history=history,
-        model=m_best,
-    )
 
 
-def power_map(model: Harvester, table: ForceTable, U, R, **sweep_kw) -> dict:
+def power_map(model: Harvester, U, R, table: ForceTable | None = None, **sweep_kw) -> dict:
     """Mean electrical power over a grid of speeds `U` (m/s) and loads `R` (ohm), one
-    vmapped [`feh_jax.sweep`][] over `U` x `electrical.R`.
+    vmapped [`feh_jax.sweep`][] over `U` x `electrical.R`, on `table` (default: the
+    embedded one).
 
     **Returns:** `U`, `R`, `P_el_W`, `V_amplitude_V`, `efficiency` and `status` (shape
     `(nU, nR)`), and per speed `R_opt_ohm` (the grid maximum refined by a parabola in log R;
     None where the maximum lies on the grid's edge or no lane is ok), `P_opt_W` and
     `efficiency_opt`.
-    """
-    from ._sweep import sweep
 
+    **Raises:** `TypeError` for the order of versions up to 0.2, `(model, table, U, R)`.
+    """
+    table = entry_table("power_map", model, U, table, args="U, R", old=OLD_ORDER)
     if model.electrical is None:
         raise ValueError("power_map needs a model with an electrical block")
     U = np.atleast_1d(np.asarray(U, float))

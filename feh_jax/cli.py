@@ -607,9 +607,9 @@ def optimize(params, table, U, free, steps, t1, out, no_figures):
             model = model.set("electrical.R", R0)
         res = optimize_design(
             model,
-            tb,
             Us,
             [p.strip() for p in free.split(",") if p.strip()],
+            tb,
             settings=DesignSettings(steps=steps, t1=t1),
             log=_log,
         )

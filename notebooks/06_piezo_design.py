@@ -78,7 +78,7 @@ plt.show()
 U = np.array([0.6, 0.63]) if FAST else np.linspace(0.58, 0.65, 8)
 R = np.geomspace(1e5, 2e6, 5 if FAST else 13)
 pm = fj.power_map(
-    fj.default_piezo_model(R=4e5), table, U=U, R=R, t1=12.0 if FAST else 40.0, fs=50.0, dt=5e-3
+    fj.default_piezo_model(R=4e5), U, R, table, t1=12.0 if FAST else 40.0, fs=50.0, dt=5e-3
 )
 plots.power_map_figure(pm)
 plt.show()
@@ -110,8 +110,8 @@ s = fj.DesignSettings(
     grid_points=3 if FAST else 7,
 )
 start = fj.default_piezo_model(R=6e5)
-res_R = fj.optimize_design(start, table, 0.63, ["electrical.R"], settings=s)
-res_Rm = fj.optimize_design(res_R.model, table, 0.63, ["electrical.R", "vi.m"], settings=s)
+res_R = fj.optimize_design(start, 0.63, ["electrical.R"], table, settings=s)
+res_Rm = fj.optimize_design(res_R.model, 0.63, ["electrical.R", "vi.m"], table, settings=s)
 for name, r in (("R", res_R), ("R and vi.m", res_Rm)):
     print(
         f"free {name}: {r.parameters}, P_el = {r.objective_W * 1e3:.4f} mW "

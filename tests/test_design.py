@@ -25,7 +25,7 @@ def test_gradient_of_mean_power_matches_finite_differences():
 
     def f(u):
         mm = m.set("electrical.R", jnp.exp(u[0])).set("vi.m", jnp.exp(u[1]))
-        return jnp.log(fj.transient_steady_state(mm, tb, 0.63, s)["P_el"])
+        return jnp.log(fj.transient_steady_state(mm, 0.63, s, tb)["P_el"])
 
     u0 = jnp.array([np.log(4e5), np.log(float(m.vi.m))])
     g = np.asarray(jax.grad(f)(u0))
@@ -41,7 +41,7 @@ def test_gradient_of_mean_power_matches_finite_differences():
 def test_optimal_load_found_and_confirmed_by_grid():
     tb = fj.default_table()
     res = fj.optimize_design(
-        fj.default_piezo_model(R=8e5), tb, 0.63, ["electrical.R"], settings=SHORT
+        fj.default_piezo_model(R=8e5), 0.63, ["electrical.R"], tb, settings=SHORT
     )
     g = res.grid_check["electrical.R"]
     assert g["confirmed"], g
@@ -60,7 +60,7 @@ def test_optimal_load_found_and_confirmed_by_grid():
 def test_power_map_bookkeeping():
     tb = fj.default_table()
     m = fj.default_piezo_model(R=4e5)
-    pm = fj.power_map(m, tb, U=[0.6, 0.63], R=[1e5, 3e5, 1e6], t1=12.0, fs=50.0, dt=5e-3)
+    pm = fj.power_map(m, [0.6, 0.63], [1e5, 3e5, 1e6], tb, t1=12.0, fs=50.0, dt=5e-3)
     assert pm["P_el_W"].shape == (2, 3)
     ok = pm["status"] == "ok"
     assert ok.any()
@@ -94,3 +94,17 @@ def test_cli_optimize_errors(tmp_path):
         main, ["optimize", "--free", "electrical.foo", "--t1", "4", "--out", str(tmp_path)]
     )
     assert r.exit_code != 0 and "electrical.foo" in r.output
+
+
+def test_old_argument_order_is_a_type_error():
+    """(model, table, U, ...) was the order up to 0.2: now (model, U, ..., table=None)."""
+    tb = fj.default_table()
+    m = fj.default_piezo_model(R=4e5)
+    with pytest.raises(TypeError, match=r"optimize_design\(model, U, free, table\)"):
+        fj.optimize_design(m, tb, 0.63, ["electrical.R"])
+    with pytest.raises(TypeError, match=r"power_map\(model, U, R, table\).*up to 0.2"):
+        fj.power_map(m, tb, [0.63], [1e5])
+    with pytest.raises(TypeError, match="transient_steady_state"):
+        fj.transient_steady_state(m, tb, 0.63, fj.DesignSettings())
+    with pytest.raises(TypeError, match="table must be a ForceTable"):
+        fj.power_map(m, [0.63], [1e5], "table.csv")
