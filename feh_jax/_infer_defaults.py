@@ -88,49 +88,8 @@ def infer_defaults(
         out_dir = os.path.join(os.path.dirname(__file__), "data")
     os.makedirs(out_dir, exist_ok=True)
 
-    b_fit, b_misfit = infer_beam_width()
-    log(
-        f"beam width reproducing Table A1: b = {float(b_fit) * 1e3:.2f} mm "
-        f"(RMS misfit {float(b_misfit):.2e}); using the nominal 50 mm"
-    )
-    problem = EquivalentBeamProblem(b=0.05)
-    beam, info = equivalent_beam(problem)
-    log(
-        f"equivalent beam: E = {float(beam.E) / 1e9:.2f} GPa, rho = {float(beam.rho):.1f} kg/m3, "
-        f"h = {float(beam.h) * 1e3:.4f} mm, omega10 = {float(beam.omega10):.3f} rad/s"
-    )
-
-    target = np.log([PAPER["frequency_Hz"], PAPER["amplitude_m"]])
-
-    def residual(p):
-        m, a_s = np.exp(p)
-        table = coefficient_table(C_D0, C_Lmax, a_s, D=0.016, span=0.05)
-        r = measure(paper_model(beam, m), table, U)
-        return np.log([r["frequency_Hz"], r["amplitude_m"]]) - target, r
-
-    p = np.log([m0, alpha_s0])
-    history = []
-    for k in range(iters):
-        r0, summary = residual(p)
-        history.append(
-            {
-                "m": float(np.exp(p[0])),
-                "alpha_s_deg": float(np.exp(p[1])),
-                "frequency_Hz": summary["frequency_Hz"],
-                "amplitude_m": summary["amplitude_m"],
-            }
-        )
-        log(
-            f"  iter {k}: m = {np.exp(p[0]) * 1e3:.4f} g, alpha_s = {np.exp(p[1]):.4f} deg -> "
-            f"f = {summary['frequency_Hz']:.5f} Hz, a = {summary['amplitude_m'] * 1e3:.4f} mm"
-        )
-        if np.max(np.abs(r0)) < 1e-6:
-            break
-        h = 1e-4
-        J = np.stack([(residual(p + h * e)[0] - r0) / h for e in np.eye(2)], axis=1)
-        step = np.linalg.solve(J, -r0)
-        p = p + np.clip(step, -0.05, 0.05)  # the limit cycle is stiff in m: small steps
-    m_fit, a_s_fit = (float(v) for v in np.exp(p))
+    b_fit, b_misfit, beam, info = _equivalent_beam_step(log)
+    m_fit, a_s_fit, history = _fit_mass_and_stall(beam, C_D0, C_Lmax, m0, alpha_s0, U, iters, log)
 
     table = coefficient_table(C_D0, C_Lmax, a_s_fit, D=0.016, span=0.05)
     model = paper_model(beam, m_fit)
@@ -144,15 +103,9 @@ def infer_defaults(
     save_params(model, os.path.join(out_dir, "params.json"), extra=notes)
     table.to_csv(os.path.join(out_dir, "force_table.csv"))
 
-    rng = np.random.default_rng(seed)
-    t = np.arange(int(round(record_T * record_fs)) + 1) / record_fs
-    w = PAPER["amplitude_m"] * np.sin(2 * np.pi * PAPER["frequency_Hz"] * t)
-    w = w + noise_m * rng.standard_normal(t.shape)
-    with open(os.path.join(out_dir, "reconstructed_fig4.csv"), "w", newline="") as fh:
-        wr = csv.writer(fh)
-        wr.writerow(["t", "w"])
-        for ti, wi in zip(t, w, strict=True):
-            wr.writerow([f"{ti:.6f}", f"{wi:.9e}"])
+    _write_record(
+        os.path.join(out_dir, "reconstructed_fig4.csv"), record_fs, record_T, noise_m, seed
+    )
 
     prov = {
         "beam_width_fit_m": float(b_fit),
@@ -203,6 +156,73 @@ STEEL = {"E": 208e9, "rho": 7860.0, "h": 0.25e-3}  # Appendix A, Table A1
 PATCH_MASS = 2.05e-3  # kg, Sec. 2.4
 PATCH_H_NOMINAL = 0.2e-3  # m
 PATCH_H_BAND = (0.1e-3, 0.3e-3)  # m
+
+
+def _equivalent_beam_step(log):
+    """`(b_fit, b_misfit, beam, info)`: the beam width that reproduces Table A1 (reported)
+    and the Appendix A equivalent beam at the nominal 50 mm."""
+    b_fit, b_misfit = infer_beam_width()
+    log(
+        f"beam width reproducing Table A1: b = {float(b_fit) * 1e3:.2f} mm "
+        f"(RMS misfit {float(b_misfit):.2e}); using the nominal 50 mm"
+    )
+    problem = EquivalentBeamProblem(b=0.05)
+    beam, info = equivalent_beam(problem)
+    log(
+        f"equivalent beam: E = {float(beam.E) / 1e9:.2f} GPa, rho = {float(beam.rho):.1f} kg/m3, "
+        f"h = {float(beam.h) * 1e3:.4f} mm, omega10 = {float(beam.omega10):.3f} rad/s"
+    )
+    return b_fit, b_misfit, beam, info
+
+
+def _fit_mass_and_stall(beam, C_D0, C_Lmax, m0, alpha_s0, U, iters, log):
+    """`(m, alpha_s_deg, history)`: the VI mass and the lift's stall angle that give the
+    paper's frequency and amplitude at `U` (Newton in log coordinates, steps clipped)."""
+    target = np.log([PAPER["frequency_Hz"], PAPER["amplitude_m"]])
+
+    def residual(p):
+        m, a_s = np.exp(p)
+        table = coefficient_table(C_D0, C_Lmax, a_s, D=0.016, span=0.05)
+        r = measure(paper_model(beam, m), table, U)
+        return np.log([r["frequency_Hz"], r["amplitude_m"]]) - target, r
+
+    p = np.log([m0, alpha_s0])
+    history = []
+    for k in range(iters):
+        r0, summary = residual(p)
+        history.append(
+            {
+                "m": float(np.exp(p[0])),
+                "alpha_s_deg": float(np.exp(p[1])),
+                "frequency_Hz": summary["frequency_Hz"],
+                "amplitude_m": summary["amplitude_m"],
+            }
+        )
+        log(
+            f"  iter {k}: m = {np.exp(p[0]) * 1e3:.4f} g, alpha_s = {np.exp(p[1]):.4f} deg -> "
+            f"f = {summary['frequency_Hz']:.5f} Hz, a = {summary['amplitude_m'] * 1e3:.4f} mm"
+        )
+        if np.max(np.abs(r0)) < 1e-6:
+            break
+        h = 1e-4
+        J = np.stack([(residual(p + h * e)[0] - r0) / h for e in np.eye(2)], axis=1)
+        step = np.linalg.solve(J, -r0)
+        p = p + np.clip(step, -0.05, 0.05)  # the limit cycle is stiff in m: small steps
+    m_fit, a_s_fit = (float(v) for v in np.exp(p))
+    return m_fit, a_s_fit, history
+
+
+def _write_record(path, record_fs, record_T, noise_m, seed):
+    """The reconstructed record of Fig. 4: the paper's sine plus Gaussian noise (CSV)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(round(record_T * record_fs)) + 1) / record_fs
+    w = PAPER["amplitude_m"] * np.sin(2 * np.pi * PAPER["frequency_Hz"] * t)
+    w = w + noise_m * rng.standard_normal(t.shape)
+    with open(path, "w", newline="") as fh:
+        wr = csv.writer(fh)
+        wr.writerow(["t", "w"])
+        for ti, wi in zip(t, w, strict=True):
+            wr.writerow([f"{ti:.6f}", f"{wi:.9e}"])
 
 
 def _patch(h_p, L=0.108, b_p=0.05, beam_L=None):

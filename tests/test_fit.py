@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 import feh_jax as fj
-from feh_jax._fit import StopRule, chart_kind, gauss_newton_cov, levenberg_marquardt, resolve_free
+from feh_jax._coordinates import chart_kind
+from feh_jax._fit import StopRule, gauss_newton_cov, levenberg_marquardt, resolve_free
 
 
 def test_covariance_of_a_straight_line_fit():
