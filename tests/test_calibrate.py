@@ -108,10 +108,15 @@ def test_table_correction_closes_a_lift_error(model, table):
 def test_loss_gradient_matches_finite_differences(model, table, clean):
     """The calibration objective's reverse-mode gradient, in optimiser coordinates."""
     from feh_jax import _calibrate as C
+    from feh_jax._coordinates import chart
 
     settings, sim = fj.LossSettings(), fj.SimSettings()
+    # gamma = 0 + GAMMA x: the chart of the model's gamma (scale |GAMMA|), started at zero.
+    ch = chart(model, ["effects.fluid_beam_velocity.gamma"])
+    assert float(ch.scale[0]) == GAMMA
+    ch = eqx.tree_at(lambda c: c.v0, ch, jax.numpy.zeros(1))
     ts, mask = sim.times()
-    prob = C._Problem(
+    prob = C._Objective(
         model=model,
         table=table,
         U=jax.numpy.asarray([0.63]),
@@ -120,13 +125,10 @@ def test_loss_gradient_matches_finite_differences(model, table, clean):
         targets=C.stack_targets([fj.make_target(clean, settings)]),
         ts=ts,
         mask=mask,
-        starts={"gamma": 0.0},
-        scales={"gamma": GAMMA},
+        chart=ch,
         settings=settings,
         sim=sim,
         free=("gamma",),
-        paths=("effects.fluid_beam_velocity.gamma",),
-        kinds=("signed",),
         table_reg=(0.0, 0.0),
     )
     f = eqx.filter_jit(lambda p, x: p.loss({"gamma": x}))
@@ -162,3 +164,24 @@ def test_right_model_is_explained_and_recovered(model, table):
     for k, truth in (("gamma", GAMMA), ("beta", BETA)):
         sigma = res.uncertainty[k] / res.uncertainty_inflation
         assert abs(res.parameters[k] - truth) < 3 * sigma, (k, res.parameters[k], sigma)
+
+
+def test_first_order_optimizers_lower_the_loss_and_report(model, table, clean):
+    """The optax path (feh_jax._first_order): Adam lowers the loss from a start 20 % off in
+    gamma, keeps its best point and reports a not-converged stop; a bad name is refused."""
+    m0 = start(model, 1.2 * GAMMA, BETA)
+    res = fj.calibrate(
+        m0,
+        clean,
+        table=table,
+        free=("gamma",),
+        optimizer="adam",
+        learning_rate=0.05,
+        max_iter=4,
+        progress=False,
+        uncertainty=False,
+    )
+    assert res.loss_final <= res.loss_initial and res.loss_final == min(res.history)
+    assert not res.converged and 1 <= res.iterations <= 4
+    with pytest.raises(ValueError, match="optimizer must be"):
+        fj.calibrate(m0, clean, table=table, free=("gamma",), optimizer="sgd", progress=False)
