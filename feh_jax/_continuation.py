@@ -30,13 +30,13 @@ of the Hopf point where the cycle lies and its amplitude $\\propto\\sqrt{|\\Delt
 from __future__ import annotations
 
 import dataclasses
-import json
 
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
 from ._hopf import cycle_side, default_args, hopf_cycle
+from ._jsonio import write_json
 from ._orbit import _differentiable, flow_map, half_peak_to_peak, newton
 
 __all__ = ["Branch", "continuation", "BIFURCATION_TYPES"]
@@ -119,9 +119,7 @@ class Branch:
         }
 
     def save_json(self, path, **kw):
-        with open(path, "w") as fh:
-            json.dump(self.to_dict(**kw), fh, indent=2)
-            fh.write("\n")
+        write_json(path, self.to_dict(**kw))
 
 
 class _OrbitFamily(eqx.Module):

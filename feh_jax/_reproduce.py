@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import time
 
@@ -11,6 +10,7 @@ import numpy as np
 from ._defaults import PAPER, U_DEFAULT, default_model, default_table, reconstructed_record
 from ._equivalent_beam import EquivalentBeamProblem, equivalent_beam
 from ._fit_validity import check_fit
+from ._jsonio import write_json
 from ._power import power_balance
 from ._simulate import simulate
 from ._spectra import dominant_harmonic, oscillation
@@ -151,9 +151,7 @@ def reproduce(
         )
         plots.fig7_power(traj, bal, os.path.join(out_dir, "fig7_power.png"))
     res["wall_time_s"] = time.perf_counter() - t_start
-    with open(os.path.join(out_dir, "reproduce.json"), "w") as fh:
-        json.dump(res, fh, indent=2)
-        fh.write("\n")
+    write_json(os.path.join(out_dir, "reproduce.json"), res)
     return res
 
 
