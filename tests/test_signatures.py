@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import feh_jax as fj
-from feh_jax._diagnose import _shedding_starts
+from feh_jax._diagnosis.propose import shedding_starts
 from feh_jax._signatures import noise_variance
 
 T, FS = 20.0, 60.0
@@ -85,10 +85,10 @@ def test_shedding_starts_read_combination_tones(model):
         [{"frequency_Hz": abs(St * u / D - k * f), "amplitude_m": 1e-4}]
         for u, f, k in zip(U, f0, (1, 1, 2), strict=True)
     ]
-    starts = _shedding_starts(model, found, U, f0)
+    starts = shedding_starts(model, found, U, f0)
     assert starts[0]["St"] == pytest.approx(St, rel=0.01)
     assert starts[0]["support"][0] == 3
-    assert _shedding_starts(model, [[], [], []], U, f0) == []
+    assert shedding_starts(model, [[], [], []], U, f0) == []
 
 
 def test_signature_gradient_against_finite_differences():

@@ -8,6 +8,7 @@ import pytest
 from click.testing import CliRunner
 
 import feh_jax as fj
+from feh_jax._diagnosis.judge import not_named
 from feh_jax._fit import StopRule, levenberg_marquardt
 from feh_jax.cli import _add_warnings, main
 
@@ -103,8 +104,6 @@ def test_cli_diagnose_embedded_record_names_nothing(tmp_path):
 def test_refused_candidate_is_reported_with_its_numbers():
     """The issue's case: added mass of 0.39 +- 0.35 kg (about 100 VI masses, 1.1 sigma)
     passes no gate but the BIC one; it is reported as such."""
-    from feh_jax._diagnose import _not_named
-
     info = fj.AddedMass.meta["m_a"]
     top = {
         "effect": "added_mass",
@@ -116,7 +115,7 @@ def test_refused_candidate_is_reported_with_its_numbers():
         "plausible": info.plausible(0.39),
         "admissible": info.admissible(0.39),
     }
-    reason = _not_named(top, FAST)["reason"]
+    reason = not_named(top, FAST)["reason"]
     assert "m_a = 0.39 +- 0.35" in reason and "not significant (m_a at 1.1 sigma" in reason
     assert "implausible" in reason and "BIC drop" not in reason
     assert not info.plausible(0.39) and info.plausible(3e-3)

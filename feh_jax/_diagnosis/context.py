@@ -1,0 +1,159 @@
+"""What the stages of a diagnosis after the proposal share: the compiled residuals of the
+campaign, their solver, and the arithmetic of coefficients, uncertainties and the BIC."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+from .._fit import SimSettings, gauss_newton_cov
+from .._progress import Progress
+from .lanes import CampaignResiduals, LaneSolver, predict
+from .measure import Data, gap
+from .propose import Proposal
+from .settings import CANDIDATES, Setup
+
+__all__ = ["Context", "build_context"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Context:
+    """What the stages after the proposal read: the `setup`, the `data`, the `proposal`,
+    the compiled `residuals` and their `solver`."""
+
+    setup: Setup
+    data: Data
+    proposal: Proposal
+    residuals: CampaignResiduals
+    solver: LaneSolver
+
+    def coefficients(self, row, name) -> dict:
+        """The coefficients of effect `name`, by bare name, from a (P,) row."""
+        paths = self.setup.paths
+        return {p.rsplit(".", 1)[1]: float(row[paths.index(p)]) for p in self.setup.keys(name)}
+
+    def uncertainty(self, fit) -> np.ndarray:
+        """The (P,) deviations of a fit, inflated by its reduced chi^2 when above 1."""
+        return gauss_newton_cov(fit.J, fit.D, fit.chi2, self.data.n_res - fit.J.shape[1])[1]
+
+    def penalty(self, name) -> float:
+        """The BIC's price of the coefficients of effect `name`."""
+        return len(self.setup.keys(name)) * np.log(self.data.n_res)
+
+    def rank(self, name) -> int:
+        """The library's order (user effects after it): the first of a tie is preferred."""
+        cands = self.setup.candidates
+        return CANDIDATES.index(name) if name in CANDIDATES else len(CANDIDATES) + cands.index(name)
+
+    def gap(self, fit) -> dict:
+        return gap(self.data, fit.chi2, fit.r)
+
+    def discriminate(self, names, fits, log) -> dict:
+        """Which speed tells the models of `fits` (named `names`) apart."""
+        actives = [self.solver.active(f.free) for f in fits]
+        thetas = [f.theta for f in fits]
+        return _discriminate(self.residuals, list(names), thetas, actives, self.data, log)
+
+
+def build_context(setup: Setup, data: Data, proposal: Proposal, progress: bool) -> Context:
+    """The compiled residuals and their solver, from the setup, the data and the proposal."""
+    settings = setup.settings
+    fs = settings.fs or float(max(50.0, data.fs_rec.max()))
+    dt = settings.dt or float(min(1e-2, 1.0 / (12.0 * data.f0.max())))
+    sim = SimSettings(dt=dt, transient=settings.transient, window=settings.window, fs=fs)
+    ts, mask = sim.times()
+    rho = [float(setup.model.fluid.rho_f) if r.rho_f is None else r.rho_f for r in data.records]
+    residuals = CampaignResiduals(
+        model=setup.full,
+        table=setup.table,
+        chart=proposal.chart,
+        U=jnp.asarray(data.U),
+        rho_f=jnp.asarray(rho),
+        w0=jnp.asarray(data.a_ref),
+        a_ref=jnp.asarray(data.a_ref),
+        lines=jnp.asarray(data.lines),
+        target=jnp.asarray(data.target),
+        weight=jnp.asarray(data.weight),
+        ts=jnp.asarray(ts),
+        mask=jnp.asarray(mask),
+        settings=setup.lset,
+        sim=sim,
+    )
+    # A fixed batch (every candidate's every start, and the current model) and a fixed width
+    # of the free block: one compiled graph serves every round and check.
+    n_keys = max([len(setup.keys(c)) for c in proposal.candidates] or [1])
+    p_max = len(setup.free) + settings.max_effects * n_keys
+    k = 1 + sum(len(proposal.starts[c]) for c in proposal.candidates)
+    bar = Progress(settings.max_iter * (settings.max_effects + 1), "diagnose", enabled=progress)
+    solver = LaneSolver(residuals, k, p_max, settings.max_iter, bar)
+    return Context(setup, data, proposal, residuals, solver)
+
+
+def _discriminate(residuals, names, thetas, actives, data, log):
+    """Which flow speed would tell tied candidates apart: their predicted signatures at
+    speeds around the measured ones, in units of the data's scatter."""
+    U = np.asarray(residuals.U)
+    # Candidate speeds: below the lowest measured (the stiffness terms differ most there)
+    # and between the measured ones; none above the highest (divergence may lie there).
+    grid = np.unique(np.round(np.concatenate([np.linspace(0.75, 1.0, 4) * U.min(), U]), 4))
+    Rg, a = len(grid), float(np.mean(data.a_ref))
+    at_grid = dataclasses.replace(
+        residuals,
+        U=jnp.asarray(grid),
+        rho_f=jnp.full(Rg, float(residuals.rho_f[0])),
+        w0=jnp.full(Rg, a),
+        a_ref=jnp.full(Rg, a),
+        lines=jnp.repeat(residuals.lines[:1], Rg, axis=0),
+        target=jnp.zeros((Rg, residuals.target.shape[1])),
+        weight=jnp.ones((Rg, residuals.target.shape[1])),
+    )
+    preds = np.stack(
+        [
+            np.asarray(predict(at_grid, jnp.asarray(t), act))
+            for t, act in zip(thetas, actives, strict=True)
+        ]
+    )
+    s_pooled = np.sqrt(np.mean(data.sigma**2, axis=0))
+    # Per partner and speed, the better separated of frequency and amplitude, in sigma.
+    sep = np.max(np.abs(preds[0][:, :2] - preds[1:][:, :, :2]) / s_pooled[:2], axis=2)
+    partners = {}
+    for n, nm in enumerate(names[1:]):
+        j = int(np.argmax(sep[n]))
+        partners[nm] = {
+            "U": float(grid[j]),
+            "separation_sigma": float(sep[n, j]),
+            "note": _separation_note(sep[n, j], grid[j], grid),
+        }
+    n_best = int(np.argmax(sep.max(axis=1)))
+    j = int(np.argmax(sep[n_best]))
+    out = {
+        "U": float(grid[j]),
+        "separation_sigma": float(sep[n_best, j]),
+        "predictions": {
+            nm: {
+                "frequency_Hz": float(np.exp(preds[n][j, 0])),
+                "amplitude_m": float(np.exp(preds[n][j, 1])),
+            }
+            for n, nm in enumerate(names)
+        },
+        "partners": partners,
+        "note": "; ".join(f"{nm}: {v['note']}" for nm, v in partners.items()),
+    }
+    log(f"{names[0]} against " + out["note"])
+    return out
+
+
+def _separation_note(s_best, U_best, grid) -> str:
+    """What the best separation `s_best` (sigma) at `U_best` (m/s) of the speeds `grid` means."""
+    if s_best < 3.0:
+        return (
+            f"no tip record at any speed from {grid.min():.3g} to {grid.max():.3g} m/s "
+            "separates them by 3 sigma: they act as the same term; only another kind of "
+            "measurement (or a physical argument on the sign of the coefficient) decides"
+        )
+    return (
+        f"a record at U = {U_best:.3g} m/s separates them by {s_best:.0f} sigma of the "
+        "measured scatter"
+    )

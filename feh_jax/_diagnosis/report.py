@@ -1,0 +1,215 @@
+"""Stage 6 of a diagnosis: the final model, its gaps and adequacy, the verdict, and the
+[`Diagnosis`][] with its JSON text (`diagnosis.json`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+
+import numpy as np
+
+from .._adequacy import Adequacy, adequacy, line_pattern
+from .._model import Harvester
+from .._params import model_from_dict, model_to_dict
+from .._signatures import FEATURES
+from .checks import Checked
+from .context import Context
+from .judge import Round
+from .lanes import Fit
+from .measure import Data, Disagreement, gap
+
+__all__ = ["Diagnosis", "report"]
+
+
+@dataclasses.dataclass
+class Diagnosis:
+    """What [`diagnose`][] found. Saves to JSON (`diagnosis.json`).
+
+    **Fields:** `steps` (per named effect: `effect`, `coefficients`, `uncertainty`,
+    `loss_before`, `loss_after`, `score`, `evidence`, `indistinguishable_from`, and the
+    gaps); `named_effects`; `gap_initial`, `gap_final`; `verdict`; `disagreement` (the
+    located mismatch of the calibrated starting model); `candidates` (every round's scores);
+    `criterion`; `params` (the final params.json dict); `lines` (extra spectral lines per
+    record); `wall_time_s`; `starts` (the data-derived starts, e.g. St from the lines);
+    `removed` (steps named, then dropped by the backward check); `adequacy` (the
+    goodness-of-fit test of the final model against the records' scatter: `chi2`, `dof`,
+    `p_value`, `explained`, `unexplained` with z-scores, see [`feh_jax.adequacy`][]). A
+    round's `best_not_named` holds a best candidate refused as insignificant or implausible,
+    with its numbers.
+    """
+
+    steps: list
+    named_effects: list
+    gap_initial: dict
+    gap_final: dict
+    verdict: str
+    disagreement: dict
+    candidates: list
+    criterion: str
+    params: dict
+    lines: list
+    wall_time_s: float
+    starts: dict = dataclasses.field(default_factory=dict)
+    adequacy: dict = dataclasses.field(default_factory=dict)
+    removed: list = dataclasses.field(default_factory=list)
+    spectra: dict = dataclasses.field(default_factory=dict, repr=False)
+
+    @property
+    def model(self) -> Harvester:
+        return model_from_dict(self.params, source="diagnosis")
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d.pop("spectra")
+        return d
+
+    def save(self, path) -> None:
+        with open(path, "w") as fh:
+            json.dump(self.to_dict(), fh, indent=2)
+            fh.write("\n")
+
+
+def report(
+    ctx: Context, rounds: list[Round], located: Disagreement, checked: Checked, t_start: float
+) -> Diagnosis:
+    """The [`Diagnosis`][] of the judged `rounds`, the `located` disagreement of the
+    calibrated starting model and the `checked` steps; `t_start` the `perf_counter` at the
+    call (s)."""
+    setup, data = ctx.setup, ctx.data
+    first, final = rounds[0].current, checked.final
+    kept = [s for s in checked.steps if not s.removed]
+    named = [s.effect for s in kept]
+    # The named effects' coefficients refitted together at the end, with their deviations.
+    unc_f = ctx.uncertainty(final) if final.J.shape[1] else [0.0] * len(setup.paths)
+    step_dicts = [
+        dict(
+            s.to_dict(),
+            coefficients_final=ctx.coefficients(final.values, s.effect),
+            uncertainty_final=ctx.coefficients(unc_f, s.effect),
+        )
+        for s in kept
+    ]
+    removed = [s.to_dict() for s in checked.steps if s.removed]
+    round_dicts = [r.to_dict() for r in rounds]
+    gap_initial, gap_final = _gap_initial(ctx, first), ctx.gap(final)
+    fit = _adequacy(data, final)
+    verdict = _verdict(named, step_dicts, round_dicts, gap_initial, gap_final, setup.settings, fit)
+    proposal = ctx.proposal
+    return Diagnosis(
+        adequacy=fit.to_dict(),
+        steps=step_dicts,
+        named_effects=named,
+        gap_initial=gap_initial,
+        gap_final=gap_final,
+        verdict=verdict + _removed_text(removed),
+        disagreement=located.to_dict(),
+        candidates=round_dicts,
+        removed=removed,
+        criterion=(
+            f"BIC = chi2 + k ln n with n = {data.n_res} residuals; a candidate is named when it "
+            f"lowers the BIC by more than {setup.settings.threshold:g}"
+        ),
+        params=model_to_dict(_fitted_model(ctx, final, named)),
+        lines=[[dict(ln, U=float(data.U[i])) for ln in data.found[i]] for i in range(len(data.U))],
+        wall_time_s=time.perf_counter() - t_start,
+        starts={
+            c: (proposal.shedding if c == "vortex_shedding" else v)
+            for c, v in proposal.starts.items()
+            if v != [{}]
+        },
+        spectra=_spectra(ctx, first, final),
+    )
+
+
+def _gap_initial(ctx: Context, first: Fit) -> dict:
+    """The gap of the calibrated starting model, with the one before its calibration."""
+    raw = gap(ctx.data, float(first.r_start @ first.r_start), first.r_start)
+    out = ctx.gap(first)
+    out["before_calibration"] = {k: raw[k] for k in ("chi2", "frequency_error", "amplitude_error")}
+    return out
+
+
+def _fitted_model(ctx: Context, final: Fit, named) -> Harvester:
+    """The final model: the full one at the final values, without the candidates not named."""
+    setup = ctx.setup
+    fitted = setup.full
+    for i, p in enumerate(setup.paths):
+        fitted = fitted.set(p, float(final.values[i]))
+    for c in setup.candidates:
+        if c not in named:
+            fitted = fitted.without_effect(c)
+    return fitted
+
+
+def _adequacy(data: Data, final: Fit) -> Adequacy:
+    """The goodness-of-fit test of the final model, with the pattern of the extra lines it
+    leaves unexplained."""
+    names = list(FEATURES) + [f"line_{j}" for j in range(data.n_feat - len(FEATURES))]
+    recs = data.records
+    z_f = np.asarray(final.r).reshape(len(recs), data.n_feat)
+    ii, jj = np.nonzero(data.valid)
+    fit = adequacy(z_f[ii, jj], [names[j] for j in jj], [recs[i].name for i in ii], len(final.free))
+    if not fit.explained and any(u["feature"].startswith("line") for u in fit.unexplained):
+        pat = line_pattern(data.found, data.U)
+        if pat:
+            fit = dataclasses.replace(fit, patterns=(pat,))
+    return fit
+
+
+def _spectra(ctx: Context, first: Fit, final: Fit) -> dict:
+    """The compared windows of the records and of the initial and final models (plots)."""
+    ts, mask = (np.asarray(a) for a in (ctx.residuals.ts, ctx.residuals.mask))
+    return {
+        "t": ts[mask > 0],
+        "initial": np.asarray(first.w)[:, mask > 0],
+        "final": np.asarray(final.w)[:, mask > 0],
+        "records": [r.steady() for r in ctx.data.records],
+        "U": ctx.data.U,
+    }
+
+
+def _removed_text(removed) -> str:
+    """The verdict's sentence on the steps dropped by the backward check."""
+    if not removed:
+        return ""
+    return (
+        " Dropped by the backward check: "
+        + ", ".join(
+            f"{s['effect']} (BIC up by only {s['backward_delta_bic']:.1f} without it)"
+            for s in removed
+        )
+        + "."
+    )
+
+
+def _verdict(named, steps, rounds, gap_initial, gap_final, settings, fit=None):
+    refused = [r["best_not_named"]["reason"] for r in rounds if "best_not_named" in r]
+    tail = (" " + "; ".join(refused) + ".") if refused else ""
+    if fit is not None and not fit.explained:
+        tail += " Adequacy of the final model: " + fit.verdict + "."
+    if not named:
+        head = (
+            "The model is adequate for these data"
+            if fit is None or fit.explained
+            else "No candidate effect of the library is named"
+        )
+        return (
+            f"{head}: no candidate effect lowers the BIC by more than {settings.threshold:g} "
+            f"with a significant, plausible coefficient (chi2 {gap_initial['chi2']:.4g} over "
+            f"{len(gap_initial['frequency_error'])} record(s))." + tail
+        )
+    parts = []
+    for s in steps:
+        p = s["effect"]
+        if s["indistinguishable_from"]:
+            p += " (indistinguishable from " + ", ".join(s["indistinguishable_from"]) + ")"
+        parts.append(p)
+    return (
+        "Named " + ", then ".join(parts) + f"; chi2 fell from {gap_initial['chi2']:.4g} to "
+        f"{gap_final['chi2']:.4g}, the largest frequency error from "
+        f"{100 * gap_initial['max_abs_frequency_error']:.3g} % to "
+        f"{100 * gap_final['max_abs_frequency_error']:.3g} % and the largest amplitude error "
+        f"from {100 * gap_initial['max_abs_amplitude_error']:.3g} % to "
+        f"{100 * gap_final['max_abs_amplitude_error']:.3g} %." + tail
+    )
