@@ -51,11 +51,12 @@ import numpy as np
 
 from ._adequacy import adequacy
 from ._compile import exported
+from ._coordinates import Chart
+from ._coordinates import chart as make_chart
 from ._data import Campaign, Record, as_campaign
 from ._fit import (
     SimSettings,
     StopRule,
-    chart_kind,
     gauss_newton_cov,
     levenberg_marquardt,
     resolve_free,
@@ -70,7 +71,7 @@ from ._loss import (
     spectral_residuals,
     stack_targets,
 )
-from ._model import Harvester, divergence_beta
+from ._model import Harvester
 from ._params import model_from_dict, model_to_dict
 from ._progress import Progress
 from ._spectra import dominant_harmonic
@@ -188,9 +189,9 @@ _sanitize.defvjp(_sanitize_fwd, _sanitize_bwd)
 class _Problem(eqx.Module):
     """The calibration objective as a pytree: everything the jitted loss needs.
 
-    `free` names the coordinates (the keys of `theta`); `paths` and `kinds` are their
-    params.json paths and charts (none for `table`); `starts` and `scales` their start
-    values and scales (see `feh_jax._fit`)."""
+    `free` names the coordinates (the keys of `theta`); `chart` maps the scalar ones (in
+    the order of `free`, `table` aside) to the model (see `feh_jax._coordinates`);
+    `table_scale` is the scale of the force-table corrections."""
 
     model: Harvester
     table: ForceTable
@@ -200,36 +201,27 @@ class _Problem(eqx.Module):
     targets: object
     ts: jnp.ndarray
     mask: jnp.ndarray
-    starts: dict
-    scales: dict
+    chart: Chart
     settings: LossSettings = eqx.field(static=True)
     sim: SimSettings = eqx.field(static=True)
     free: tuple = eqx.field(static=True)
-    paths: tuple = eqx.field(static=True)
-    kinds: tuple = eqx.field(static=True)
     table_reg: tuple = eqx.field(static=True)
     forward: bool = eqx.field(static=True, default=False)
     weights: jnp.ndarray | None = None  # (R, 3) of `noise_weights`; None: all 1
+    table_scale: float = eqx.field(static=True, default=0.1)
 
     def scalars(self):
-        return [x for x in zip(self.free, self.paths, self.kinds, strict=True) if x[0] != "table"]
+        return [k for k in self.free if k != "table"]
 
-    def physical(self, theta, soften=True):
-        """Map the optimiser's coordinates to the (model, table); with `soften=False` the
-        softening coordinate keeps its start value."""
-        model = self.model
-        for k, path, kind in self.scalars():
-            if kind == "log":
-                model = model.set(path, self.starts[k] * jnp.exp(theta[k]))
-            elif kind == "signed":
-                model = model.set(path, self.starts[k] + self.scales[k] * theta[k])
+    def physical(self, theta):
+        """Map the optimiser's coordinates to the (model, table)."""
+        x = jnp.stack([theta[k] for k in self.scalars()]) if self.scalars() else None
+        model = self.model if x is None else self.chart.place(self.model, x)
         table = self.table
         if "table" in self.free:
-            table = _corrected_table(table, model, theta["table"] * self.scales["table"])
-        for k, path, kind in self.scalars():
-            if kind == "softening" and soften:
-                bdiv = divergence_beta(model, table, jnp.max(self.U))
-                model = model.set(path, bdiv * (1.0 - jnp.exp(theta[k])))
+            table = _corrected_table(table, model, theta["table"] * self.table_scale)
+        if x is not None:
+            model = self.chart.soften(model, table, x)
         return model, table
 
     def simulate_all(self, model, table):
@@ -271,7 +263,7 @@ class _Problem(eqx.Module):
         r = jnp.where(ok[:, None], r, fail) / jnp.sqrt(r.shape[0])
         r = r.ravel()
         if "table" in self.free:
-            dC = theta["table"] * self.scales["table"]
+            dC = theta["table"] * self.table_scale
             smooth, ridge = self.table_reg
             d2u = dC[:, 2:, :] - 2 * dC[:, 1:-1, :] + dC[:, :-2, :]
             d2a = dC[:, :, 2:] - 2 * dC[:, :, 1:-1] + dC[:, :, :-2]
@@ -306,9 +298,6 @@ def _eval(prob, x, unravel):
     return (J,) + aux
 
 
-_divergence_beta = exported(divergence_beta)  # one stored program, not eager ops
-
-
 @exported
 def _loss(prob, theta):
     return prob.loss(theta)
@@ -320,7 +309,7 @@ def _physical_jac(prob, x, unravel):
 
     def phys(y):
         model, _ = prob.physical(unravel(y))
-        return jnp.stack([model.get(p) for _, p, _ in prob.scalars()])
+        return prob.chart.values(model)
 
     return jax.jacfwd(phys)(x)
 
@@ -443,23 +432,21 @@ def calibrate(
     )
     w0 = jnp.asarray([float(t.amplitude) for t in targets])
 
-    starts, scales, theta, paths, kinds = {}, {}, {}, [], []
     messages = []
-    for k in free:
-        if k == "table":
-            paths.append(None)
-            kinds.append("table")
-            scales[k] = 0.1
-            theta[k] = jnp.zeros((2, table.U.shape[0], table.alpha.shape[0]))
-            continue
-        p = found[k]
-        v = float(model.get(p))
-        paths.append(p)
-        kinds.append(chart_kind(model, p, v))
-        starts[k] = jnp.asarray(v)
-        scales[k] = model.info(p).typical(v)
-        theta[k] = jnp.asarray(0.0)
-    soft = [k for k, kind in zip(free, kinds, strict=True) if kind == "softening"]
+
+    def note(msg):
+        messages.append(msg)
+        log(msg)
+
+    scalar = [k for k in free if k != "table"]
+    # Calibration measures the softening coordinate from divergence (centre=False): its
+    # stopping rule's rtol |x| was set on that coordinate.
+    chart = make_chart(model, [found[k] for k in scalar], table, jnp.max(U), centre=False, log=note)
+    start = chart.start
+    theta = {k: jnp.asarray(start[i]) for i, k in enumerate(scalar)}
+    if "table" in free:
+        theta["table"] = jnp.zeros((2, table.U.shape[0], table.alpha.shape[0]))
+    soft = [k for k, kind in zip(scalar, chart.kinds, strict=True) if kind == "softening"]
     problem = _Problem(
         model=model,
         table=table,
@@ -469,35 +456,14 @@ def calibrate(
         targets=stack_targets(targets),
         ts=ts,
         mask=mask,
-        starts=starts,
-        scales=scales,
+        chart=chart,
         settings=settings,
         sim=sim,
         free=free,
-        paths=tuple(paths),
-        kinds=tuple(kinds),
         table_reg=tuple(table_reg),
         forward=optimizer == "gauss-newton",
         weights=jnp.ones((len(targets), 3)),
     )
-    for kb in soft:
-        m_nobeta, tb = problem.physical(theta, soften=False)
-        bdiv = float(_divergence_beta(m_nobeta, tb, jnp.max(U)))
-        b0 = float(model.get(found[kb]))
-        if not np.isfinite(bdiv) or bdiv <= 0:
-            raise ValueError(
-                "the rest position is statically unstable even at beta = 0; "
-                "cannot parametrise beta below divergence"
-            )
-        if b0 >= bdiv:
-            msg = (
-                f"start beta = {b0:.4g} is beyond static divergence (beta_div = {bdiv:.4g} "
-                f"at U = {float(jnp.max(U)):.3g} m/s); starting from 0.99 beta_div"
-            )
-            messages.append(msg)
-            log(msg)
-            b0 = 0.99 * bdiv
-        theta[kb] = jnp.asarray(np.log(1.0 - b0 / bdiv))
 
     _, unravel = jax.flatten_util.ravel_pytree(theta)
     if optimizer == "gauss-newton":
@@ -521,8 +487,7 @@ def calibrate(
             f"the start gave no bounded oscillation (the tip escaped); beta backed off "
             f"{tries} time(s) to {b_now:.4g}"
         )
-        messages.append(msg)
-        log(msg)
+        note(msg)
     if loss0 >= PENALTY:
         raise ValueError(
             "the starting model gives no bounded oscillation for at least one record "
@@ -630,7 +595,6 @@ def calibrate(
             }
         )
 
-    scalar = [k for k in free if k != "table"]
     params = {k: float(model_fit.get(found[k])) for k in scalar}
     n_fit = int(flat_fit.shape[0])
     fit_test = _adequacy(campaign, w_fit, ts_np, mask, sim, settings, n_fit)

@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._coordinates import chart
 from ._force_table import ForceTable
 from ._model import Harvester
 from ._simulate import simulate
@@ -39,9 +40,6 @@ __all__ = [
     "optimize_design",
     "power_map",
 ]
-
-# Paths that may be zero or negative: optimised linearly, scaled by their start.
-_LINEAR = ("electrical.x1", "electrical.Gamma")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,18 +135,6 @@ class DesignResult:
             fh.write("\n")
 
 
-def _coordinates(model, free):
-    logs, scales = [], []
-    for p in free:
-        v = float(model.get(p))
-        if not np.isfinite(v):
-            raise ValueError(f"{p} = {v} cannot be optimised (give a finite start)")
-        log = p not in _LINEAR and v > 0
-        logs.append(log)
-        scales.append(1.0 if log else (abs(v) if v != 0 else 1e-3))
-    return tuple(logs), np.array(scales)
-
-
 def optimize_design(
     model: Harvester,
     table: ForceTable,
@@ -178,15 +164,14 @@ def optimize_design(
         raise ValueError("free must name at least one parameter path")
     s = DesignSettings() if settings is None else settings
     Us = jnp.atleast_1d(jnp.asarray(U, dtype=float))
-    logs, scales = _coordinates(model, free)
+    # The coordinates each parameter's class declares (log for a positive one, signed for
+    # one that may be zero or negative): the map of calibration and diagnosis.
+    ch = chart(model, free, table, float(jnp.max(Us)))
     alpha_max = table.edges()[2]
     rot_max = np.deg2rad(s.rotation_max_deg)
 
     def build(u):
-        m = model
-        for i, p in enumerate(free):
-            m = m.set(p, jnp.exp(u[i]) if logs[i] else u[i] * scales[i])
-        return m
+        return ch.to_model(model, u, table)
 
     def measures(u):
         m = build(u)
@@ -205,12 +190,7 @@ def optimize_design(
         return -obj + s.penalty * pen, (r, g)
 
     vg = eqx.filter_jit(jax.value_and_grad(loss, has_aux=True))
-    u0 = jnp.array(
-        [
-            np.log(float(model.get(p))) if logs[i] else float(model.get(p)) / scales[i]
-            for i, p in enumerate(free)
-        ]
-    )
+    u0 = jnp.asarray(ch.start)
     # Monotone coordinate steps guided by the gradient's sign, one trust radius per
     # coordinate: a step that does not lower the loss (or blows up, e.g. escapes the table)
     # is tried the other way, then refused with the radius halved; an accepted one grows
@@ -252,8 +232,7 @@ def optimize_design(
                 break
         if not accepted:
             delta[i] *= 0.5
-    best = (val, u)
-    u_best = best[1]
+    u_best = u
     f = eqx.filter_jit(loss)
 
     def summary(u_):
@@ -272,7 +251,7 @@ def optimize_design(
     for i, p in enumerate(free):
         vals, P = [], []
         for d in offsets:
-            ui = u_best.at[i].add(d if logs[i] else d * 1.0)
+            ui = u_best.at[i].add(d)
             v, r_i, _ = summary(ui)
             vals.append(float(build(ui).get(p)))
             P.append(float(np.mean(r_i["P_el"])))
@@ -288,7 +267,7 @@ def optimize_design(
             # when no grid point beats the optimum by more than `grid_rtol` in log power.
             "confirmed": bool(losses[len(offsets) // 2] <= min(losses) + s.grid_rtol),
             "best_grid_gain": float(np.exp(losses[len(offsets) // 2] - min(losses))),
-            "coordinate": "log" if logs[i] else "linear",
+            "coordinate": {"signed": "linear"}.get(ch.kinds[i], ch.kinds[i]),
         }
     bounds = {
         "max_abs_alpha_r": (

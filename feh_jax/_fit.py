@@ -2,14 +2,8 @@
 coordinates, the simulation of one record, and the uncertainty of a fit.
 
 **Coordinates.** Each free parameter is read by its params.json path and mapped to an
-unconstrained, O(1) coordinate $x$ as its owner class declares (its [`Coefficient`][]):
-
-- `"signed"`: value $= v_0 + s\\,x$, with $s$ the magnitude of the start $v_0$ (or the
-  declared typical scale when $v_0 = 0$);
-- `"log"`: value $= v_0 e^x$ (positive parameters with a positive start; a zero start falls
-  back to the signed chart);
-- `"softening"`: $\\beta = \\beta_{div}(1 - e^{u_0 + x})$, below static divergence for every
-  $x$ (see [`feh_jax.divergence_beta`][]).
+unconstrained, O(1) coordinate as its owner class declares (its [`Coefficient`][]), by the
+one map of `feh_jax._coordinates` (a [`Chart`][feh_jax._coordinates.Chart]).
 
 **One record.** Fixed-step Tsit5 of `SimSettings.dt` from the measured amplitude, sampled
 over `transient + window` at `fs`, `throw=False` so that a failed lane reports its status.
@@ -51,6 +45,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
+from ._coordinates import chart_kind  # re-exported until diagnose reads its Chart
 from ._model import Harvester
 from ._simulate import simulate
 
@@ -141,13 +136,6 @@ def resolve_free(model: Harvester, keys) -> list[str]:
     if len(set(paths)) != len(paths):
         raise ValueError(f"free names a parameter twice: {list(keys)}")
     return paths
-
-
-def chart_kind(model: Harvester, path: str, start: float) -> str:
-    """The coordinate chart of `path` for a fit that starts at `start`: its declared
-    transform, with `"log"` falling back to `"signed"` for a start that is not > 0."""
-    kind = model.info(path).transform
-    return "signed" if kind == "log" and not start > 0 else kind
 
 
 def gauss_newton_cov(J, D, chi2=None, dof=None):

@@ -25,11 +25,14 @@ open-circuit stiffening $\\mathbf K + \\boldsymbol\\theta\\boldsymbol\\theta^T/C
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
 from ._beam import _as_float, cantilever_roots, mode_shape
+from ._coefficient import Coefficient
 
 __all__ = [
     "EPS0",
@@ -61,6 +64,15 @@ class Electrical(eqx.Module):
     x1: jnp.ndarray = eqx.field(converter=_as_float)
     x2: jnp.ndarray = eqx.field(converter=_as_float)
     R: jnp.ndarray = eqx.field(converter=_as_float, default=np.inf)
+    # Fitted and designed in the coordinates these declare: the patch's start may be at the
+    # clamp (x1 = 0) and Gamma's sign is a polarity, so both are signed.
+    meta: ClassVar[dict] = {
+        "Gamma": Coefficient(scale=1e-3),
+        "C_p": Coefficient(transform="log", sign=1, positive=True),
+        "x1": Coefficient(scale=1e-3, sign=1),
+        "x2": Coefficient(transform="log", sign=1, positive=True),
+        "R": Coefficient(transform="log", sign=1, positive=True),
+    }
 
     @property
     def open_circuit(self):

@@ -108,8 +108,13 @@ def test_table_correction_closes_a_lift_error(model, table):
 def test_loss_gradient_matches_finite_differences(model, table, clean):
     """The calibration objective's reverse-mode gradient, in optimiser coordinates."""
     from feh_jax import _calibrate as C
+    from feh_jax._coordinates import chart
 
     settings, sim = fj.LossSettings(), fj.SimSettings()
+    # gamma = 0 + GAMMA x: the chart of the model's gamma (scale |GAMMA|), started at zero.
+    ch = chart(model, ["effects.fluid_beam_velocity.gamma"])
+    assert float(ch.scale[0]) == GAMMA
+    ch = eqx.tree_at(lambda c: c.v0, ch, jax.numpy.zeros(1))
     ts, mask = sim.times()
     prob = C._Problem(
         model=model,
@@ -120,13 +125,10 @@ def test_loss_gradient_matches_finite_differences(model, table, clean):
         targets=C.stack_targets([fj.make_target(clean, settings)]),
         ts=ts,
         mask=mask,
-        starts={"gamma": 0.0},
-        scales={"gamma": GAMMA},
+        chart=ch,
         settings=settings,
         sim=sim,
         free=("gamma",),
-        paths=("effects.fluid_beam_velocity.gamma",),
-        kinds=("signed",),
         table_reg=(0.0, 0.0),
     )
     f = eqx.filter_jit(lambda p, x: p.loss({"gamma": x}))
