@@ -26,9 +26,28 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import gammaincc, ndtri
 
-__all__ = ["ALPHA", "Adequacy", "adequacy", "chi2_sf", "line_pattern"]
+__all__ = ["ALPHA", "Adequacy", "adequacy", "chi2_sf", "line_pattern", "shrunk_scatter"]
 
 ALPHA = 0.01
+
+
+def shrunk_scatter(sd, valid=None) -> np.ndarray:
+    """Each record's scatter over windows, shrunk half-way (in variance) toward the pooled
+    scatter of its feature: a few windows give a noisy standard deviation.
+
+    $$\\sigma_{ij} = \\sqrt{\\tfrac12 s_{ij}^2 + \\tfrac12 \\langle s_{\\cdot j}^2\\rangle},$$
+
+    the mean over the records whose feature $j$ is `valid` (1 where none is).
+
+    **Arguments:** `sd` (R, F) the scatter of feature j of record i; `valid` (R, F) bool
+    (None: all). **Returns:** $\\sigma$ (R, F), in the units of `sd`.
+    """
+    sd = np.asarray(sd, float)
+    valid = np.ones(sd.shape, bool) if valid is None else np.asarray(valid, bool)
+    pooled = np.array(
+        [np.mean(sd[valid[:, j], j] ** 2) if valid[:, j].any() else 1.0 for j in range(sd.shape[1])]
+    )
+    return np.sqrt(0.5 * sd**2 + 0.5 * pooled[None, :])
 
 
 def chi2_sf(chi2, dof) -> float:

@@ -49,18 +49,20 @@ import jax.flatten_util
 import jax.numpy as jnp
 import numpy as np
 
-from ._adequacy import adequacy
+from ._adequacy import adequacy, shrunk_scatter
 from ._compile import exported
 from ._coordinates import Chart
 from ._coordinates import chart as make_chart
 from ._data import Campaign, Record, as_campaign
 from ._fit import (
+    FAILED,
     SimSettings,
     StopRule,
     gauss_newton_cov,
     levenberg_marquardt,
+    penalise_failures,
     resolve_free,
-    simulate_record,
+    simulate_records,
 )
 from ._force_table import ForceTable
 from ._loss import (
@@ -78,6 +80,8 @@ from ._spectra import dominant_harmonic
 
 __all__ = ["CalibrationResult", "calibrate"]
 
+# A loss at or above PENALTY is a failed simulation (one failed record of R costs
+# 3 FAILED^2 / R, see feh_jax._fit) or a non-finite one.
 PENALTY = 1e4
 
 
@@ -224,15 +228,10 @@ class _Problem(eqx.Module):
             model = self.chart.soften(model, table, x)
         return model, table
 
-    def simulate_all(self, model, table):
-        def one(U, rho_f, w0):
-            m = model.set("fluid.rho_f", rho_f)
-            return simulate_record(m, table, U, w0, self.ts, self.sim, self.forward)
-
-        return jax.vmap(one)(self.U, self.rho_f, self.w0)
-
     def features(self, model, table):
-        traj = self.simulate_all(model, table)
+        traj = simulate_records(
+            model, table, self.U, self.rho_f, self.w0, self.ts, self.sim, self.forward
+        )
         feats = jax.vmap(lambda w: spectral_features(self.ts, w, self.settings, mask=self.mask))(
             traj.w
         )
@@ -258,9 +257,7 @@ class _Problem(eqx.Module):
         r = jax.vmap(lambda f, t, wt: spectral_residuals(f, t, self.settings, wt))(
             feats, self.targets, wts
         )
-        ok = (traj.result == 0) & jnp.all(jnp.isfinite(r), axis=1)
-        fail = jnp.full_like(r, jnp.sqrt(PENALTY / r.shape[1]))
-        r = jnp.where(ok[:, None], r, fail) / jnp.sqrt(r.shape[0])
+        r = penalise_failures(r, traj.result)[0] / jnp.sqrt(r.shape[0])
         r = r.ravel()
         if "table" in self.free:
             dC = theta["table"] * self.table_scale
@@ -731,8 +728,8 @@ def _adequacy(campaign, w_fit, ts, mask, sim, settings, n_params):
     mu, sd, sm = np.array(mus), np.array(sds), np.array(sims)
     if not np.all(np.isfinite(sd)):
         return None
-    sigma = np.sqrt(0.5 * sd**2 + 0.5 * np.mean(sd**2, axis=0)[None, :]) + 1e-12
-    z = np.where(np.isfinite(sm), (sm - mu) / sigma, 1e3).ravel()
+    sigma = shrunk_scatter(sd) + 1e-12
+    z = np.where(np.isfinite(sm), (sm - mu) / sigma, FAILED).ravel()
     labels = (["log_frequency", "log_amplitude"] * len(names), [n for n in names for _ in (0, 1)])
     test = adequacy(z, *labels, n_params)
     if test.dof <= 0:

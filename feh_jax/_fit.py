@@ -6,7 +6,14 @@ unconstrained, O(1) coordinate as its owner class declares (its [`Coefficient`][
 one map of `feh_jax._coordinates` (a [`Chart`][feh_jax._coordinates.Chart]).
 
 **One record.** Fixed-step Tsit5 of `SimSettings.dt` from the measured amplitude, sampled
-over `transient + window` at `fs`, `throw=False` so that a failed lane reports its status.
+over `transient + window` at `fs`, `throw=False` so that a failed lane reports its status;
+[`simulate_records`][feh_jax._fit.simulate_records] maps it over a campaign's records.
+
+**One failure rule.** A record whose simulation failed (solver status, or a non-finite
+residual) has the residual `FAILED` = 1e3 on each compared feature
+([`penalise_failures`][feh_jax._fit.penalise_failures]): finite, far beyond any fit's
+(the residuals are relative errors or multiples of a scatter), and constant, so its
+gradient is zero and a step into failure is refused rather than followed.
 
 **One solver.** [`levenberg_marquardt`][feh_jax._fit.levenberg_marquardt] runs a batch of
 independent least-squares lanes (every candidate of a diagnosis round, or the one problem
@@ -42,6 +49,7 @@ import dataclasses
 # No `import diffrax` here but in the functions that trace with it: a process that loads
 # stored programs (a warm CLI call) never needs it (README, compilation: start-up).
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -52,6 +60,9 @@ from ._simulate import simulate
 __all__ = [
     "SimSettings",
     "simulate_record",
+    "simulate_records",
+    "FAILED",
+    "penalise_failures",
     "resolve_free",
     "chart_kind",
     "gauss_newton_cov",
@@ -119,6 +130,35 @@ def simulate_record(
         adjoint=diffrax.ForwardMode() if forward else None,
         _n=n,
     )
+
+
+def simulate_records(model: Harvester, table, U, rho_f, w0, ts, sim: SimSettings, forward=False):
+    """The records of a campaign, one [`simulate_record`][feh_jax._fit.simulate_record] each
+    in one `vmap`: `U` (R,) flow speeds (m/s), `rho_f` (R,) fluid densities (kg/m^3), `w0`
+    (R,) start tip displacements (m), `ts` (s) the shared sample times.
+
+    **Returns:** a batched [`Trajectory`][] (leading axis R)."""
+
+    def one(U, rho_f, w0):
+        m = model.set("fluid.rho_f", rho_f)
+        return simulate_record(m, table, U, w0, ts, sim, forward)
+
+    return jax.vmap(one)(U, rho_f, w0)
+
+
+FAILED = 1e3
+"""The residual, on each compared feature, of a record whose simulation failed."""
+
+
+def penalise_failures(r, result, compared=None):
+    """The one failure rule (module docstring): `r` (R, F) per-record residuals, `result`
+    (R,) the solver statuses, `compared` (R, F) the features that count (None: all).
+
+    **Returns:** `(r, ok)`: the residuals with each failed record's replaced by `FAILED` on
+    its compared features (0 elsewhere), and the (R,) mask of records that did not fail."""
+    ok = (result == 0) & jnp.all(jnp.isfinite(r), axis=1)
+    fail = FAILED * (jnp.ones_like(r) if compared is None else jnp.asarray(compared, r.dtype))
+    return jnp.where(ok[:, None], r, fail), ok
 
 
 def resolve_free(model: Harvester, keys) -> list[str]:

@@ -120,3 +120,14 @@ def test_line_pattern_on_real_spectra():
         [0.1, 9.0, 0.2, 8.0], ["f", "line", "f", "line"], ["a", "a", "b", "b"], 1, patterns=[s]
     )
     assert s in a.verdict
+
+
+def test_scatter_shrinks_half_way_to_the_pooled_one():
+    from feh_jax._adequacy import shrunk_scatter
+
+    sd = np.array([[1.0, 2.0], [3.0, 4.0]])
+    pooled = np.mean(sd**2, axis=0)
+    assert np.allclose(shrunk_scatter(sd), np.sqrt(0.5 * sd**2 + 0.5 * pooled))
+    # Pooled only over the valid records; a feature valid nowhere pools to 1.
+    valid = np.array([[True, False], [False, False]])
+    assert np.allclose(shrunk_scatter(sd, valid), np.sqrt(0.5 * sd**2 + 0.5 * np.array([1.0, 1.0])))

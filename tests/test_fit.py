@@ -122,3 +122,17 @@ def test_converged_means_the_criterion_was_met():
     assert np.max(np.abs(stall.theta[0] - 1.0)) > 1e-3  # short of the minimum
     cut = levenberg_marquardt(_rosenbrock, th0, E, 3, StopRule())
     assert cut.stop[0] == "max_iter" and not cut.converged(0)
+
+
+def test_one_failure_rule():
+    """A failed record (solver status or a non-finite residual) costs FAILED on each compared
+    feature and nothing elsewhere; the others are kept as they are."""
+    import jax.numpy as jnp
+
+    from feh_jax._fit import FAILED, penalise_failures
+
+    r = jnp.array([[0.1, -0.2, 0.3], [0.1, jnp.nan, 0.0], [0.5, 0.5, 0.5]])
+    out, ok = penalise_failures(r, jnp.array([0, 0, 3]), jnp.array([[1, 1, 1], [1, 0, 1], [1] * 3]))
+    assert list(np.asarray(ok)) == [True, False, False]
+    assert np.allclose(out[0], r[0])
+    assert np.allclose(out[1], [FAILED, 0.0, FAILED]) and np.allclose(out[2], FAILED)
