@@ -65,6 +65,7 @@ from ._fit import (
     simulate_records,
 )
 from ._force_table import ForceTable
+from ._jsonio import write_json
 from ._loss import (
     LossSettings,
     make_target,
@@ -143,9 +144,8 @@ class CalibrationResult:
         return dataclasses.asdict(self)
 
     def save(self, path) -> None:
-        with open(path, "w") as fh:
-            json.dump(self.to_dict(), fh, indent=2)
-            fh.write("\n")
+        """Write the result as strict JSON: an infinite or undetermined value is `null`."""
+        write_json(path, self.to_dict())
 
     @classmethod
     def load(cls, path) -> CalibrationResult:
@@ -155,6 +155,13 @@ class CalibrationResult:
         unknown = set(d) - names
         if unknown:
             raise ValueError(f"{path}: not a calibration.json, unknown keys {sorted(unknown)}")
+        # Strict JSON writes inf and NaN as null: an unidentifiable parameter's uncertainty
+        # is infinite, any other null one undetermined.
+        bad = set(d.get("unidentifiable", ()))
+        d["uncertainty"] = {
+            k: (np.inf if k in bad else np.nan) if v is None else v
+            for k, v in d.get("uncertainty", {}).items()
+        }
         return cls(**d)
 
 

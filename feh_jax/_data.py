@@ -21,6 +21,7 @@ import os
 
 import numpy as np
 
+from ._jsonio import write_json
 from ._spectra import dominant_harmonic, steady_part
 
 __all__ = ["Record", "Campaign", "load_record", "load_campaign", "validate_record"]
@@ -329,6 +330,5 @@ def save_campaign(campaign: Campaign, folder) -> str:
             e["discard"] = r.discard
         entries.append(e)
     p = os.path.join(folder, "campaign.json")
-    with open(p, "w") as fh:
-        json.dump({"name": campaign.name, "records": entries}, fh, indent=2)
+    write_json(p, {"name": campaign.name, "records": entries})
     return p

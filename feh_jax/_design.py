@@ -20,7 +20,6 @@ without touching the optimiser, as long as it returns the same dict of traced sc
 from __future__ import annotations
 
 import dataclasses
-import json
 
 import equinox as eqx
 import jax
@@ -29,6 +28,7 @@ import numpy as np
 
 from ._coordinates import chart
 from ._force_table import ForceTable
+from ._jsonio import write_json
 from ._model import Harvester
 from ._simulate import simulate
 from ._sweep import _margins
@@ -130,9 +130,7 @@ class DesignResult:
         return d
 
     def save(self, path):
-        with open(path, "w") as fh:
-            json.dump(self.to_dict(), fh, indent=2, default=float)
-            fh.write("\n")
+        write_json(path, self.to_dict())
 
 
 def optimize_design(

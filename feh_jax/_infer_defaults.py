@@ -30,6 +30,7 @@ import numpy as np
 from ._defaults import PAPER, U_DEFAULT, coefficient_table
 from ._effects import AxialTipForce, FluidBeamPosition, FluidBeamVelocity
 from ._equivalent_beam import EquivalentBeamProblem, equivalent_beam, infer_beam_width
+from ._jsonio import write_json
 from ._model import Fluid, Harvester, VibrationInducer
 from ._params import save_params
 from ._simulate import simulate
@@ -181,9 +182,7 @@ def infer_defaults(
         "wall_time_s": time.perf_counter() - t_start,
     }
     prov["electrical"] = infer_patch(model, out_dir, log=log)
-    with open(os.path.join(out_dir, "provenance.json"), "w") as fh:
-        json.dump(prov, fh, indent=2)
-        fh.write("\n")
+    write_json(os.path.join(out_dir, "provenance.json"), prov)
     log(
         f"m = {m_fit * 1e3:.4f} g, alpha_s = {a_s_fit:.4f} deg: f = {final['frequency_Hz']:.5f} Hz, "
         f"a = {final['amplitude_m'] * 1e3:.4f} mm; wrote {out_dir}"
@@ -306,15 +305,13 @@ def infer_patch(model=None, out_dir=None, amplitude_m=None, update_provenance=Fa
         "x2": min(nominal["length_m"], L),
         "R": None,
     }
-    with open(os.path.join(out_dir, "electrical.json"), "w") as fh:
-        json.dump({"electrical": block, "notes": entry["notes"]}, fh, indent=2)
-        fh.write("\n")
+    write_json(
+        os.path.join(out_dir, "electrical.json"), {"electrical": block, "notes": entry["notes"]}
+    )
     if update_provenance:
         path = os.path.join(out_dir, "provenance.json")
         with open(path) as fh:
             prov = json.load(fh)
         prov["electrical"] = entry
-        with open(path, "w") as fh:
-            json.dump(prov, fh, indent=2)
-            fh.write("\n")
+        write_json(path, prov)
     return entry

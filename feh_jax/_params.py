@@ -30,6 +30,7 @@ import numpy as np
 from ._beam import Beam
 from ._coefficient import coefficient_info
 from ._effects import make_effect
+from ._jsonio import write_json
 from ._model import Fluid, Harvester, VibrationInducer
 from ._piezo import Electrical
 
@@ -194,6 +195,4 @@ def save_params(model: Harvester, path, extra: dict | None = None) -> None:
     d = model_to_dict(model)
     if extra:
         d.update(extra)
-    with open(path, "w") as fh:
-        json.dump(d, fh, indent=2)
-        fh.write("\n")
+    write_json(path, d)
