@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
+
 from .._fit import gauss_newton_cov
 from .context import Context
 from .lanes import Fit
@@ -145,16 +147,16 @@ def judge(ctx: Context, fits: RoundFits, log) -> Round:
 
 def _score(ctx, current, name, fit) -> Score:
     """A candidate's score (-dBIC against `current`) and its gates."""
-    full, paths = ctx.setup.full, ctx.setup.paths
+    chart, paths, keys = ctx.proposal.chart, ctx.setup.paths, ctx.setup.keys(name)
+    own = [paths.index(p) for p in keys]
     coefs = ctx.coefficients(fit.values, name)
     # Uninflated: the BIC, against which the gate acts, uses the same chi2.
     sd = ctx.coefficients(gauss_newton_cov(fit.J, fit.D)[1], name)
     z = {
         k: abs(v) / sd[k] if sd[k] > 0 else float("inf")
-        for k, v in coefs.items()
-        if full.info(f"effects.{name}.{k}").transform != "log"  # log: never zero
+        for (k, v), i in zip(coefs.items(), own, strict=True)
+        if chart.info[i].transform != "log"  # log: never zero
     }
-    vals = {p: float(fit.values[paths.index(p)]) for p in ctx.setup.keys(name)}
     return Score(
         effect=name,
         fit=fit,
@@ -163,10 +165,10 @@ def _score(ctx, current, name, fit) -> Score:
         uncertainty=sd,
         z=z,
         # A negative damping, mass or drag coefficient is not that effect.
-        admissible=all(full.info(p).admissible(v) for p, v in vals.items()),
+        admissible=bool(np.all(chart.admissible(fit.values)[own])),
         significant=all(v > ctx.setup.settings.n_sigma for v in z.values()),
         # Within the bounds its class declares (e.g. added mass below a few VI masses).
-        plausible=all(full.info(p).plausible(v) for p, v in vals.items()),
+        plausible=bool(np.all(chart.plausible(fit.values)[own])),
     )
 
 

@@ -17,17 +17,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._fit import SimSettings, StopRule, levenberg_marquardt, simulate_record
+from .._coordinates import Chart
+from .._fit import SimSettings, StopRule, levenberg_marquardt, penalise_failures, simulate_records
 from .._force_table import ForceTable
 from .._loss import LossSettings
 from .._model import Harvester
 from .._progress import Progress
 from .._signatures import signature
-from .chart import Chart
 
 __all__ = ["CampaignResiduals", "Fit", "LaneSolver", "predict"]
 
-_FAIL = 1e3  # residual (in scatter units) of a record whose simulation failed
 # A gain below half a unit of chi^2 cannot change a decision taken at a threshold of
 # several units.
 _STOP = StopRule(rel_gain=1e-3, abs_gain=0.5, patience=2)
@@ -63,24 +62,19 @@ class CampaignResiduals(eqx.Module):
 
     def values(self, theta, active):
         """The (P,) physical values of the columns at `theta`."""
-        model = self.chart.model(self.model, self.table, theta, active)
-        return jnp.stack([model.get(p) for p in self.paths])
+        return self.chart.values(self.chart.to_model(self.model, theta, self.table, active))
 
     def residuals(self, theta, active):
-        """`(r, w)`: the flat whitened residuals and the simulated tip records."""
-        model = self.chart.model(self.model, self.table, theta, active)
-
-        def one(U, rho_f, w0, lines, a_ref):
-            m = model.set("fluid.rho_f", rho_f)
-            tr = simulate_record(m, self.table, U, w0, self.ts, self.sim, forward=True)
-            s = signature(self.ts, tr.w, lines, a_ref, self.settings, mask=self.mask)
-            return s, tr.w, tr.result
-
-        s, w, res = jax.vmap(one)(self.U, self.rho_f, self.w0, self.lines, self.a_ref)
-        r = (s - self.target) * self.weight
-        ok = (res == 0) & jnp.all(jnp.isfinite(r), axis=1)
-        r = jnp.where(ok[:, None], r, _FAIL * (self.weight > 0))
-        return r.ravel(), w
+        """`(r, w)`: the flat whitened residuals and the simulated tip records; a record
+        whose simulation failed has the failure residual on its compared features."""
+        model = self.chart.to_model(self.model, theta, self.table, active)
+        tr = simulate_records(
+            model, self.table, self.U, self.rho_f, self.w0, self.ts, self.sim, forward=True
+        )
+        sig = functools.partial(signature, self.ts, settings=self.settings, mask=self.mask)
+        s = jax.vmap(sig)(tr.w, self.lines, self.a_ref)
+        r, _ = penalise_failures((s - self.target) * self.weight, tr.result, self.weight > 0)
+        return r.ravel(), tr.w
 
 
 def _lane(residuals, x, theta, E, active):

@@ -11,6 +11,7 @@ import dataclasses
 
 import numpy as np
 
+from .._adequacy import shrunk_scatter
 from .._signatures import FEATURES, _record_stats, extra_lines
 from .settings import Setup
 
@@ -82,12 +83,7 @@ def measure(setup: Setup) -> Data:
         valid[:, j] &= nm in asked
     valid[:, 5:] &= "lines" in asked
     # Shrink each record's scatter toward the pooled one: a few windows give a noisy std.
-    pooled = np.sqrt(
-        np.array(
-            [np.mean(std[valid[:, j], j] ** 2) if valid[:, j].any() else 1.0 for j in range(n_feat)]
-        )
-    )
-    sigma = np.sqrt(0.5 * std**2 + 0.5 * pooled[None, :] ** 2) + 1e-9
+    sigma = shrunk_scatter(std, valid) + 1e-9
     # Shrunk toward records of less noise (per power of the fundamental), a power ratio's
     # sigma would fall below what the noise alone gives it in this record.
     sigma = np.maximum(sigma, floor)

@@ -11,7 +11,7 @@ import dataclasses
 
 import numpy as np
 
-from .chart import Chart, make_chart
+from .._coordinates import Chart, chart
 from .measure import Data
 from .settings import Setup
 
@@ -21,7 +21,7 @@ __all__ = ["Proposal", "propose", "shedding_starts"]
 @dataclasses.dataclass(frozen=True)
 class Proposal:
     """The candidates and their starts: the `chart` of the parameter columns (their start
-    values, charts and scales); `starts` {candidate: [{path: value}, ...]} the starts tried
+    values, charts and scales, a [`Chart`][feh_jax._coordinates.Chart]); `starts` {candidate: [{path: value}, ...]} the starts tried
     per candidate ({} means the chart's start values); `shedding` the lines' support of the
     shedding starts; `candidates` (vortex_shedding dropped without any extra line); `hold`
     {candidate: paths} held in a first fit (see `feh_jax._diagnosis.rounds`)."""
@@ -34,7 +34,15 @@ class Proposal:
 
     def theta(self, theta, over) -> np.ndarray:
         """`theta` with the coordinates of the values `over` {path: value}."""
-        return self.chart.theta(theta, over)
+        paths = self.chart.paths
+        values = np.asarray(self.chart.v0).copy()
+        for p, v in over.items():
+            values[paths.index(p)] = v
+        x = self.chart.to_coordinates(values)
+        th = theta.copy()
+        for p in over:
+            th[paths.index(p)] = x[paths.index(p)]
+        return th
 
 
 def propose(setup: Setup, data: Data, log) -> Proposal:
@@ -59,13 +67,13 @@ def propose(setup: Setup, data: Data, log) -> Proposal:
                 "vortex_shedding: starts from the extra lines, St = "
                 + ", ".join(f"{x['St']:.4g}" for x in sh)
             )
-    U_div = float(np.max(U))
-    chart = make_chart(full, quiet, setup.table, paths, setup.cand_paths, v0, U_div, log)
+    # A start of beta at or beyond static divergence (every candidate absent) moves below it.
+    ch = chart(full, paths, setup.table, float(np.max(U)), values=v0, off=setup.cand_paths, log=log)
     # The shedding frequency from a line is accurate to ~1 mHz, and its basin is that narrow:
     # chi2 rises 60-fold 0.2 % away (measured on the hidden-shedding proof case), so a joint
     # first step with F_v still off can leave it. St is held while F_v fits first.
     hold = {"vortex_shedding": ("effects.vortex_shedding.St",)} if shedding_support else {}
-    return Proposal(chart, starts, shedding_support, tuple(candidates), hold)
+    return Proposal(ch, starts, shedding_support, tuple(candidates), hold)
 
 
 def shedding_starts(full, found, U, f0, tol_Hz=0.08, k_max=4, n_starts=2):

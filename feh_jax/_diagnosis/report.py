@@ -4,12 +4,12 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 
 import numpy as np
 
 from .._adequacy import Adequacy, adequacy, line_pattern
+from .._jsonio import write_json
 from .._model import Harvester
 from .._params import model_from_dict, model_to_dict
 from .._signatures import FEATURES
@@ -65,9 +65,8 @@ class Diagnosis:
         return d
 
     def save(self, path) -> None:
-        with open(path, "w") as fh:
-            json.dump(self.to_dict(), fh, indent=2)
-            fh.write("\n")
+        """Write `diagnosis.json` (strict JSON: an infinite z-score is written as null)."""
+        write_json(path, self.to_dict())
 
 
 def report(
