@@ -32,7 +32,7 @@ coefficients; a candidate is a choice of free coordinates. So all candidates of 
 are recalibrated together, in one compiled, `vmap`ped forward-mode Levenberg-Marquardt
 step over candidates and records, and every round reuses the same compiled graph.
 
-**Stages.** `diagnose` calls six stages in order, each a function from typed records to
+**Stages.** `diagnose` calls seven stages in order, each a function from typed records to
 a typed record (`feh_jax._diagnosis`, one module each): `measure` (the records' signature
 and scatter: a `Data`), `propose` (the candidates and their starts: a `Proposal`), per
 round `fit_round` (a `RoundFits`: the current model and every candidate fitted) and

@@ -13,7 +13,7 @@
 Below them, `lanes` holds the batched-fit machinery (the residuals of a campaign, one
 batched Levenberg-Marquardt solve) and `context` what the stages after the proposal share.
 The coordinates of the fitted parameters are the library's one map, a
-[`Chart`][feh_jax._coordinates.Chart]; the records' simulation and its failure rule are
+`feh_jax._coordinates.Chart`; the records' simulation and its failure rule are
 `feh_jax._fit`'s. Each stage reads only the records it is given, so a new stage is a
 function of those records.
 """

@@ -21,10 +21,11 @@ __all__ = ["Proposal", "propose", "shedding_starts"]
 @dataclasses.dataclass(frozen=True)
 class Proposal:
     """The candidates and their starts: the `chart` of the parameter columns (their start
-    values, charts and scales, a [`Chart`][feh_jax._coordinates.Chart]); `starts` {candidate: [{path: value}, ...]} the starts tried
-    per candidate ({} means the chart's start values); `shedding` the lines' support of the
-    shedding starts; `candidates` (vortex_shedding dropped without any extra line); `hold`
-    {candidate: paths} held in a first fit (see `feh_jax._diagnosis.rounds`)."""
+    values, charts and scales: the library's one map, `feh_jax._coordinates.Chart`);
+    `starts` {candidate: [{path: value}, ...]} the starts tried per candidate ({} means the
+    chart's start values); `shedding` the lines' support of the shedding starts;
+    `candidates` (vortex_shedding dropped without any extra line); `hold` {candidate:
+    paths} held in a first fit (see `feh_jax._diagnosis.rounds`)."""
 
     chart: Chart
     starts: dict
