@@ -53,7 +53,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._coordinates import chart_kind  # re-exported until diagnose reads its Chart
 from ._model import Harvester
 from ._simulate import simulate
 
@@ -64,7 +63,6 @@ __all__ = [
     "FAILED",
     "penalise_failures",
     "resolve_free",
-    "chart_kind",
     "gauss_newton_cov",
     "StopRule",
     "LMResult",
