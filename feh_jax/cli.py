@@ -177,7 +177,7 @@ def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out, strict):
         "samples": int(len(traj.t)),
         "fraction_outside_table": float(traj.fraction_outside_table),
         "max_abs_alpha_r_deg": float(np.rad2deg(traj.max_abs_alpha_r)),
-        "warnings": [str(i) for i in check_run(model, tb, traj)],
+        "warnings": [str(i) for i in check_run(model, traj, tb)],
     }
     _warnings(summary["warnings"], strict, out)
     click.echo(json.dumps(summary))
@@ -195,7 +195,7 @@ def _campaign(path, model, table, resample, max_gap):
     for r in camp.records:
         if r.filled_fraction > 0:
             _log(f"{r.name}: {r.filled_fraction:.2%} of the samples filled by interpolation")
-    early = [str(i) for i in check_campaign(model, table, camp, frequency=False)]
+    early = [str(i) for i in check_campaign(model, camp, table, frequency=False)]
     for m in early:
         _log(f"warning: {m}")
     return camp, early
@@ -256,8 +256,8 @@ def calibrate(
 ):
     """Calibrate FREE parameters on a campaign; write calibration.json and figures."""
     from ._calibrate import calibrate as run
+    from ._fit_validity import check_fit
     from ._params import save_params
-    from ._validity import check_fit
 
     try:
         model, tb = _load(params, table)
@@ -274,7 +274,7 @@ def calibrate(
     except ValueError as e:
         _fail(e)
     os.makedirs(out, exist_ok=True)
-    msgs = list(dict.fromkeys(early + [str(i) for i in check_fit(res.model, tb, camp)]))
+    msgs = list(dict.fromkeys(early + [str(i) for i in check_fit(res.model, camp, tb)]))
     _save(os.path.join(out, "calibration.json"), res, msgs)
     save_params(res.model, os.path.join(out, "params.json"))
     ftab = res.force_table()
@@ -322,7 +322,7 @@ def _import_figure_backend():
 @_STRICT
 def sweep(params, table, U, t1, method, out, no_figures, strict):
     """Sweep the flow speed (vmap, sharded over all devices); write sweep.json, sweep.npz."""
-    from ._sweep import beside_lanes
+    from ._beside_lanes import beside_lanes
     from ._sweep import sweep as run
 
     Us = _parse_U(U)
@@ -386,8 +386,8 @@ def diagnose(campaign, params, table, free, candidates, out, no_figures, strict,
     """Find the effects the model lacks; write diagnosis.json, params.json and figures."""
     from ._diagnose import DiagnoseSettings
     from ._diagnose import diagnose as run
+    from ._fit_validity import check_fit
     from ._params import save_params
-    from ._validity import check_fit
 
     resample, max_gap = settings.pop("resample"), settings.pop("max_gap")
     features = settings.pop("features").strip()
@@ -407,7 +407,7 @@ def diagnose(campaign, params, table, free, candidates, out, no_figures, strict,
     except ValueError as e:
         _fail(e)
     os.makedirs(out, exist_ok=True)
-    fit = check_fit(d.model, tb, camp, window=settings["window"] + settings["transient"])
+    fit = check_fit(d.model, camp, tb, window=settings["window"] + settings["transient"])
     msgs = list(dict.fromkeys(early + [str(i) for i in fit]))
     _save(os.path.join(out, "diagnosis.json"), d, msgs)
     save_params(d.model, os.path.join(out, "params.json"))
@@ -466,15 +466,15 @@ def _continuation_range(U, param, prange):
 @_NO_FIGURES
 def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, out, no_figures):
     """Continue the branch of limit cycles; write branch.json and bifurcation.png."""
-    from ._continuation import harvester_continuation
+    from ._harvester_continuation import harvester_continuation
 
     try:
         rng, U_fixed = _continuation_range(U, param, prange)
         model, tb = _load(params, table)
         br = harvester_continuation(
             model,
-            tb,
             rng,
+            tb,
             param=param,
             U=U_fixed,
             n_steps=n_steps,
@@ -546,7 +546,7 @@ def optimize(params, table, U, free, steps, t1, out, no_figures):
             raise ValueError(f"--U must be positive speeds, got {U!r}")
         model = design_start(model, Us[0], tb, t1=t1, log=_log)
         settings = DesignSettings(steps=steps, t1=t1)
-        res = optimize_design(model, tb, Us, _split(free), settings=settings, log=_log)
+        res = optimize_design(model, Us, _split(free), tb, settings=settings, log=_log)
     except ValueError as e:
         _fail(e)
     os.makedirs(out, exist_ok=True)

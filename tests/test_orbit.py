@@ -149,7 +149,6 @@ def test_harvester_orbit_matches_long_tight_transient(model, table):
     assert abs(pfb + float(o.mean("P_f_to_VI"))) < 1e-3 * abs(pfb)
 
 
-@pytest.mark.slow
 def test_harvester_orbit_gradients_match_finite_differences(model, table):
     """d(amplitude)/d(U, gamma) by the implicit function theorem against central differences
     of the same discrete orbit (64 steps per period)."""
@@ -167,3 +166,10 @@ def test_harvester_orbit_gradients_match_finite_differences(model, table):
     )
     np.testing.assert_allclose(np.asarray(g), np.asarray(fd), rtol=1e-6)
     assert abs(float(g[0])) > 0.1  # the amplitude grows with U: a gradient that can fail
+
+
+def test_orbit_guess_old_order_is_a_type_error(model, table):
+    from feh_jax._orbit import orbit_guess
+
+    with pytest.raises(TypeError, match=r"orbit_guess\(model, U, table\)"):
+        orbit_guess(model, table, 0.63)
