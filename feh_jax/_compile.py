@@ -33,6 +33,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
+import importlib.metadata as md
 import inspect
 import json
 import os
@@ -40,6 +41,7 @@ import sys
 import warnings
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import jax.flatten_util
 import numpy as np
@@ -151,8 +153,6 @@ def enable_compilation_cache(path=None, *, store_programs: bool | None = None) -
 def _error_check_lowering() -> str:
     """The jaxpr of one `eqx.error_if` in this process: how equinox lowers its runtime
     checks (set by `EQX_ON_ERROR` when equinox was imported)."""
-    import equinox as eqx
-
     x = np.float64(1.0)
     return str(jax.make_jaxpr(lambda v: eqx.error_if(v, v < 0, "feh_jax probe"))(x))
 
@@ -182,8 +182,6 @@ class _Unkeyable(Exception):
 def _fingerprint() -> str:
     """What a stored program depends on besides its arguments: the library versions and
     feh_jax's own source and data files (any edit invalidates every stored program)."""
-    import importlib.metadata as md
-
     h = hashlib.sha256()
     for lib in ("jax", "jaxlib", "equinox", "diffrax", "interpax", "optimistix", "lineax"):
         try:
@@ -273,8 +271,6 @@ def _user_code_key(args) -> str:
     """A hash of the source of every class in `args` defined outside the libraries: its
     name and fields print in the treedef, its methods do not, and an edit of them must not
     load the program traced from the old code."""
-    import equinox as eqx
-
     seen: dict = {}
 
     def visit(x):
@@ -320,8 +316,6 @@ def exported(fn):
     or the store off, under a transformation, with several devices, with equinox's checks as
     host callbacks, or whenever the export fails (a host callback in the program), `fn` is
     traced and compiled as by `eqx.filter_jit`. The compiled program is named after `fn`."""
-    import equinox as eqx
-
     jitted = eqx.filter_jit(fn)
     programs: dict = {}  # key -> (jitted call of the Exported, output treedef); None: refused
 
@@ -350,8 +344,6 @@ def _program_key(fn, args):
     """`(key, array leaves, their treedef, the static part)` of a call of `fn`, the key the
     same in every process for the same program; None where the call cannot be keyed (traced
     arguments, a static value without a stable key)."""
-    import equinox as eqx
-
     dyn, static = eqx.partition(args, eqx.is_array)
     leaves, dyn_tree = jax.tree.flatten(dyn)
     st_leaves, st_tree = jax.tree.flatten(static)
@@ -391,8 +383,6 @@ _LEAF = _Leaf()
 
 def _describe(x):
     """`x` (an output with `_LEAF` for each array) as JSON-able nested data."""
-    import equinox as eqx
-
     if x is _LEAF:
         return "leaf"
     if isinstance(x, bool | int | float | str | type(None)):
@@ -410,8 +400,6 @@ def _describe(x):
 def _rebuild(d):
     """The inverse of `_describe`, with 0 for each array; only classes of modules already
     imported, and only equinox Modules, are rebuilt (the file names them)."""
-    import equinox as eqx
-
     if d == "leaf":
         return 0
     if "value" in d:
@@ -464,8 +452,6 @@ def _read(path: Path, key: str):
 def _load_or_export(fn, key, leaves, dyn_tree, static):
     """(jitted call, output treedef) from the stored program, else export and store it;
     None where `fn` cannot be exported."""
-    import equinox as eqx
-
     folder = Path(_CACHE_DIR[0]) / "exported"
     path = folder / f"{fn.__name__}-{key}{_SUFFIX}"
     stored = _read(path, key)
