@@ -60,6 +60,7 @@ _CACHE_DIR: list = [None]
 # Stored (jax.export) programs: opt-in in the library, on in the CLI.
 _STORE: list = [False]
 _SUFFIX = ".exported"
+_NO_SERIALISER: list = []  # the ImportError, once warned
 
 
 def bucket(n: int, minimum: int = 64) -> int:
@@ -475,6 +476,11 @@ def _load_or_export(fn, key, leaves, dyn_tree, static):
             return None
         # Without its VJP (`vjp_order=0`): the stored program is for calls outside `grad`.
         body = exp.serialize()
+    except ImportError as e:  # jax.export serialises with flatbuffers, a dependency
+        if not _NO_SERIALISER:
+            _NO_SERIALISER.append(e)
+            warnings.warn(f"feh_jax: programs are not stored ({e})", stacklevel=3)
+        return None
     except Exception:  # not exportable (host callback, non-array output, ...): trace as usual
         return None
     try:
