@@ -5,8 +5,11 @@ from __future__ import annotations
 import os
 import time
 
+import equinox as eqx
 import numpy as np
 
+from ._calibrate import calibrate
+from ._data import Record
 from ._defaults import PAPER, U_DEFAULT, default_model, default_table, reconstructed_record
 from ._equivalent_beam import EquivalentBeamProblem, equivalent_beam
 from ._fit_validity import check_fit
@@ -41,12 +44,7 @@ def reproduce(
     table = default_table()
 
     log("[1/5] equivalent beam (Appendix A)")
-    beam, info = equivalent_beam(EquivalentBeamProblem(b=model.beam.b, L=model.beam.L))
-    eq = {k: float(getattr(beam, k)) for k in ("E", "rho", "h", "b")}
-    eq["kkt_residual"] = float(info["kkt_residual"])
-    eq["relative_error_vs_table_A1"] = {
-        k: _rel(eq[k], PAPER["table_A1"][k]) for k in ("E", "rho", "h")
-    }
+    eq = _equivalent_beam_section(model)
 
     log("[2/5] modal constants (Eq. 13)")
     modal = model.galerkin()
@@ -65,38 +63,63 @@ def reproduce(
 
     calib = None
     if calibrate_start is not None:
-        import equinox as eqx
-
-        from ._calibrate import calibrate
-        from ._data import Record
-
-        g0 = PAPER["gamma"] * calibrate_start[0]
-        b0 = PAPER["beta"] * calibrate_start[1]
-        log(f"[5/5] calibrating gamma, beta on the reconstructed record from ({g0:.4g}, {b0:.4g})")
-        start = eqx.tree_at(lambda h: (h.effects[1].gamma, h.effects[2].beta), model, (g0, b0))
-        record = Record(t=t_rec, w=w_rec, U=U_DEFAULT, name="reconstructed_fig4")
-        cr = calibrate(
-            start, record, free=("gamma", "beta"), table=table, log=log, progress=progress
+        calib, fit_issues = _calibration_section(
+            model, table, t_rec, w_rec, calibrate_start, log, progress
         )
-        r0 = cr.records[0]
-        issues += check_fit(cr.model, record, table)
-        calib = {
-            "start": {"gamma": g0, "beta": b0},
-            "gamma": cr.parameters["gamma"],
-            "beta": cr.parameters["beta"],
-            "uncertainty": cr.uncertainty,
-            "paper": {"gamma": PAPER["gamma"], "beta": PAPER["beta"]},
-            "frequency_error": r0["frequency_error"],
-            "amplitude_error": r0["amplitude_error"],
-            "paper_frequency_error": PAPER["frequency_error"],
-            "loss_initial": cr.loss_initial,
-            "loss_final": cr.loss_final,
-            "iterations": cr.iterations,
-            "wall_time_s": cr.wall_time_s,
-            "message": cr.message,
-        }
+        issues += fit_issues
 
-    res = {
+    res = _results(eq, modal, model, table, traj, osc, bal, rec, issues)
+    if calib is not None:
+        res["calibration"] = calib
+    if figures:
+        _figures(out_dir, t_rec, w_rec, traj, bal)
+    res["wall_time_s"] = time.perf_counter() - t_start
+    write_json(os.path.join(out_dir, "reproduce.json"), res)
+    return res
+
+
+def _equivalent_beam_section(model) -> dict:
+    """Appendix A's homogeneous beam for the default section, against Table A1."""
+    beam, info = equivalent_beam(EquivalentBeamProblem(b=model.beam.b, L=model.beam.L))
+    eq = {k: float(getattr(beam, k)) for k in ("E", "rho", "h", "b")}
+    eq["kkt_residual"] = float(info["kkt_residual"])
+    eq["relative_error_vs_table_A1"] = {
+        k: _rel(eq[k], PAPER["table_A1"][k]) for k in ("E", "rho", "h")
+    }
+    return eq
+
+
+def _calibration_section(model, table, t_rec, w_rec, calibrate_start, log, progress):
+    """Calibrate gamma and beta on the reconstructed record from `calibrate_start` x the
+    paper's values: the report's section and the fitted model's validity issues."""
+    g0 = PAPER["gamma"] * calibrate_start[0]
+    b0 = PAPER["beta"] * calibrate_start[1]
+    log(f"[5/5] calibrating gamma, beta on the reconstructed record from ({g0:.4g}, {b0:.4g})")
+    start = eqx.tree_at(lambda h: (h.effects[1].gamma, h.effects[2].beta), model, (g0, b0))
+    record = Record(t=t_rec, w=w_rec, U=U_DEFAULT, name="reconstructed_fig4")
+    cr = calibrate(start, record, free=("gamma", "beta"), table=table, log=log, progress=progress)
+    r0 = cr.records[0]
+    calib = {
+        "start": {"gamma": g0, "beta": b0},
+        "gamma": cr.parameters["gamma"],
+        "beta": cr.parameters["beta"],
+        "uncertainty": cr.uncertainty,
+        "paper": {"gamma": PAPER["gamma"], "beta": PAPER["beta"]},
+        "frequency_error": r0["frequency_error"],
+        "amplitude_error": r0["amplitude_error"],
+        "paper_frequency_error": PAPER["frequency_error"],
+        "loss_initial": cr.loss_initial,
+        "loss_final": cr.loss_final,
+        "iterations": cr.iterations,
+        "wall_time_s": cr.wall_time_s,
+        "message": cr.message,
+    }
+    return calib, check_fit(cr.model, record, table)
+
+
+def _results(eq, modal, model, table, traj, osc, bal, rec, issues) -> dict:
+    """The `reproduce.json` sections of the simulation at the paper's gamma and beta."""
+    return {
         "equivalent_beam": eq,
         "modal": modal,
         "paper_parameters": {
@@ -134,25 +157,24 @@ def reproduce(
         "warnings": [str(i) for i in issues],
         "wall_time_s": None,
     }
-    if calib is not None:
-        res["calibration"] = calib
-    if figures:
-        from . import plots
 
-        plots.fig4_record(t_rec, w_rec, os.path.join(out_dir, "fig4_record.png"))
-        plots.fig5_comparison(
-            t_rec,
-            w_rec,
-            np.asarray(traj.t),
-            np.asarray(traj.w),
-            os.path.join(out_dir, "fig5_comparison.png"),
-            rec_label="reconstructed record",
-            mod_label="model (paper's gamma, beta)",
-        )
-        plots.fig7_power(traj, bal, os.path.join(out_dir, "fig7_power.png"))
-    res["wall_time_s"] = time.perf_counter() - t_start
-    write_json(os.path.join(out_dir, "reproduce.json"), res)
-    return res
+
+def _figures(out_dir, t_rec, w_rec, traj, bal) -> None:
+    """Figs. 4, 5 and 7 of the paper from the record and the simulation."""
+    # matplotlib only when figures are drawn (start-up of `feh-jax reproduce --no-figures`).
+    from . import plots
+
+    plots.fig4_record(t_rec, w_rec, os.path.join(out_dir, "fig4_record.png"))
+    plots.fig5_comparison(
+        t_rec,
+        w_rec,
+        np.asarray(traj.t),
+        np.asarray(traj.w),
+        os.path.join(out_dir, "fig5_comparison.png"),
+        rec_label="reconstructed record",
+        mod_label="model (paper's gamma, beta)",
+    )
+    plots.fig7_power(traj, bal, os.path.join(out_dir, "fig7_power.png"))
 
 
 def format_table(res: dict) -> str:
