@@ -1,6 +1,6 @@
 """Linear stability of the rest position: eigenvalues, margins, bifurcations, critical speeds.
 
-The Jacobian of the vector field at rest ([`feh_jax.rest_jacobian`][], `jax.jacfwd`) gives
+The Jacobian of the vector field at rest ([`rest_jacobian`][feh_jax._model.rest_jacobian], `jax.jacfwd`) gives
 the eigenvalues at each speed: an eigenvalue with a positive real part means motion grows
 from rest (the onset velocity is where a complex pair crosses into the right half plane, a
 Hopf point); a negative eigenvalue of the static stiffness
