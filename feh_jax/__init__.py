@@ -142,7 +142,7 @@ from ._validity import check_record as check_record
 from ._validity import check_run as check_run
 from ._validity import validity as validity
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 
 def __getattr__(name):

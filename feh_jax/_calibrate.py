@@ -45,7 +45,7 @@ from ._compile import exported, ravel_pytree
 from ._coordinates import Chart
 from ._coordinates import chart as make_chart
 from ._data import Campaign, Record, as_campaign
-from ._defaults import model_table
+from ._defaults import table_or_default
 from ._first_order import first_order
 from ._fit import (
     SimSettings,
@@ -301,7 +301,7 @@ def calibrate(
     """
     t_start = time.perf_counter()
     log = log or (lambda s: None)
-    table = model_table("calibrate", model, table)
+    table = table_or_default("calibrate", model, table)
     campaign = as_campaign("calibrate", campaign)
     free, found = _checked_free(model, free)
     settings = LossSettings() if settings is None else settings

@@ -134,18 +134,18 @@ def _embedded_table() -> ForceTable:
 OLD_ORDER = "up to 0.2"
 
 
-def entry_table(
+def table_in_order(
     where: str, model, U, table, *, args: str = "U", old: str = "before 0.2"
 ) -> ForceTable:
-    """The force table of an entry point called as `where(model, <args>, table)`: `table`,
-    or the embedded one when it is None (see [`model_table`][]).
+    """The force table of a call `where(model, <args>, table)` made in the argument order of
+    0.3 on: `table`, or the embedded one when it is None (see [`table_or_default`][]).
 
     **Arguments:** `U` the first argument after the model; `args` the names of the
     arguments between the model and the table (`"U"`, `"p_min, p_max"`, ...); `old` the
     versions that took `(model, table, <args>)`.
 
     **Raises:** `TypeError` when a [`ForceTable`][] is passed as the first of `args` (the
-    old argument order), or as [`model_table`][] does.
+    old argument order), or as [`table_or_default`][] does.
     """
     if isinstance(U, ForceTable):
         first = args.split(",")[0]
@@ -153,12 +153,12 @@ def entry_table(
             f"{where}(model, {args}, table): a ForceTable was passed as {first}; the table "
             f"comes after {args} (versions {old} took (model, table, {args}))"
         )
-    return model_table(where, model, table)
+    return table_or_default(where, model, table)
 
 
-def model_table(where: str, model, table) -> ForceTable:
-    """The force table of an entry point `where` that takes a `model` and a `table`:
-    `table`, or the embedded one when it is None.
+def table_or_default(where: str, model, table) -> ForceTable:
+    """`table`, or the embedded force table when it is None, for an entry point `where`
+    that takes a `model` and a `table` (both type-checked).
 
     **Raises:** `TypeError` when `model` is not a [`Harvester`][], or when `table` is
     neither None nor a [`ForceTable`][].

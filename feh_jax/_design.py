@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._coordinates import chart
-from ._defaults import OLD_ORDER, default_electrical, entry_table
+from ._defaults import OLD_ORDER, default_electrical, table_in_order
 from ._force_table import ForceTable
 from ._jsonio import write_json
 from ._model import Harvester
@@ -88,7 +88,7 @@ def transient_steady_state(
 
     **Raises:** `TypeError` for the order of versions up to 0.2, `(model, table, U, settings)`.
     """
-    table = entry_table(
+    table = table_in_order(
         "transient_steady_state", model, U, table, args="U, settings", old=OLD_ORDER
     )
     s = DesignSettings() if settings is None else settings
@@ -170,7 +170,7 @@ def optimize_design(
 
     **Raises:** `TypeError` for the order of versions up to 0.2, `(model, table, U, free)`.
     """
-    table = entry_table("optimize_design", model, U, table, args="U, free", old=OLD_ORDER)
+    table = table_in_order("optimize_design", model, U, table, args="U, free", old=OLD_ORDER)
     if objective != "power":
         raise ValueError(f"objective must be 'power', got {objective!r}")
     if model.electrical is None:
@@ -345,7 +345,7 @@ def power_map(model: Harvester, U, R, table: ForceTable | None = None, **sweep_k
 
     **Raises:** `TypeError` for the order of versions up to 0.2, `(model, table, U, R)`.
     """
-    table = entry_table("power_map", model, U, table, args="U, R", old=OLD_ORDER)
+    table = table_in_order("power_map", model, U, table, args="U, R", old=OLD_ORDER)
     if model.electrical is None:
         raise ValueError("power_map needs a model with an electrical block")
     U = np.atleast_1d(np.asarray(U, float))
@@ -394,7 +394,7 @@ def design_start(model: Harvester, U, table: ForceTable | None = None, *, t1=40.
 
     **Returns:** the [`Harvester`][] to optimise, with a finite load R (ohm).
     """
-    table = entry_table("design_start", model, U, table)
+    table = table_in_order("design_start", model, U, table)
     log = log or (lambda msg: None)
     if model.electrical is None:
         log("no electrical block: attaching the default PZT patch (electrical.json)")

@@ -6,7 +6,7 @@ Above [`feh_jax.simulate`][] in the layers (it runs simulations), where
 
 from __future__ import annotations
 
-from ._defaults import OLD_ORDER, entry_table
+from ._defaults import OLD_ORDER, table_in_order
 from ._simulate import simulate
 from ._validity import ValidityIssue, check_record, check_run
 
@@ -24,7 +24,7 @@ def check_fit(model, campaign, table=None, window=20.0, fs=50.0) -> list[Validit
 
     **Raises:** `TypeError` for the old order `(model, table, campaign)`.
     """
-    table = entry_table("check_fit", model, campaign, table, args="campaign", old=OLD_ORDER)
+    table = table_in_order("check_fit", model, campaign, table, args="campaign", old=OLD_ORDER)
     out = []
     recs = getattr(campaign, "records", (campaign,))
     for r in recs:

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._continuation import Branch, continuation
-from ._defaults import OLD_ORDER, entry_table
+from ._defaults import OLD_ORDER, table_in_order
 from ._hopf import cycle_side, hopf_cycle, hopf_normal_form
 from ._model import vector_field
 from ._orbit import harvester_orbit, orbit_guess
@@ -76,7 +76,7 @@ def harvester_continuation(
 
     **Raises:** `TypeError` for the old order `(model, table, p_range)`.
     """
-    table = entry_table(
+    table = table_in_order(
         "harvester_continuation", model, p_range, table, args="p_range", old=OLD_ORDER
     )
     if param != "U" and U is None:

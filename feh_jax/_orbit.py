@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._defaults import OLD_ORDER, entry_table
+from ._defaults import OLD_ORDER, table_in_order
 from ._model import observe, vector_field
 from ._simulate import simulate
 
@@ -342,7 +342,7 @@ def orbit_guess(model, U, table=None, *, t1=20.0, dt=5e-3, w0=1e-3):
 
     **Raises:** `TypeError` for the old order `(model, table, U)`.
     """
-    table = entry_table("orbit_guess", model, U, table, old=OLD_ORDER)
+    table = table_in_order("orbit_guess", model, U, table, old=OLD_ORDER)
     traj = simulate(model, U, table, t1=t1, fs=1.0 / dt, w0=w0, adaptive=False, dt=dt, throw=False)
     w, y = np.asarray(traj.w), np.asarray(traj.y)
     if not np.all(np.isfinite(y)):
@@ -409,7 +409,7 @@ def harvester_orbit(
     `harmonics_m()`, `mean("P_f_to_VI")`, `multipliers`, `stable`, `converged`. Gradients
     with respect to `model`, `table` and `U` use the implicit function theorem.
     """
-    table = entry_table("harvester_orbit", model, U, table)
+    table = table_in_order("harvester_orbit", model, U, table)
     if y0 is None or T is None:
         g = orbit_guess(model, float(U), table)
         if g is None:

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._compile import bucket, exported, float_array
-from ._defaults import entry_table
+from ._defaults import table_in_order
 from ._force_table import ForceTable
 from ._model import Harvester, observe, vector_field
 from ._stability import static_divergence
@@ -238,7 +238,7 @@ def simulate(
     """
     import diffrax
 
-    table = entry_table("simulate", model, U, table)
+    table = table_in_order("simulate", model, U, table)
     if ts is None:
         if t1 is None:
             raise ValueError("give either t1 (with fs) or ts")

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._compile import exported, float_array
-from ._defaults import OLD_ORDER, entry_table
+from ._defaults import OLD_ORDER, table_in_order
 from ._force_table import ForceTable
 from ._model import Harvester, rest_jacobian
 
@@ -43,7 +43,7 @@ def rest_eigenvalues(model: Harvester, U, table: ForceTable | None = None):
 
     **Raises:** `TypeError` for the old order `(model, table, U)`.
     """
-    table = entry_table("rest_eigenvalues", model, U, table, old=OLD_ORDER)
+    table = table_in_order("rest_eigenvalues", model, U, table, old=OLD_ORDER)
     return jnp.linalg.eigvals(rest_jacobian(model, table, U)[0])
 
 
@@ -110,7 +110,7 @@ def critical_velocities(model, U_min, U_max, table=None, *, n=401):
     **Raises:** `TypeError` for the old order `(model, table, U_min, U_max)`.
     """
     args = "U_min, U_max"
-    table = entry_table("critical_velocities", model, U_min, table, args=args, old=OLD_ORDER)
+    table = table_in_order("critical_velocities", model, U_min, table, args=args, old=OLD_ORDER)
     bifs = rest_bifurcations(model, U_min, U_max, table, n=n)
     hopf = [b["p"] for b in bifs if b["type"] == "hopf" and b["direction"] == "destabilising"]
     div = [b["p"] for b in bifs if b["type"] == "divergence" and b["direction"] == "destabilising"]
@@ -208,7 +208,7 @@ def rest_bifurcations(model, p_min, p_max, table=None, *, param="U", U=None, n=4
     **Raises:** `TypeError` for the old order `(model, table, p_min, p_max)`.
     """
     args = "p_min, p_max"
-    table = entry_table("rest_bifurcations", model, p_min, table, args=args, old=OLD_ORDER)
+    table = table_in_order("rest_bifurcations", model, p_min, table, args=args, old=OLD_ORDER)
     scan = _RestScan(model, table, param, U, n)
     ps = np.linspace(p_min, p_max, n)
     cnt, stat, _ = scan(ps)
@@ -243,7 +243,7 @@ def static_divergence(model, U, table=None) -> dict:
 
     **Raises:** `TypeError` for the old order `(model, table, U)`.
     """
-    table = entry_table("static_divergence", model, U, table, old=OLD_ORDER)
+    table = table_in_order("static_divergence", model, U, table, old=OLD_ORDER)
     U = float(U)
     s = lambda u: -float(_margins_program(model, table, float_array(u))[1])  # noqa: E731
     s0, sU = s(1e-6 * U), s(U)
@@ -272,7 +272,7 @@ def linear_frequency(model, U, table=None):
 
     **Raises:** `TypeError` for the old order `(model, table, U)`.
     """
-    table = entry_table("linear_frequency", model, U, table, old=OLD_ORDER)
+    table = table_in_order("linear_frequency", model, U, table, old=OLD_ORDER)
     J, _ = rest_jacobian(model, table, float_array(U))
     J = np.asarray(J)
     n = model.n_modes

@@ -27,7 +27,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ._beside_lanes import start_beside_lanes
 from ._compile import bucket, exported
-from ._defaults import entry_table
+from ._defaults import table_in_order
 from ._fit import SimSettings, simulate_record
 from ._force_table import ForceTable
 from ._model import Harvester
@@ -406,7 +406,7 @@ def sweep(
 
     **Returns:** a [`SweepResult`][].
     """
-    table = entry_table("sweep", model, U, table)
+    table = table_in_order("sweep", model, U, table)
     if method not in ("transient", "orbit"):
         raise ValueError(f"method must be 'transient' or 'orbit', got {method!r}")
     axes, values = _grid(model, U, params)

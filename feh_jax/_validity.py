@@ -29,7 +29,7 @@ import warnings
 import numpy as np
 
 from ._compile import exported
-from ._defaults import OLD_ORDER, entry_table
+from ._defaults import OLD_ORDER, table_in_order
 from ._stability import linear_frequency, static_divergence
 
 __all__ = [
@@ -210,7 +210,7 @@ def check_run(model, traj, table=None, where="run", divergence: dict | None = No
     **Returns:** a list of [`ValidityIssue`][] (empty when the run is within the model).
     **Raises:** `TypeError` for the old order `(model, table, traj)`.
     """
-    table = entry_table("check_run", model, traj, table, args="traj", old=OLD_ORDER)
+    table = table_in_order("check_run", model, traj, table, args="traj", old=OLD_ORDER)
     U = float(traj.U)
     d = static_divergence(model, U, table) if divergence is None else divergence
     w = np.asarray(traj.w)
@@ -242,7 +242,7 @@ def check_record(model, record, table=None, where=None, frequency=True) -> list[
 
     **Raises:** `TypeError` for the old order `(model, table, record)`.
     """
-    table = entry_table("check_record", model, record, table, args="record", old=OLD_ORDER)
+    table = table_in_order("check_record", model, record, table, args="record", old=OLD_ORDER)
     where = where or f"record {record.name!r}"
     L = float(model.beam.L)
     t, w = record.steady()
@@ -288,6 +288,6 @@ def check_campaign(model, campaign, table=None, frequency=True) -> list[Validity
 
     **Raises:** `TypeError` for the old order `(model, table, campaign)`.
     """
-    table = entry_table("check_campaign", model, campaign, table, args="campaign", old=OLD_ORDER)
+    table = table_in_order("check_campaign", model, campaign, table, args="campaign", old=OLD_ORDER)
     recs = getattr(campaign, "records", (campaign,))
     return [i for r in recs for i in check_record(model, r, table, frequency=frequency)]

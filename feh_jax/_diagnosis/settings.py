@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 from .._data import Campaign, as_campaign
-from .._defaults import model_table
+from .._defaults import table_or_default
 from .._effects import EFFECTS, AbstractEffect
 from .._fit import resolve_free
 from .._force_table import ForceTable
@@ -93,7 +93,7 @@ def check_arguments(model, campaign, table, free, candidates, settings, loss_set
 
     **Raises:** `ValueError` for an unknown candidate, feature or free key; `TypeError` for
     arguments of the wrong type."""
-    table = model_table("diagnose", model, table)
+    table = table_or_default("diagnose", model, table)
     settings = DiagnoseSettings() if settings is None else settings
     lset = LossSettings() if loss_settings is None else loss_settings
     campaign = as_campaign("diagnose", campaign)
