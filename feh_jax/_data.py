@@ -21,7 +21,7 @@ import os
 
 import numpy as np
 
-from ._jsonio import write_json
+from ._jsonio import write_csv, write_json
 from ._spectra import dominant_harmonic, steady_part
 
 __all__ = ["Record", "Campaign", "load_record", "load_campaign", "validate_record"]
@@ -317,12 +317,9 @@ def save_campaign(campaign: Campaign, folder) -> str:
     entries = []
     for k, r in enumerate(campaign.records):
         fname = f"{k:02d}_{r.name}.csv"
-        with open(os.path.join(folder, fname), "w", newline="") as fh:
-            wr = csv.writer(fh)
-            wr.writerow(["t", "w"] + list(r.extra))
-            cols = [r.t, r.w] + [r.extra[h] for h in r.extra]
-            for row in zip(*cols, strict=True):
-                wr.writerow([f"{v:.10g}" for v in row])
+        cols = [r.t, r.w] + [r.extra[h] for h in r.extra]
+        rows = ([f"{v:.10g}" for v in row] for row in zip(*cols, strict=True))
+        write_csv(os.path.join(folder, fname), ["t", "w"] + list(r.extra), rows)
         e = {"file": fname, "U": r.U, "name": r.name}
         if r.rho_f is not None:
             e["rho_f"] = r.rho_f

@@ -27,6 +27,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._jsonio import write_csv
+
 __all__ = ["ForceTable", "PAPER_U_GRID", "PAPER_ALPHA_GRID_DEG"]
 
 PAPER_U_GRID = 0.567 + 0.0315 * np.arange(5)
@@ -199,16 +201,10 @@ class ForceTable(eqx.Module):
         """Write the table as CSV with the columns `U,alpha_deg,F_D,F_L`."""
         U, A = np.asarray(self.U), np.asarray(self.alpha_deg)
         FD, FL = np.asarray(self.F_D), np.asarray(self.F_L)
-        with open(path, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(_COLUMNS)
-            for i in range(len(U)):
-                for j in range(len(A)):
-                    w.writerow(
-                        [
-                            repr(float(U[i])),
-                            repr(round(float(A[j]), 10)),
-                            repr(float(FD[i, j])),
-                            repr(float(FL[i, j])),
-                        ]
-                    )
+        rows = (
+            [repr(float(U[i])), repr(round(float(A[j]), 10))]
+            + [repr(float(FD[i, j])), repr(float(FL[i, j]))]
+            for i in range(len(U))
+            for j in range(len(A))
+        )
+        write_csv(path, _COLUMNS, rows)  # atomically

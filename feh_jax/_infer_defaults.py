@@ -20,7 +20,6 @@ Run it as `python scripts/infer_defaults.py` (or `feh-jax infer-defaults`); it r
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 import time
@@ -30,7 +29,7 @@ import numpy as np
 from ._defaults import PAPER, U_DEFAULT, coefficient_table, default_model
 from ._effects import AxialTipForce, FluidBeamPosition, FluidBeamVelocity
 from ._equivalent_beam import EquivalentBeamProblem, equivalent_beam, infer_beam_width
-from ._jsonio import write_json
+from ._jsonio import write_csv, write_json
 from ._model import Fluid, Harvester, VibrationInducer
 from ._params import save_params
 from ._piezo import (
@@ -218,11 +217,7 @@ def _write_record(path, record_fs, record_T, noise_m, seed):
     t = np.arange(int(round(record_T * record_fs)) + 1) / record_fs
     w = PAPER["amplitude_m"] * np.sin(2 * np.pi * PAPER["frequency_Hz"] * t)
     w = w + noise_m * rng.standard_normal(t.shape)
-    with open(path, "w", newline="") as fh:
-        wr = csv.writer(fh)
-        wr.writerow(["t", "w"])
-        for ti, wi in zip(t, w, strict=True):
-            wr.writerow([f"{ti:.6f}", f"{wi:.9e}"])
+    write_csv(path, ["t", "w"], ([f"{ti:.6f}", f"{wi:.9e}"] for ti, wi in zip(t, w, strict=True)))
 
 
 def _patch(h_p, L=0.108, b_p=0.05, beam_L=None):

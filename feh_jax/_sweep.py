@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import json
 
 import equinox as eqx
 import jax
@@ -30,6 +29,7 @@ from ._compile import bucket, exported
 from ._defaults import entry_table
 from ._fit import SimSettings, simulate_record
 from ._force_table import ForceTable
+from ._jsonio import atomic_path, write_json
 from ._model import Harvester
 from ._orbit import (
     _differentiable,
@@ -103,14 +103,17 @@ class SweepResult:
         return d
 
     def save_json(self, path):
-        with open(path, "w") as fh:
-            json.dump(self.to_dict(), fh, indent=2)
-            fh.write("\n")
+        """Write `to_dict()` as strict JSON (non-finite values as null), atomically."""
+        write_json(path, self.to_dict())
 
     def save_npz(self, path):
+        """Write the arrays, the status and the axes as one `.npz` file, atomically."""
         arrays = {k: v for k, v in dataclasses.asdict(self).items() if isinstance(v, np.ndarray)}
         arrays.update({f"axis_{k}": np.asarray(v) for k, v in self.axes.items()})
-        np.savez(path, status=np.array(self.status), grid_shape=np.array(self.grid_shape), **arrays)
+        status, shape = np.array(self.status), np.array(self.grid_shape)
+        # A file object, so that numpy does not append ".npz" to the temporary name.
+        with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+            np.savez(fh, status=status, grid_shape=shape, **arrays)
 
 
 def _lane_model(model, names, values):

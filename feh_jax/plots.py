@@ -10,6 +10,7 @@ import os
 
 import numpy as np
 
+from ._jsonio import atomic_path
 from ._spectra import amplitude_spectrum, dominant_harmonic, steady_part
 
 __all__ = [
@@ -48,12 +49,22 @@ def _subplots(path, *args, **kw):
 
 def _save(fig, path, tight=True):
     """Write `fig` to `path` (its folder made), cropped to its content unless `tight` is
-    False (a figure laid out to its size)."""
+    False (a figure laid out to its size); atomically, so that an interrupted figure never
+    stands as a truncated file. The format is `path`'s extension; without one, matplotlib's
+    default, appended to the name (as `savefig` does)."""
     if path is not None:
-        folder = os.path.dirname(os.fspath(path))
+        import matplotlib
+
+        path = os.fspath(path)
+        folder = os.path.dirname(path)
         if folder:
             os.makedirs(folder, exist_ok=True)
-        fig.savefig(path, dpi=120, bbox_inches="tight" if tight else None)
+        fmt = os.path.splitext(path)[1][1:].lower()
+        if not fmt:
+            fmt = matplotlib.rcParams["savefig.format"]
+            path = f"{path}.{fmt}"
+        with atomic_path(path) as tmp:  # a .tmp name: the format must be given
+            fig.savefig(tmp, format=fmt, dpi=120, bbox_inches="tight" if tight else None)
         if getattr(fig.canvas, "manager", None) is not None:  # a pyplot figure: release it
             import matplotlib.pyplot as plt
 
