@@ -54,9 +54,9 @@ def main(argv):
     py = ensure_env("dev,docs" if cmd == "docs" else "dev")
     try:
         if cmd == "demo":
-            run(
-                os.path.join(BIN, "feh-jax"), "reproduce", "--out", os.path.join("out", "reproduce")
-            )
+            # --overwrite: the demo may be run again into its own folder.
+            out = os.path.join("out", "reproduce")
+            run(os.path.join(BIN, "feh-jax"), "reproduce", "--out", out, "--overwrite")
         elif cmd == "test":
             # Everything (the slow proofs included) unless --fast.
             sel = ["-m", "not slow"] if rest else []

@@ -78,7 +78,9 @@ def main(argv=None):
     manifest, start = _campaign(work)
     exe = [sys.executable, str(ROOT / "benchmarks" / "cli_profile.py")]
     commands = {
-        "sweep_128": exe + ["sweep", "--U", "0.55:0.70:128", "--out", str(work / "sw")],
+        # --overwrite: each repeat writes into the same folder.
+        "sweep_128": exe
+        + ["sweep", "--U", "0.55:0.70:128", "--out", str(work / "sw"), "--overwrite"],
         "calibrate_reconstructed": exe
         + [
             "calibrate",
@@ -89,6 +91,7 @@ def main(argv=None):
             "gamma,beta",
             "--out",
             str(work / "cal"),
+            "--overwrite",
         ],
     }
     env = dict(

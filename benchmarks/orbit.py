@@ -58,6 +58,7 @@ def sweep_vs_scipy(model, table, lanes=128, scipy_runs=3):
                 "--no-figures",
                 "--out",
                 out,
+                "--overwrite",  # the second call writes into the first one's folder
             ],
             check=True,
             capture_output=True,

@@ -4,12 +4,13 @@ sets the process's environment first."""
 
 from __future__ import annotations
 
-import csv
 import json
 import os
 
 import click
 import numpy as np
+
+from ._cli_outputs import Group, out_dir_option, outputs
 
 
 def _log(msg):
@@ -59,9 +60,7 @@ _STRICT = click.option(
     "--strict", is_flag=True, help="Treat any validity warning as an error (exit status 1)."
 )
 _NO_FIGURES = click.option("--no-figures", is_flag=True, help="Skip the figures.")
-_OUT_DIR = click.option(
-    "--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder."
-)
+_OUT_DIR = out_dir_option  # --out DIR and --overwrite
 _TABLE = click.option(
     "--table",
     type=click.Path(exists=True, dir_okay=False),
@@ -82,7 +81,7 @@ def _params(help="params.json (default: embedded)."):
     return click.option("--params", type=click.Path(exists=True, dir_okay=False), help=help)
 
 
-@click.group()
+@click.group(cls=Group)
 @click.version_option(package_name="feh_jax")
 def main():
     """feh_jax: cantilever flow energy harvesters with C-shaped vibration inducers.
@@ -106,12 +105,15 @@ def main():
 @click.option("--t1", default=45.0, show_default=True, help="Simulated time (s).")
 @_NO_FIGURES
 @_STRICT
-def reproduce(out, t1, no_figures, strict):
+def reproduce(out, overwrite, t1, no_figures, strict):
     """Run the paper's model on the embedded default data; write reproduce.json and figures."""
     from ._reproduce import format_table
     from ._reproduce import reproduce as run
 
+    folder = outputs(out, overwrite)
+    folder.begin()  # before the work: the library writes as it goes
     res = run(out, t1=t1, figures=not no_figures, log=_log)
+    folder.finish()
     click.echo(format_table(res))
     _log(f"wrote {os.path.join(out, 'reproduce.json')} ({res['wall_time_s']:.1f} s)")
     _warnings(res["warnings"], strict, out)
@@ -119,14 +121,16 @@ def reproduce(out, t1, no_figures, strict):
 
 @main.command()
 @_OUT_DIR
-def defaults(out):
+def defaults(out, overwrite):
     """Write the default params.json and force_table.csv."""
     from ._defaults import default_model, default_table
     from ._params import save_params
 
-    os.makedirs(out, exist_ok=True)
+    folder = outputs(out, overwrite)
+    folder.begin()
     save_params(default_model(), os.path.join(out, "params.json"))
     default_table().to_csv(os.path.join(out, "force_table.csv"))
+    folder.finish()
     _log(f"wrote {out}/params.json and {out}/force_table.csv")
 
 
@@ -151,6 +155,7 @@ def defaults(out):
 @_STRICT
 def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out, strict):
     """Simulate one run; write t,w (s, m) and the other sampled outputs as CSV."""
+    from ._jsonio import write_csv
     from ._simulate import simulate as sim
     from ._validity import check_run
 
@@ -158,6 +163,7 @@ def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out, strict):
         if not U > 0:
             raise ValueError(f"--U must be > 0, got {U}")
         model, tb = _load(params, table)
+        folder = outputs(out, file=True, params=params, table=table)
         adaptive = fixed_step is None
         dt = fixed_step or 2e-3
         # A failure raises the library's message (static divergence named where it is).
@@ -167,12 +173,10 @@ def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out, strict):
     cols = ["w", "dw", "rotation", "alpha_r", "U_r", "F_l", "F_t", "P_f_to_VI"]
     if model.electrical is not None:
         cols += ["V", "P_el"]  # V (V), power into the load (W)
-    with open(out, "w", newline="") as fh:
-        wr = csv.writer(fh)
-        wr.writerow(["t"] + cols)
-        data = np.stack([np.asarray(traj.t)] + [np.asarray(traj.out[c]) for c in cols], 1)
-        for row in data:
-            wr.writerow([f"{v:.10g}" for v in row])
+    folder.begin()
+    data = np.stack([np.asarray(traj.t)] + [np.asarray(traj.out[c]) for c in cols], 1)
+    write_csv(out, ["t"] + cols, ([f"{v:.10g}" for v in row] for row in data))
+    folder.finish()
     summary = {
         "samples": int(len(traj.t)),
         "fraction_outside_table": float(traj.fraction_outside_table),
@@ -252,16 +256,18 @@ _CALIBRATION_SUMMARY = (
 @_NO_FIGURES
 @_STRICT
 def calibrate(
-    campaign, params, table, free, optimizer, max_iter, resample, max_gap, out, no_figures, strict
+    campaign, params, table, free, optimizer, max_iter, resample, max_gap, out, overwrite, **kw
 ):
     """Calibrate FREE parameters on a campaign; write calibration.json and figures."""
     from ._calibrate import calibrate as run
     from ._fit_validity import check_fit
     from ._params import save_params
 
+    no_figures, strict = kw["no_figures"], kw["strict"]
     try:
         model, tb = _load(params, table)
         camp, early = _campaign(campaign, model, tb, resample, max_gap)
+        folder = outputs(out, overwrite, params=params, table=table, campaign=campaign)
         res = run(
             model,
             camp,
@@ -273,7 +279,7 @@ def calibrate(
         )
     except ValueError as e:
         _fail(e)
-    os.makedirs(out, exist_ok=True)
+    folder.begin()
     msgs = list(dict.fromkeys(early + [str(i) for i in check_fit(res.model, camp, tb)]))
     _save(os.path.join(out, "calibration.json"), res, msgs)
     save_params(res.model, os.path.join(out, "params.json"))
@@ -284,6 +290,7 @@ def calibrate(
         from . import plots
 
         plots.calibration_figures(camp, res, ftab or tb, out)
+    folder.finish()
     _warnings(msgs, strict, out, printed=early)
     d = res.to_dict() | {"warnings": msgs}
     click.echo(json.dumps({k: d[k] for k in _CALIBRATION_SUMMARY}))
@@ -320,7 +327,7 @@ def _import_figure_backend():
 @_OUT_DIR
 @_NO_FIGURES
 @_STRICT
-def sweep(params, table, U, t1, method, out, no_figures, strict):
+def sweep(params, table, U, t1, method, out, overwrite, no_figures, strict):
     """Sweep the flow speed (vmap, sharded over all devices); write sweep.json, sweep.npz."""
     from ._beside_lanes import beside_lanes
     from ._sweep import sweep as run
@@ -330,18 +337,20 @@ def sweep(params, table, U, t1, method, out, no_figures, strict):
         beside_lanes(_import_figure_backend)
     try:
         model, tb = _load(params, table)
+        folder = outputs(out, overwrite, params=params, table=table)
         if t1 is None:
             t1 = 5.0 if method == "orbit" else 30.0
         res = run(model, Us, tb, t1=t1, method=method)
     except ValueError as e:
         _fail(e)
-    os.makedirs(out, exist_ok=True)
+    folder.begin()
     res.save_json(os.path.join(out, "sweep.json"))
     res.save_npz(os.path.join(out, "sweep.npz"))
     if not no_figures:
         from . import plots
 
         plots.sweep_figure(res, os.path.join(out, "sweep.png"))
+    folder.finish()
     _warnings([m for w in res.warnings for m in w], strict, out)
     summary = {
         "lanes": len(res.status),
@@ -382,7 +391,7 @@ def sweep(params, table, U, t1, method, out, no_figures, strict):
 @_OUT_DIR
 @_NO_FIGURES
 @_STRICT
-def diagnose(campaign, params, table, free, candidates, out, no_figures, strict, **settings):
+def diagnose(campaign, params, table, free, candidates, out, overwrite, **settings):
     """Find the effects the model lacks; write diagnosis.json, params.json and figures."""
     from ._diagnose import DiagnoseSettings
     from ._diagnose import diagnose as run
@@ -390,11 +399,13 @@ def diagnose(campaign, params, table, free, candidates, out, no_figures, strict,
     from ._params import save_params
 
     resample, max_gap = settings.pop("resample"), settings.pop("max_gap")
+    no_figures, strict = settings.pop("no_figures"), settings.pop("strict")
     features = settings.pop("features").strip()
     settings["features"] = None if features == "auto" else tuple(_split(features))
     try:
         model, tb = _load(params, table)
         camp, early = _campaign(campaign, model, tb, resample, max_gap)
+        folder = outputs(out, overwrite, params=params, table=table, campaign=campaign)
         d = run(
             model,
             camp,
@@ -406,7 +417,7 @@ def diagnose(campaign, params, table, free, candidates, out, no_figures, strict,
         )
     except ValueError as e:
         _fail(e)
-    os.makedirs(out, exist_ok=True)
+    folder.begin()
     fit = check_fit(d.model, camp, tb, window=settings["window"] + settings["transient"])
     msgs = list(dict.fromkeys(early + [str(i) for i in fit]))
     _save(os.path.join(out, "diagnosis.json"), d, msgs)
@@ -415,6 +426,7 @@ def diagnose(campaign, params, table, free, candidates, out, no_figures, strict,
         from . import plots
 
         plots.diagnosis_figures(d, out)
+    folder.finish()
     _warnings(msgs, strict, out, printed=early)
     summary = {
         "named_effects": d.named_effects,
@@ -464,13 +476,14 @@ def _continuation_range(U, param, prange):
 @click.option("--max-points", default=150, show_default=True)
 @_OUT_DIR
 @_NO_FIGURES
-def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, out, no_figures):
+def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, out, **flags):
     """Continue the branch of limit cycles; write branch.json and bifurcation.png."""
     from ._harvester_continuation import harvester_continuation
 
     try:
         rng, U_fixed = _continuation_range(U, param, prange)
         model, tb = _load(params, table)
+        folder = outputs(out, flags["overwrite"], params=params, table=table)
         br = harvester_continuation(
             model,
             rng,
@@ -483,12 +496,13 @@ def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, o
         )
     except ValueError as e:
         _fail(e)
-    os.makedirs(out, exist_ok=True)
+    folder.begin()
     br.save_json(os.path.join(out, "branch.json"), amplitude_key="amplitude_m")
-    if not no_figures:
+    if not flags["no_figures"]:
         from . import plots
 
         plots.bifurcation_diagram(br, os.path.join(out, "bifurcation.png"))
+    folder.finish()
     _warnings(br.warnings, False)
     counts = {}
     for b in br.bifurcations:
@@ -510,11 +524,18 @@ def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, o
     type=click.Path(file_okay=False),
     help="Output folder (default: the package's data folder).",
 )
-def infer_defaults_cmd(out):
+@click.option("--overwrite", is_flag=True, help="Replace an earlier run's files in --out.")
+def infer_defaults_cmd(out, overwrite):
     """Re-infer the embedded default data (beam width, VI mass, lift curve, record)."""
     from ._infer_defaults import infer_defaults
 
+    # The package's own data (no --out) is tracked by git: no manifest there.
+    folder = outputs(out, overwrite) if out is not None else None
+    if folder:
+        folder.begin()
     infer_defaults(out, log=_log)
+    if folder:
+        folder.finish()
 
 
 @main.command()
@@ -530,7 +551,7 @@ def infer_defaults_cmd(out):
 @click.option("--t1", default=40.0, show_default=True, help="Transient per evaluation (s).")
 @_OUT_DIR
 @_NO_FIGURES
-def optimize(params, table, U, free, steps, t1, out, no_figures):
+def optimize(params, table, U, free, steps, t1, out, overwrite, no_figures):
     """Maximise the mean electrical power by gradient; write optimize.json and figures.
 
     Without an electrical block in the params, the default PZT patch is attached; an open
@@ -544,18 +565,20 @@ def optimize(params, table, U, free, steps, t1, out, no_figures):
         Us = [float(v) for v in U.split(",") if v.strip()]
         if not Us or min(Us) <= 0:
             raise ValueError(f"--U must be positive speeds, got {U!r}")
+        folder = outputs(out, overwrite, params=params, table=table)
         model = design_start(model, Us[0], tb, t1=t1, log=_log)
         settings = DesignSettings(steps=steps, t1=t1)
         res = optimize_design(model, Us, _split(free), tb, settings=settings, log=_log)
     except ValueError as e:
         _fail(e)
-    os.makedirs(out, exist_ok=True)
+    folder.begin()
     res.save(os.path.join(out, "optimize.json"))
     save_params(res.model, os.path.join(out, "params.json"))
     if not no_figures:
         from . import plots
 
         plots.design_figure(res, os.path.join(out, "optimize.png"))
+    folder.finish()
     summary = {
         "parameters": res.parameters,
         "objective_W": res.objective_W,

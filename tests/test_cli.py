@@ -1,6 +1,7 @@
 """The command line: reproduce (end to end), defaults, simulate, and its error messages."""
 
 import csv
+import fnmatch
 import json
 import os
 import subprocess
@@ -10,7 +11,18 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from feh_jax._run_folder import WRITES
 from feh_jax.cli import main
+
+
+def _finished(out, command):
+    """The run's manifest (tests/test_outputs.py): finished, and every file it lists one
+    that its command declares (so that a refusal and --overwrite know them)."""
+    m = json.loads((out / "run.json").read_text())
+    assert m["finished"] is True and m["command"] == command
+    names = [f["name"] for f in m["files"]]
+    assert names and all(any(fnmatch.fnmatchcase(n, p) for p in WRITES[command]) for n in names)
+    return m
 
 
 @pytest.fixture(scope="module")
@@ -43,6 +55,7 @@ def test_reproduce_json_and_acceptance(reproduced):
     for fig in ("fig4_record.png", "fig5_comparison.png", "fig7_power.png"):
         assert (out / fig).stat().st_size > 10_000
     assert "paper" in text and "feh_jax" in text
+    assert len(_finished(out, "reproduce")["files"]) == 4
 
 
 def test_defaults_then_simulate(tmp_path):
@@ -120,8 +133,13 @@ def test_calibrate_and_sweep_commands(tmp_path):
     } <= set(d["records"][0])
     assert (out / "fig5_record00.png").exists()
     assert d["warnings"] == []  # the paper's record, fitted: inside every validity limit
-    r = CliRunner().invoke(main, ["calibrate", manifest, "--free", "nonsense", "--out", str(out)])
+    m = _finished(out, "calibrate")
+    assert {"campaign", "record:00_fig4.csv"} <= set(m["inputs"])
+    # --overwrite: the folder holds the run above (refused without it, tests/test_outputs.py).
+    args = ["calibrate", manifest, "--free", "nonsense", "--out", str(out), "--overwrite"]
+    r = CliRunner().invoke(main, args)
     assert r.exit_code != 0 and "cannot calibrate" in r.output
+    assert _finished(out, "calibrate") == m  # a failed --overwrite leaves the earlier run
     out = tmp_path / "sw"
     r = CliRunner().invoke(main, ["sweep", "--U", "0.60:0.66:4", "--t1", "15", "--out", str(out)])
     assert r.exit_code == 0, r.output
@@ -135,6 +153,7 @@ def test_calibrate_and_sweep_commands(tmp_path):
         "divergence_velocity",
     } <= set(d)
     assert (out / "sweep.png").exists() and (out / "sweep.npz").exists()
+    _finished(out, "sweep")
     # 0.66 m/s is within 2 % of static divergence (0.6608 m/s); 0.60 m/s is not.
     assert len(d["warnings"]) == 4 and d["warnings"][0] == []
     assert any(m.startswith("near_divergence") for m in d["warnings"][-1])
@@ -163,7 +182,8 @@ def test_diagnose_command(tmp_path, model, table):
     assert "lift_offset" in json.loads((out / "params.json").read_text())["effects"]
     for f in ("disagreement.png", "spectra.png", "gap.png"):
         assert (out / f).stat().st_size > 0
-    r = CliRunner().invoke(main, ["diagnose", str(manifest), "--out", str(out)])
+    _finished(out, "diagnose")
+    r = CliRunner().invoke(main, ["diagnose", str(manifest), "--out", str(out), "--overwrite"])
     assert r.exit_code != 0 and "fewer than two windows" in r.output
 
 
