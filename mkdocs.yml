@@ -97,6 +97,7 @@ nav:
   - Orbits and continuation: continuation.md
   - Electromechanics: piezo.md
   - Trust: trust.md
+  - What survives what: faults.md
   - Compilation: compilation.md
   - Design decisions and limitations: design.md
   - Tests and notebooks: testing.md
