@@ -184,7 +184,11 @@ def _as_float(x):
 from ._coefficient import Coefficient  # noqa: E402
 from ._compile import float_array  # noqa: E402
 
-_POSITIVE_LOG = Coefficient(transform="log", sign=1, positive=True)
+
+def _size(low: float, high: float, unit: str) -> Coefficient:
+    """A positive physical size fitted in its logarithm, refused at load outside
+    `[low, high]` (broad: a wrong unit or exponent, not an unusual design)."""
+    return Coefficient(transform="log", sign=1, positive=True, limits=(low, high), unit=unit)
 
 
 class Beam(eqx.Module):
@@ -204,8 +208,15 @@ class Beam(eqx.Module):
     h: jnp.ndarray = eqx.field(converter=_as_float)
     E: jnp.ndarray = eqx.field(converter=_as_float)
     rho: jnp.ndarray = eqx.field(converter=_as_float)
-    # Every beam constant is a positive physical size, fitted in its logarithm.
-    meta: ClassVar[dict] = {k: _POSITIVE_LOG for k in ("L", "b", "h", "E", "rho")}
+    # Every beam constant is a positive physical size, fitted in its logarithm. The limits
+    # span MEMS to metre-scale beams, gels (1 kPa) to diamond (1.2e12 Pa), aerogel to osmium.
+    meta: ClassVar[dict] = {
+        "L": _size(1e-5, 1e2, "m"),
+        "b": _size(1e-6, 10.0, "m"),
+        "h": _size(1e-7, 1.0, "m"),
+        "E": _size(1e3, 1e13, "Pa"),
+        "rho": _size(0.1, 1e5, "kg/m^3"),
+    }
 
     @property
     def S(self):

@@ -34,6 +34,11 @@ class Coefficient:
       -1, or 0 (either).
     - `bounds`: `(low, high)`, the plausible range of a physical value (SI).
     - `positive`: the value must be > 0 to be a valid model (params.json validation).
+    - `limits`: `(low, high)`, the broad physical range (SI) outside which loading refuses
+      a value (params.json, the force table CSV, a campaign): far wider than `bounds`, it
+      catches a wrong unit or a typed exponent (E = 1e300 Pa, L = 1e-30 m) before a solver
+      spends minutes on it.
+    - `unit`: the SI unit, for messages.
     """
 
     transform: str = "signed"
@@ -41,6 +46,8 @@ class Coefficient:
     sign: int = 0
     bounds: tuple = (-math.inf, math.inf)
     positive: bool = False
+    limits: tuple = (-math.inf, math.inf)
+    unit: str = ""
 
     def __post_init__(self):
         if self.transform not in _TRANSFORMS:
@@ -61,6 +68,17 @@ class Coefficient:
     def plausible(self, value: float) -> bool:
         """The value lies within the declared bounds."""
         return self.bounds[0] <= value <= self.bounds[1]
+
+    def check_limits(self, where: str, value: float) -> float:
+        """`value`, or `ValueError` naming `where`, the value and the physical range when it
+        lies outside `limits`."""
+        lo, hi = self.limits
+        if not lo <= value <= hi:
+            u = f" {self.unit}" if self.unit else ""
+            raise ValueError(
+                f"{where} = {value:.6g}{u} lies outside its physical range [{lo:.6g}, {hi:.6g}]{u}"
+            )
+        return value
 
 
 def coefficient_info(owner, name: str) -> Coefficient:

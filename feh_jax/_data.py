@@ -16,12 +16,16 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import json
+import io
 import os
+from typing import ClassVar
 
 import numpy as np
 
+from ._coefficient import Coefficient
+from ._inputs import read_json, read_text
 from ._jsonio import write_json
+from ._model import Fluid
 from ._spectra import dominant_harmonic, steady_part
 
 __all__ = ["Record", "Campaign", "load_record", "load_campaign", "validate_record"]
@@ -51,6 +55,8 @@ class Record:
     extra: dict = dataclasses.field(default_factory=dict)
     discard: float = 0.0
     filled_fraction: float = 0.0
+    # A measured speed beyond 1 km/s is a wrong unit (mm/s), refused at load.
+    meta: ClassVar[dict] = {"U": Coefficient(sign=1, positive=True, limits=(0.0, 1e3), unit="m/s")}
 
     def __post_init__(self):
         t, w = validate_record(self.t, self.w, where=self.name, U=self.U, discard=self.discard)
@@ -115,7 +121,7 @@ def _speed(where, U):
         raise ValueError(f"{where}: U must be a number in m/s (e.g. 0.63), got {got}") from None
     if not (np.isfinite(U) and U > 0):
         raise ValueError(f"{where}: U must be > 0 m/s, got {U}")
-    return float(U)
+    return Record.meta["U"].check_limits(f"{where}: U", float(U))
 
 
 def validate_record(
@@ -230,28 +236,25 @@ def load_record(
     """Read a `t,w` CSV (s, m), keep extra columns, validate ([`validate_record`][]: the
     keyword arguments are its own)."""
     path = os.fspath(path)
-    if not os.path.exists(path):
-        raise ValueError(f"{path}: no such file")
-    with open(path, newline="") as fh:
-        reader = csv.reader(fh)
-        try:
-            header = [h.strip() for h in next(reader)]
-        except StopIteration:
-            raise ValueError(f"{path}: empty file") from None
-        missing = [c for c in ("t", "w") if c not in header]
-        if missing:
-            raise ValueError(f"{path}: missing column(s) {missing}; got {header}")
-        cols = {h: [] for h in header}
-        for k, row in enumerate(reader, start=2):
-            if not row:
-                continue
-            if len(row) != len(header):
-                raise ValueError(f"{path}, row {k}: {len(row)} values for {len(header)} columns")
-            for h, v in zip(header, row, strict=True):
-                try:
-                    cols[h].append(float(v))
-                except ValueError:
-                    raise ValueError(f"{path}, row {k}: column {h}: not a number: {v!r}") from None
+    reader = csv.reader(io.StringIO(read_text(path), newline=""))
+    try:
+        header = [h.strip() for h in next(reader)]
+    except StopIteration:
+        raise ValueError(f"{path}: empty file") from None
+    missing = [c for c in ("t", "w") if c not in header]
+    if missing:
+        raise ValueError(f"{path}: missing column(s) {missing}; got {header}")
+    cols = {h: [] for h in header}
+    for k, row in enumerate(reader, start=2):
+        if not row:
+            continue
+        if len(row) != len(header):
+            raise ValueError(f"{path}, row {k}: {len(row)} values for {len(header)} columns")
+        for h, v in zip(header, row, strict=True):
+            try:
+                cols[h].append(float(v))
+            except ValueError:
+                raise ValueError(f"{path}, row {k}: column {h}: not a number: {v!r}") from None
     t, w, filled = _validate(
         cols["t"], cols["w"], path, U, sampling_tol, resample, discard, max_gap, L
     )
@@ -271,13 +274,7 @@ def load_record(
 def load_campaign(path, **kw) -> Campaign:
     """Read a campaign manifest and its records (paths relative to the manifest)."""
     path = os.fspath(path)
-    try:
-        with open(path) as fh:
-            d = json.load(fh)
-    except FileNotFoundError:
-        raise ValueError(f"{path}: no such file") from None
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    d = read_json(path)
     if not isinstance(d, dict) or not isinstance(d.get("records"), list) or not d["records"]:
         raise ValueError(
             f"{path}: expected {{'name': ..., 'records': [{{'file': ..., 'U': ...}}]}}"
@@ -288,6 +285,11 @@ def load_campaign(path, **kw) -> Campaign:
         where = f"{path}: records[{i}]"
         if not isinstance(r, dict) or "file" not in r:
             raise ValueError(f"{where}: each record needs a 'file'")
+        file = r["file"]
+        if not isinstance(file, str) or not file.strip():
+            raise ValueError(f"{where}: 'file' must be the name of a t,w CSV, got {file!r}")
+        if os.path.isdir(os.path.join(base, file)):
+            raise ValueError(f"{where}: 'file' {file!r} is a folder, not a t,w CSV")
         if "U" not in r:
             raise ValueError(f"{where} ({r['file']}): missing flow speed 'U' (m/s)")
         rho = r.get("rho_f")
@@ -295,6 +297,8 @@ def load_campaign(path, **kw) -> Campaign:
             raise ValueError(f"{where}: rho_f must be a number in kg/m^3, got {rho!r}")
         if rho is not None and not rho > 0:
             raise ValueError(f"{where}: rho_f must be > 0, got {rho!r}")
+        if rho is not None:
+            Fluid.meta["rho_f"].check_limits(f"{where}: rho_f", float(rho))
         disc = r.get("discard", 0.0)
         if isinstance(disc, bool) or not isinstance(disc, int | float) or not 0 <= disc < 1:
             raise ValueError(f"{where}: discard must be a number in [0, 1), got {disc!r}")

@@ -174,7 +174,9 @@ class AddedMass(AbstractEffect):
 
     name: ClassVar[str] = "added_mass"
     coefficients: ClassVar[tuple[str, ...]] = ("m_a",)
-    meta: ClassVar[dict] = {"m_a": Coefficient(scale=1e-3, sign=1, bounds=(0.0, 0.05))}
+    meta: ClassVar[dict] = {
+        "m_a": Coefficient(scale=1e-3, sign=1, bounds=(0.0, 0.05), limits=(-1e3, 1e3), unit="kg")
+    }
     signature: ClassVar[str] = "frequency lowered by the same factor at every U"
     m_a: jnp.ndarray = eqx.field(converter=_as_float, default=0.0)
 
@@ -219,12 +221,18 @@ class QuadraticDamping(AbstractEffect):
         return -m.zeta * self.c_q * jnp.abs(da) * da * m.z_tip / m.z_tip[0]
 
 
+# A tip force refused at load beyond a meganewton: a wrong unit, not a design.
+_FORCE = (-1e6, 1e6)
+
+
 class LiftOffset(AbstractEffect):
     """A constant transverse tip force $F_0$ (N): an asymmetric VI or a misaligned flow."""
 
     name: ClassVar[str] = "lift_offset"
     coefficients: ClassVar[tuple[str, ...]] = ("F_0",)
-    meta: ClassVar[dict] = {"F_0": Coefficient(scale=1e-3, bounds=(-0.1, 0.1))}
+    meta: ClassVar[dict] = {
+        "F_0": Coefficient(scale=1e-3, bounds=(-0.1, 0.1), limits=_FORCE, unit="N")
+    }
     signature: ClassVar[str] = "a mean offset of the tip, 2nd harmonic"
     F_0: jnp.ndarray = eqx.field(converter=_as_float, default=0.0)
 
@@ -238,8 +246,10 @@ class VortexShedding(AbstractEffect):
     name: ClassVar[str] = "vortex_shedding"
     coefficients: ClassVar[tuple[str, ...]] = ("F_v", "St")
     meta: ClassVar[dict] = {
-        "F_v": Coefficient(scale=1e-3, bounds=(-1.0, 1.0)),
-        "St": Coefficient(transform="log", sign=1, bounds=(0.05, 1.0), positive=True),
+        "F_v": Coefficient(scale=1e-3, bounds=(-1.0, 1.0), limits=_FORCE, unit="N"),
+        "St": Coefficient(
+            transform="log", sign=1, bounds=(0.05, 1.0), positive=True, limits=(1e-3, 10.0)
+        ),
     }
     signature: ClassVar[str] = "an extra spectral line at St U / D"
     F_v: jnp.ndarray = eqx.field(converter=_as_float, default=0.0)
@@ -289,5 +299,5 @@ def make_effect(name: str, coefficients: dict | None = None) -> AbstractEffect:
             raise ValueError(f"effects.{name}.{k} must be a number, got {v!r}") from None
         if v != v or v in (float("inf"), float("-inf")):
             raise ValueError(f"effects.{name}.{k} must be finite, got {v}")
-        coefficients[k] = v
+        coefficients[k] = cls.info(k).check_limits(f"effects.{name}.{k}", v)
     return cls(**coefficients)

@@ -19,7 +19,9 @@ largest $|\\alpha_r|$: the paper's own validity check against 20 deg.
 from __future__ import annotations
 
 import csv
+import io
 import os
+from typing import ClassVar
 
 import equinox as eqx
 import interpax
@@ -27,12 +29,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._coefficient import Coefficient
+from ._inputs import read_text
+
 __all__ = ["ForceTable", "PAPER_U_GRID", "PAPER_ALPHA_GRID_DEG"]
 
 PAPER_U_GRID = 0.567 + 0.0315 * np.arange(5)
 PAPER_ALPHA_GRID_DEG = 5.0 * np.arange(5)
 
 _COLUMNS = ("U", "alpha_deg", "F_D", "F_L")
+# A speed beyond this many times the table's fastest is refused (`check_speed`): its forces
+# would be the edge's scaled by (U/U_max)^2 over more than two orders of magnitude.
+REACH = 10.0
 
 
 class ForceTable(eqx.Module):
@@ -52,6 +60,12 @@ class ForceTable(eqx.Module):
     F_D: jnp.ndarray
     F_L: jnp.ndarray
     method: str = eqx.field(static=True, default="cubic")
+    # The physical ranges refused at load (`check`): a wrong unit or exponent, not a design.
+    meta: ClassVar[dict] = {
+        "U": Coefficient(limits=(1e-3, 1e3), unit="m/s"),
+        "F_D": Coefficient(limits=(0.0, 1e6), unit="N"),
+        "F_L": Coefficient(limits=(-1e6, 1e6), unit="N"),
+    }
 
     def __init__(self, U, alpha, F_D, F_L, method: str = "cubic"):
         U = jnp.asarray(U, dtype=float)
@@ -152,24 +166,49 @@ class ForceTable(eqx.Module):
                 f"force table: negative drag F_D={float(self.F_D[i, j])} at "
                 f"U={float(self.U[i])}, alpha_deg={float(self.alpha_deg[j])}"
             )
+        U, alpha_deg = np.asarray(self.U), np.rad2deg(np.asarray(self.alpha))
+        for name, info in self.meta.items():
+            v = np.asarray(getattr(self, name))
+            bad = np.argwhere((v < info.limits[0]) | (v > info.limits[1]))
+            if len(bad):
+                k = tuple(bad[0])
+                at = (
+                    "" if v.ndim == 1 else f" (at U={U[k[0]]:.6g}, alpha_deg={alpha_deg[k[1]]:.6g})"
+                )
+                try:
+                    info.check_limits(f"force table: {name}", float(v[k]))
+                except ValueError as e:
+                    raise ValueError(f"{e}{at}") from None
         return self
+
+    def check_speed(self, where: str, U: float) -> float:
+        """`U` (m/s), or `ValueError` naming the table's range where `U` lies more than
+        `REACH` (10) times beyond its fastest speed: the extrapolated forces there
+        (module docstring) are no longer a model of anything."""
+        U_lo, U_hi, _ = self.edges()
+        if U > REACH * U_hi:
+            raise ValueError(
+                f"{where}: U = {U:.6g} m/s is far outside the force table's {U_lo:.6g}-"
+                f"{U_hi:.6g} m/s (more than {REACH:g} times its fastest speed, where the forces "
+                f"would be extrapolated by (U/U_max)^2); give a table that covers U"
+            )
+        return U
 
     @classmethod
     def from_csv(cls, path, method: str = "cubic") -> ForceTable:
         """Load a table from a CSV with the columns `U,alpha_deg,F_D,F_L` (m/s, deg, N, N)."""
         path = os.fspath(path)
-        with open(path, newline="") as fh:
-            reader = csv.DictReader(fh)
-            cols = reader.fieldnames or []
-            missing = [c for c in _COLUMNS if c not in cols]
-            if missing:
-                raise ValueError(f"{path}: missing column(s) {missing}; expected {list(_COLUMNS)}")
-            rows = []
-            for k, row in enumerate(reader, start=2):
-                try:
-                    rows.append([float(row[c]) for c in _COLUMNS])
-                except (TypeError, ValueError) as e:
-                    raise ValueError(f"{path}, line {k}: non-numeric value ({e})") from None
+        reader = csv.DictReader(io.StringIO(read_text(path), newline=""))
+        cols = reader.fieldnames or []
+        missing = [c for c in _COLUMNS if c not in cols]
+        if missing:
+            raise ValueError(f"{path}: missing column(s) {missing}; expected {list(_COLUMNS)}")
+        rows = []
+        for k, row in enumerate(reader, start=2):
+            try:
+                rows.append([float(row[c]) for c in _COLUMNS])
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"{path}, line {k}: non-numeric value ({e})") from None
         if not rows:
             raise ValueError(f"{path}: no data rows")
         data = np.array(rows)

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._beam import Beam, _as_float, modal_constants
+from ._beam import Beam, _as_float, _size, modal_constants
 from ._coefficient import Coefficient, coefficient_info
 from ._effects import _REGISTRY, AbstractEffect
 from ._forcing import SIGN_WIDTH, quasi_steady_force
@@ -53,9 +53,9 @@ class VibrationInducer(eqx.Module):
     span: jnp.ndarray = eqx.field(converter=_as_float, default=0.05)
     # The mass may be zero (a massless VI) but never negative; the sizes are > 0.
     meta: ClassVar[dict] = {
-        "m": Coefficient(transform="log", sign=1, bounds=(0.0, 1.0)),
-        "D": Coefficient(transform="log", sign=1, positive=True),
-        "span": Coefficient(transform="log", sign=1, positive=True),
+        "m": Coefficient(transform="log", sign=1, bounds=(0.0, 1.0), limits=(0.0, 1e3), unit="kg"),
+        "D": _size(1e-6, 1e2, "m"),
+        "span": _size(1e-6, 1e2, "m"),
     }
 
 
@@ -63,7 +63,8 @@ class Fluid(eqx.Module):
     """The fluid. **Fields:** `rho_f` density (kg/m^3)."""
 
     rho_f: jnp.ndarray = eqx.field(converter=_as_float, default=1000.0)
-    meta: ClassVar[dict] = {"rho_f": Coefficient(transform="log", sign=1, positive=True)}
+    # From a rarefied gas to mercury (13,500 kg/m^3) with room to spare.
+    meta: ClassVar[dict] = {"rho_f": _size(1e-3, 1e5, "kg/m^3")}
 
 
 class Modal(eqx.Module):
@@ -109,6 +110,13 @@ class ModalState(eqx.Module):
     F_l: jnp.ndarray
     F_t: jnp.ndarray
     modal: Modal
+
+
+# The most modes a params.json may ask for. The solver is explicit, so its step follows the
+# highest mode's period, (lambda_N/lambda_1)^2 shorter than the first's: 250 times at N = 10,
+# 4,500 at N = 40 (a 45-s run that had not ended after 15 minutes). The fluid-beam closure
+# (Eq. 14) is leading-order, so the higher modes add resolution, not accuracy, long before.
+MAX_MODES = 10
 
 
 class Harvester(eqx.Module):

@@ -16,13 +16,14 @@ An optional block adds the piezoelectric patch and its load (`feh_jax/_piezo.py`
 Free-form top-level keys are allowed (they are ignored, e.g. `"notes"`), unless they look
 like a misspelt section (`"efects"`). Inside `beam`, `vi` and `fluid` every key must be
 known. Loading validates everything and raises `ValueError` naming the offending key, with
-a suggestion for a typo (`beam.Lenght`: did you mean `L` (length)?).
+a suggestion for a typo (`beam.Lenght`: did you mean `L` (length)?), and refuses a value
+outside the broad physical range its class declares (`beam.E = 1e300`: the `limits` of its
+[`Coefficient`][]) and more modes than the model supports (`MAX_MODES`).
 """
 
 from __future__ import annotations
 
 import difflib
-import json
 import os
 
 import numpy as np
@@ -30,8 +31,9 @@ import numpy as np
 from ._beam import Beam
 from ._coefficient import coefficient_info
 from ._effects import make_effect
+from ._inputs import read_json
 from ._jsonio import write_json
-from ._model import Fluid, Harvester, VibrationInducer
+from ._model import MAX_MODES, Fluid, Harvester, VibrationInducer
 from ._piezo import Electrical
 
 __all__ = ["model_from_dict", "model_to_dict", "load_params", "save_params"]
@@ -110,7 +112,7 @@ def model_from_dict(d: dict, source: str = "params") -> Harvester:
                 raise ValueError(f"{source}: {section}.{k} must be > 0, got {v}")
             if not info.admissible(v):
                 raise ValueError(f"{source}: {section}.{k} must be >= 0, got {v}")
-            vals[section][k] = v
+            vals[section][k] = info.check_limits(f"{source}: {section}.{k}", v)
     effects_d = d.get("effects", {})
     if not isinstance(effects_d, dict):
         raise ValueError(f"{source}: effects must be an object {{name: {{coefficient: value}}}}")
@@ -125,8 +127,11 @@ def model_from_dict(d: dict, source: str = "params") -> Harvester:
         except ValueError as e:
             raise ValueError(f"{source}: {e}") from None
     n_modes = d.get("n_modes", 1)
-    if isinstance(n_modes, bool) or not isinstance(n_modes, int) or n_modes < 1:
-        raise ValueError(f"{source}: n_modes must be a positive integer, got {n_modes!r}")
+    if isinstance(n_modes, bool) or not isinstance(n_modes, int) or not 1 <= n_modes <= MAX_MODES:
+        raise ValueError(
+            f"{source}: n_modes must be an integer from 1 to {MAX_MODES} (the modes this "
+            f"model supports), got {n_modes!r}"
+        )
     model = Harvester(
         beam=Beam(**vals["beam"]),
         vi=VibrationInducer(**vals["vi"]),
@@ -182,12 +187,7 @@ def model_to_dict(model: Harvester) -> dict:
 def load_params(path) -> Harvester:
     """Read and validate a `params.json`."""
     path = os.fspath(path)
-    try:
-        with open(path) as fh:
-            d = json.load(fh)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not valid JSON ({e})") from None
-    return model_from_dict(d, source=path)
+    return model_from_dict(read_json(path), source=path)
 
 
 def save_params(model: Harvester, path, extra: dict | None = None) -> None:
