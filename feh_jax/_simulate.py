@@ -234,7 +234,10 @@ def simulate(
 
     **Returns:** a [`Trajectory`][].
 
-    **Raises:** `TypeError` for a wrong type, or a table passed where `U` belongs.
+    **Raises:** `TypeError` for a wrong type, or a table passed where `U` belongs;
+    `ValueError` for a concrete `t1`, `fs` or fixed step `dt` that is not finite and > 0, a
+    non-finite initial state, a U that is not finite and > 0 or lies more than ten times
+    beyond the table's fastest speed ([`ForceTable`][]`.check_speed`).
     """
     import diffrax
 
@@ -242,6 +245,8 @@ def simulate(
     if ts is None:
         if t1 is None:
             raise ValueError("give either t1 (with fs) or ts")
+        _check_positive("t1", t1, "s")
+        _check_positive("fs", fs, "Hz")
         _check_memory(int(float(t1) * float(fs)) + 1, model)
         ts = sample_times(float(t1), float(fs))
     if not isinstance(ts, jax.core.Tracer):
@@ -264,6 +269,9 @@ def simulate(
         U = eqx.error_if(U, U <= 0, "flow speed U must be > 0")
     elif not bool(U > 0):
         raise ValueError(f"flow speed U must be > 0, got {float(U)}")
+    else:
+        _check_speed(float(U), table)
+    _check_start_and_step(w0, v0, y0, None if adaptive else dt)
     model, table = jax.tree.map(_traced, (model, table))
     solver = diffrax.Tsit5() if solver is None else solver
     if adaptive:
@@ -337,6 +345,31 @@ def _memory_limit():
         return 0.5 * os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
     except (ValueError, OSError, AttributeError):  # pragma: no cover - non-POSIX
         return 8e9
+
+
+def _check_positive(name, value, unit):
+    """Refuse a concrete time, rate or step that is not finite and > 0 (`inf` or `nan`
+    would overflow the sample count or fill the run with NaN)."""
+    if _concrete(value) and not (np.isfinite(v := float(np.asarray(value))) and v > 0):
+        raise ValueError(f"simulate: {name} must be finite and > 0 ({unit}), got {v}")
+
+
+def _check_start_and_step(w0, v0, y0, dt):
+    """Refuse a concrete initial state that is not finite, and a fixed step `dt` (None:
+    adaptive) that is not finite and > 0 (a negative or NaN step filled rows with inf)."""
+    for name, x in (("w0", w0), ("v0", v0)) if y0 is None else (("y0", y0),):
+        if _concrete(x) and not np.all(np.isfinite(np.asarray(x))):
+            raise ValueError(f"simulate: {name} must be finite, got {np.asarray(x)}")
+    if dt is not None:
+        _check_positive("dt (the fixed step)", dt, "s")
+
+
+def _check_speed(U: float, table):
+    """Refuse an infinite U, or one far beyond the table's speeds (`ForceTable.check_speed`)."""
+    if not np.isfinite(U):
+        raise ValueError(f"simulate: flow speed U must be finite, got {U}")
+    if _concrete(table.U):
+        table.check_speed("simulate", U)
 
 
 def _check_memory(n, model):

@@ -159,7 +159,7 @@ def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out, strict):
             raise ValueError(f"--U must be > 0, got {U}")
         model, tb = _load(params, table)
         adaptive = fixed_step is None
-        dt = fixed_step or 2e-3
+        dt = 2e-3 if fixed_step is None else fixed_step  # 0 is refused, not replaced
         # A failure raises the library's message (static divergence named where it is).
         traj = sim(model, U, tb, t1=t1, fs=fs, w0=w0, v0=v0, adaptive=adaptive, dt=dt, check=False)
     except (ValueError, RuntimeError) as e:
