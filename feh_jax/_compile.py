@@ -30,6 +30,7 @@ static argument without a stable key) is traced as by `eqx.filter_jit`.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -61,6 +62,7 @@ _CACHE_DIR: list = [None]
 _STORE: list = [False]
 _SUFFIX = ".exported"
 _NO_SERIALISER: list = []  # the ImportError, once warned
+_WARNED: set = set()  # the folders where storing failed, each warned about once
 
 
 def bucket(n: int, minimum: int = 64) -> int:
@@ -119,12 +121,23 @@ def enable_compilation_cache(path=None, *, store_programs: bool | None = None) -
     """
     if env_flag("FEH_JAX_NO_CACHE"):
         return None
-    path = Path(path).expanduser() if path is not None else cache_dir()
-    # A folder of its own for JAX's entries: with a size limit JAX 0.10.2 reads the access
-    # time of every entry before each write, and one entry written without a limit (another
-    # tool, an older feh_jax, which wrote to `path` itself) made every later write fail.
-    (path / "xla").mkdir(parents=True, exist_ok=True)
+    try:
+        path = Path(path).expanduser() if path is not None else cache_dir()
+        _prepare(path)
+    except (OSError, RuntimeError) as e:  # RuntimeError: no home folder to expand
+        warnings.warn(
+            f"feh_jax: the compilation cache folder {path or '~/.cache/feh_jax'} cannot be "
+            f"used ({e}); running without the cache (set FEH_JAX_CACHE_DIR to a writable "
+            "folder, or FEH_JAX_NO_CACHE=1)",
+            UserWarning,
+            stacklevel=2,
+        )
+        return None
     jax.config.update("jax_compilation_cache_dir", str(path / "xla"))
+    # JAX (0.10.2) also points XLA's GPU autotuning cache into the folder, and that path is
+    # part of every entry's key: a cache moved or restored elsewhere would never hit. The
+    # compiled programs hold the autotuned kernels already; without it the key has no path.
+    jax.config.update("jax_persistent_cache_enable_xla_caches", "none")
     # Every program, however small: loading one takes milliseconds, compiling the many small
     # eager ops of a CLI call took seconds of a warm start (benchmarks/README.md).
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
@@ -148,6 +161,37 @@ def enable_compilation_cache(path=None, *, store_programs: bool | None = None) -
             stacklevel=2,
         )
     return path
+
+
+def _prepare(path: Path) -> None:
+    """Create the cache's folders and prove them writable, as JAX and the store will need
+    them: an entry, JAX's lock file (`xla/.lockfile`), a stored program.
+
+    **Raises:** `OSError` (a file where the folder belongs, a read-only folder, a full disk).
+    """
+    # A folder of its own for JAX's entries: with a size limit JAX 0.10.2 reads the access
+    # time of every entry before each write, and one entry written without a limit (another
+    # tool, an older feh_jax, which wrote to `path` itself) made every later write fail.
+    for sub in ("xla", "exported"):
+        (path / sub).mkdir(parents=True, exist_ok=True)
+        probe = path / sub / f".probe-{os.getpid()}-{id(path)}"
+        probe.write_bytes(b"feh_jax")
+        probe.unlink()
+    with open(path / "xla" / ".lockfile", "a"):
+        pass
+
+
+def _warn_folder(folder: Path, e: Exception) -> None:
+    """One warning per folder and process that stored programs cannot be kept or read
+    there (the run goes on, tracing them)."""
+    if str(folder) not in _WARNED:
+        _WARNED.add(str(folder))
+        warnings.warn(
+            f"feh_jax: programs cannot be stored in or read from {folder} ({e}); running "
+            "without them",
+            UserWarning,
+            stacklevel=4,
+        )
 
 
 @functools.cache
@@ -318,7 +362,7 @@ def exported(fn):
     host callbacks, or whenever the export fails (a host callback in the program), `fn` is
     traced and compiled as by `eqx.filter_jit`. The compiled program is named after `fn`."""
     jitted = eqx.filter_jit(fn)
-    programs: dict = {}  # key -> (jitted call of the Exported, output treedef); None: refused
+    programs: dict = {}  # key -> (jitted call, output treedef, file it came from); None: refused
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
@@ -333,8 +377,20 @@ def exported(fn):
         prog = programs[key]
         if prog is None:
             return jitted(*args)
-        call, out_tree = prog
-        return jax.tree.unflatten(out_tree, call(*leaves))
+        call, out_tree, path = prog
+        if path is None:
+            return jax.tree.unflatten(out_tree, call(*leaves))
+        # The first call of a program read from disk: one that fails to compile or run (a
+        # file that does not match its key) is removed and exported afresh.
+        try:
+            out = call(*leaves)
+        except Exception as e:
+            _discard(path, e)
+            # Not removable (a read-only cache): traced, as without a store.
+            programs[key] = None if path.exists() else _load_or_export(fn, *keyed)
+            return wrapper(*args)
+        programs[key] = (call, out_tree, None)
+        return jax.tree.unflatten(out_tree, out)
 
     wrapper.jitted = jitted
     wrapper.programs = programs
@@ -432,32 +488,56 @@ def _named_call(exp, name):
     return jax.jit(call)
 
 
-def _read(path: Path, key: str):
-    """(Exported, output treedef) from a stored file, or None where it is absent; a damaged
-    or mismatched file is reported and stored afresh."""
-    if not path.exists():
+def _read(path: Path, key: str, leaves):
+    """(Exported, output treedef) from a stored file, or None where it is absent or cannot
+    be used: a damaged file (truncated, altered: its checksum tells) or one that does not
+    match the call is removed, with a warning naming it, and stored afresh."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return None
+    except OSError as e:  # an unreadable folder: run without it
+        _warn_folder(path.parent, e)
         return None
     try:
-        head, _, body = path.read_bytes().partition(b"\n")
+        head, _, body = data.partition(b"\n")
         meta = json.loads(head)
         if meta.get("key") != key:
             raise ValueError("the key inside differs from its name")
+        if meta.get("sha256") != hashlib.sha256(body).hexdigest():
+            raise ValueError("its checksum does not match: truncated or altered")
+        exp = jax.export.deserialize(bytearray(body))
+        if [(tuple(a.shape), str(a.dtype)) for a in exp.in_avals] != [
+            _aval_key(x)[:2] for x in leaves
+        ]:
+            raise ValueError("its arguments' shapes differ from the call's")
         out_tree = jax.tree.structure(_rebuild(meta["out"]))
-        return jax.export.deserialize(bytearray(body)), out_tree
+        if out_tree.num_leaves != len(exp.out_avals):
+            raise ValueError("its outputs differ from the structure it records")
+        return exp, out_tree
     except Exception as e:
-        msg = f"feh_jax: stored program {path} unreadable ({e}); storing it afresh"
-        warnings.warn(msg, stacklevel=4)
+        _discard(path, e)
         return None
 
 
+def _discard(path: Path, e: Exception) -> None:
+    """Remove a stored program that cannot be used, saying which and why."""
+    try:
+        path.unlink(missing_ok=True)
+        done = "removed; storing it afresh"
+    except OSError as err:
+        done = f"could not be removed ({err})"
+    warnings.warn(f"feh_jax: stored program {path} unusable ({e}); {done}", stacklevel=5)
+
+
 def _load_or_export(fn, key, leaves, dyn_tree, static):
-    """(jitted call, output treedef) from the stored program, else export and store it;
-    None where `fn` cannot be exported."""
+    """(jitted call, output treedef, the file it was read from or None) from the stored
+    program, else export and store it; None where `fn` cannot be exported."""
     folder = Path(_CACHE_DIR[0]) / "exported"
     path = folder / f"{fn.__name__}-{key}{_SUFFIX}"
-    stored = _read(path, key)
+    stored = _read(path, key, leaves)
     if stored is not None:
-        return _named_call(stored[0], fn.__name__), stored[1]
+        return _named_call(stored[0], fn.__name__), stored[1], path
     box = []
 
     def flat(*xs):
@@ -471,11 +551,12 @@ def _load_or_export(fn, key, leaves, dyn_tree, static):
         exp = jax.export.export(jax.jit(flat))(*specs)
         out_tree = box[-1]
         skeleton = jax.tree.unflatten(out_tree, [_LEAF] * out_tree.num_leaves)
-        meta = json.dumps({"key": key, "out": _describe(skeleton)})
-        if jax.tree.structure(_rebuild(json.loads(meta)["out"])) != out_tree:
+        out = _describe(skeleton)
+        if jax.tree.structure(_rebuild(json.loads(json.dumps(out)))) != out_tree:
             return None
         # Without its VJP (`vjp_order=0`): the stored program is for calls outside `grad`.
         body = exp.serialize()
+        meta = json.dumps({"key": key, "sha256": hashlib.sha256(body).hexdigest(), "out": out})
     except ImportError as e:  # jax.export serialises with flatbuffers, a dependency
         if not _NO_SERIALISER:
             _NO_SERIALISER.append(e)
@@ -483,12 +564,14 @@ def _load_or_export(fn, key, leaves, dyn_tree, static):
         return None
     except Exception:  # not exportable (host callback, non-array output, ...): trace as usual
         return None
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_bytes(meta.encode() + b"\n" + body)
         os.replace(tmp, path)
-    except OSError as e:  # a read-only cache still runs, without the stored program
-        warnings.warn(f"feh_jax: could not store the exported program {path}: {e}", stacklevel=3)
+    except OSError as e:  # a read-only or full cache still runs, without the stored program
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        _warn_folder(folder, e)
     # The same program as a later process reads, so both compile one module.
-    return _named_call(jax.export.deserialize(bytearray(body)), fn.__name__), out_tree
+    return _named_call(jax.export.deserialize(bytearray(body)), fn.__name__), out_tree, None
