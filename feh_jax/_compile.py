@@ -25,7 +25,9 @@ code when read), keyed by the structure and shapes of the arguments, the static 
 equinox lowers a check, the versions of the libraries and a hash of feh_jax's own source, so
 that a second process loads it instead of tracing (the persistent cache then supplies the
 compiled binary). Anything that cannot be stored (a host callback, several devices, a
-static argument without a stable key) is traced as by `eqx.filter_jit`.
+static argument without a stable key) is traced as by `eqx.filter_jit`. A fault of the cache
+never breaks a run: an unusable folder is skipped with one warning, a damaged or
+mismatched stored program is removed, named and stored afresh.
 """
 
 from __future__ import annotations
@@ -117,7 +119,11 @@ def enable_compilation_cache(path=None, *, store_programs: bool | None = None) -
     nothing with `EQX_ON_ERROR=nan`; your own `eqx.error_if` then returns NaN instead of
     raising.
 
-    **Returns:** the cache folder, or None when turned off.
+    A folder that cannot be used (a file in its place, read-only, no home folder, its lock
+    file not openable) is proved so before anything is set, and the process runs without
+    the cache, with one `UserWarning` that names it (docs: compilation, what survives what).
+
+    **Returns:** the cache folder, or None when turned off or unusable.
     """
     if env_flag("FEH_JAX_NO_CACHE"):
         return None
