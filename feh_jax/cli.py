@@ -277,7 +277,7 @@ def calibrate(
             max_iter=max_iter,
             log=_log,
         )
-    except ValueError as e:
+    except (ValueError, RuntimeError) as e:  # a solver failure: the library's message
         _fail(e)
     folder.begin()
     msgs = list(dict.fromkeys(early + [str(i) for i in check_fit(res.model, camp, tb)]))
@@ -341,7 +341,7 @@ def sweep(params, table, U, t1, method, out, overwrite, no_figures, strict):
         if t1 is None:
             t1 = 5.0 if method == "orbit" else 30.0
         res = run(model, Us, tb, t1=t1, method=method)
-    except ValueError as e:
+    except (ValueError, RuntimeError) as e:  # a solver failure: the library's message
         _fail(e)
     folder.begin()
     res.save_json(os.path.join(out, "sweep.json"))
@@ -415,7 +415,7 @@ def diagnose(campaign, params, table, free, candidates, out, overwrite, **settin
             settings=DiagnoseSettings(**settings),
             log=_log,
         )
-    except ValueError as e:
+    except (ValueError, RuntimeError) as e:  # a solver failure: the library's message
         _fail(e)
     folder.begin()
     fit = check_fit(d.model, camp, tb, window=settings["window"] + settings["transient"])
@@ -494,7 +494,7 @@ def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, o
             ds_max=ds_max,
             max_points=max_points,
         )
-    except ValueError as e:
+    except (ValueError, RuntimeError) as e:  # a solver failure: the library's message
         _fail(e)
     folder.begin()
     br.save_json(os.path.join(out, "branch.json"), amplitude_key="amplitude_m")
@@ -569,7 +569,7 @@ def optimize(params, table, U, free, steps, t1, out, overwrite, no_figures):
         model = design_start(model, Us[0], tb, t1=t1, log=_log)
         settings = DesignSettings(steps=steps, t1=t1)
         res = optimize_design(model, Us, _split(free), tb, settings=settings, log=_log)
-    except ValueError as e:
+    except (ValueError, RuntimeError) as e:  # a solver failure: the library's message
         _fail(e)
     folder.begin()
     res.save(os.path.join(out, "optimize.json"))

@@ -2,6 +2,7 @@
 file), the value and the expected range: never a traceback, a hang or rows of NaN."""
 
 import copy
+import importlib
 import json
 
 import numpy as np
@@ -170,3 +171,21 @@ def test_a_fixed_step_is_used_as_given(tmp_path):
     ref = fj.simulate(fj.default_model(), 0.63, t1=0.2, fs=50.0, adaptive=False, dt=0.004)
     w = np.loadtxt(out, delimiter=",", skiprows=1, usecols=1)
     np.testing.assert_allclose(w, np.asarray(ref.w), rtol=1e-9, atol=1e-15)
+
+
+@pytest.mark.parametrize(
+    "module, name, args",
+    [
+        ("_sweep", "sweep", ["sweep", "--U", "0.6:0.65:2", "--no-figures"]),
+        ("_harvester_continuation", "harvester_continuation", ["continue", "--U", "0.6:0.65"]),
+    ],
+)
+def test_other_commands_report_the_solvers_message(tmp_path, monkeypatch, module, name, args):
+    # As for simulate: a RuntimeError from the library is one line and exit 1, not a traceback.
+    def fails(*a, **k):
+        raise RuntimeError(f"{name}: the solver reached max_steps")
+
+    monkeypatch.setattr(importlib.import_module(f"feh_jax.{module}"), name, fails)
+    r = CliRunner().invoke(main, [*args, "--out", str(tmp_path / "o")])
+    assert r.exit_code == 1 and "the solver reached max_steps" in r.output, r.output
+    assert isinstance(r.exception, SystemExit)
