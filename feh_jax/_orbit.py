@@ -78,7 +78,9 @@ class Orbit(eqx.Module):
     # `observe` outputs at the phases `s_k`).
     @property
     def amplitude_m(self):
-        """Tip amplitude, half peak to peak (m), from the spectrally interpolated orbit."""
+        """Tip amplitude, half peak to peak (m), from the spectrally interpolated orbit. (A
+        sweep's `amplitude_m` is the fundamental, `harmonics_m(1)[0]`; it reports this value
+        as `half_peak_to_peak_m`.)"""
         return half_peak_to_peak(self.out["w"])
 
     @property

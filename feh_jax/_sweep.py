@@ -40,7 +40,7 @@ from ._orbit import (
 )
 from ._power import power_balance
 from ._simulate import Trajectory
-from ._spectra import oscillation
+from ._spectra import dominant_harmonic, oscillation
 from ._stability import critical_velocities, rest_margins, static_divergence
 from ._validity import check_values, deflection_limit
 
@@ -53,7 +53,9 @@ STATUS = ("ok", "decayed", "static_divergence", "left_table", "solver_failure")
 class SweepResult:
     """Per-lane results of [`sweep`][] (NumPy arrays of shape `(lanes,)`).
 
-    **Fields:** `axes` {name: values of each lane}; `amplitude_m`, `frequency_Hz`,
+    **Fields:** `axes` {name: values of each lane}; `amplitude_m` (m, the amplitude of the
+    tip's fundamental, as in [`feh_jax.oscillation`][], for every method),
+    `half_peak_to_peak_m` (m, half the steady peak-to-peak tip motion), `frequency_Hz`,
     `P_f_to_VI_W`, `P_f_to_b_W`, `max_abs_alpha_r_deg`; `status` (strings of `STATUS`);
     `growth_rate` (1/s, largest real part of the rest eigenvalues); `grid_shape`;
     `onset_velocity` (the first destabilising Hopf point), `divergence_velocity` (m/s or
@@ -85,6 +87,7 @@ class SweepResult:
     crossings: list = dataclasses.field(default_factory=list)
     stable: list = dataclasses.field(default_factory=list)
     method_used: list = dataclasses.field(default_factory=list)
+    half_peak_to_peak_m: np.ndarray | None = None
 
     @property
     def U(self):
@@ -211,9 +214,11 @@ def _lane(traj, i) -> Trajectory:
 def _transient_results(model, table, traj, static, w0, discard):
     """Each lane's status and steady results from its transient: `(status, columns)`,
     `columns` the arrays `amplitude_m, frequency_Hz, P_f_to_VI_W, P_f_to_b_W,
-    max_abs_alpha_r_deg, P_el_W, V_amplitude_V` (NaN where a lane has none)."""
+    max_abs_alpha_r_deg, P_el_W, V_amplitude_V, half_peak_to_peak_m` (NaN where a lane has
+    none); `amplitude_m` is the fundamental's amplitude, as in `oscillation`."""
     lanes = len(static)
-    amp, freq, pvi, pfb, amax, pel, vamp = cols = tuple(np.full(lanes, np.nan) for _ in range(7))
+    cols = tuple(np.full(lanes, np.nan) for _ in range(8))
+    amp, freq, pvi, pfb, amax, pel, vamp, hpp = cols
     status = []
     for i in range(lanes):
         tr = _lane(traj, i)
@@ -233,13 +238,17 @@ def _transient_results(model, table, traj, static, w0, discard):
             continue
         amax[i] = np.rad2deg(float(tr.max_abs_alpha_r))
         o = oscillation(tr, discard)
-        tail = w[int(len(w) * 0.9) :]
+        k = int(len(w) * 0.9)
+        tail = w[k:]
         if np.ptp(tail) < 1e-2 * w0:
             status.append("decayed")
-            amp[i] = 0.5 * np.ptp(tail)
+            # The fundamental of the last tenth, the size the motion has decayed to.
+            amp[i] = dominant_harmonic(np.asarray(tr.t)[k:], tail)["amplitude_m"]
+            hpp[i] = 0.5 * np.ptp(tail)
             continue
         status.append("left_table" if float(tr.fraction_outside_table) > 0.01 else "ok")
         amp[i], freq[i] = o["amplitude_m"], o["frequency_Hz"]
+        hpp[i] = o["half_peak_to_peak_m"]
         bal = power_balance(tr, discard)
         pvi[i], pfb[i] = bal["P_f_to_VI_W"], bal["P_f_to_b_W"]
         if model.electrical is not None:
@@ -302,6 +311,7 @@ def _orbit_lanes(model, table, x, names, y0s, Ts, n_steps):
             pel = vamp = jnp.asarray(jnp.nan)
         return (
             o.result,
+            o.harmonics_m(1)[0],
             o.amplitude_m,
             o.frequency_Hz,
             o.mean("P_f_to_VI"),
@@ -346,11 +356,12 @@ def _refine_by_orbits(res, model, table, traj, x, names, fs, n_steps):
     j = int(np.argmax(seeded))
     y0s[~seeded], Ts[~seeded] = y0s[j], Ts[j]
     out = _orbit_lanes(model, table, x, names, jnp.asarray(y0s), jnp.asarray(Ts), n_steps)
-    result, amp, freq, pvi, pfb, amax, stable, resid, pel, vamp = (np.asarray(a) for a in out)
+    result, amp, hpp, freq, pvi, pfb, amax, stable, resid, pel, vamp = (np.asarray(a) for a in out)
     for i in range(lanes):
         if not seeded[i] or result[i] != 0 or not np.isfinite(amp[i]):
             continue
         res.amplitude_m[i], res.frequency_Hz[i] = amp[i], freq[i]
+        res.half_peak_to_peak_m[i] = hpp[i]
         res.P_f_to_VI_W[i], res.P_f_to_b_W[i] = pvi[i], pfb[i]
         res.max_abs_alpha_r_deg[i] = np.rad2deg(amax[i])
         if model.electrical is not None:
@@ -403,7 +414,7 @@ def sweep(
     - `method`: `"transient"`, or `"orbit"`: each oscillating lane's transient (use a short
       `t1`, e.g. 5 s) seeds a periodic-orbit Newton solve ([`feh_jax.harvester_orbit`][],
       `n_steps` per period), all lanes in one vmap; the lane then reports the orbit's
-      amplitude (half peak to peak), frequency, powers (with an electrical block also
+      fundamental amplitude (`amplitude_m`) and half peak to peak, frequency, powers (with an electrical block also
       `P_el_W`, `V_amplitude_V` and the efficiency) and Floquet stability. A lane whose
       Newton solve fails keeps its transient result (`method_used` says which).
 
@@ -417,7 +428,7 @@ def sweep(
     devices = jax.devices() if devices is None else list(devices)
     x, traj, growth, static = _dispatch(model, table, values, names, devices, t1, fs, dt, w0)
     status, cols = _transient_results(model, table, traj, static, w0, discard)
-    amp, freq, pvi, pfb, amax, pel, vamp = cols
+    amp, freq, pvi, pfb, amax, pel, vamp, hpp = cols
     res = SweepResult(
         axes=dict(zip(names, values.T, strict=True)),
         amplitude_m=amp,
@@ -429,6 +440,7 @@ def sweep(
         growth_rate=growth,
         grid_shape=tuple(len(v) for v in axes.values()),
         n_devices=len(devices),
+        half_peak_to_peak_m=hpp,
     )
     if model.electrical is not None:
         res.P_el_W, res.V_amplitude_V = pel, vamp

@@ -104,7 +104,8 @@ def test_sweep_by_orbits_matches_single_orbits(model, table):
     assert res.method_used == ["orbit", "orbit"] and res.stable == [True, True]
     for i, U in enumerate(Us):
         o = fj.harvester_orbit(model, U, table, n_steps=64)
-        assert res.amplitude_m[i] == pytest.approx(float(o.amplitude_m), rel=1e-9)
+        assert res.half_peak_to_peak_m[i] == pytest.approx(float(o.amplitude_m), rel=1e-9)
+        assert res.amplitude_m[i] == pytest.approx(float(o.harmonics_m(1)[0]), rel=1e-9)
         assert res.frequency_Hz[i] == pytest.approx(float(o.frequency_Hz), rel=1e-9)
     with pytest.raises(ValueError, match="method"):
         fj.sweep(model, Us, table=table, t1=1.0, method="bogus", critical=False)

@@ -162,3 +162,15 @@ def test_open_circuit_patch_lane_status_agrees_with_rest_bifurcations(table):
     res = fj.sweep(pm, [short + 0.005, U_div - 0.005, U_div + 0.005], table, t1=2.0)
     assert res.divergence_velocity == pytest.approx(U_div, rel=1e-6)
     assert [s == "static_divergence" for s in res.status] == [False, False, True]
+
+
+def test_amplitude_means_the_fundamental_for_every_method(model, table):
+    """`amplitude_m` is the fundamental for transient and orbit lanes alike (they were 6.5 %
+    apart when orbit lanes reported half peak to peak); `half_peak_to_peak_m` is in every lane."""
+    tr = fj.sweep(model, [0.63], table, t1=30.0, critical=False)
+    orb = fj.sweep(model, [0.63], table, t1=5.0, method="orbit", n_steps=64, critical=False)
+    assert orb.method_used == ["orbit"]
+    assert orb.amplitude_m[0] == pytest.approx(tr.amplitude_m[0], rel=5e-3)
+    assert orb.half_peak_to_peak_m[0] == pytest.approx(tr.half_peak_to_peak_m[0], rel=5e-3)
+    assert orb.half_peak_to_peak_m[0] > 1.03 * orb.amplitude_m[0]
+    assert "half_peak_to_peak_m" in tr.to_dict()
