@@ -65,7 +65,9 @@ class Branch:
     name; `status` why the continuation stopped; `trivial_error` `(n,)` how far the
     multiplier nearest 1 lies from it (exactly 1 for the exact orbit: the error of the
     monodromy matrix), and `warnings` where it exceeds [`TRIVIAL_TOL`][] (there the stability
-    and the crossings beside the point are not reliable: each crossing carries `reliable`).
+    and the crossings beside the point are not reliable: each crossing carries `reliable`,
+    each point `reliable`); `warnings` also says when the branch stopped short of its range
+    (`max_points` or `step_too_small`).
     """
 
     s: np.ndarray
@@ -85,6 +87,14 @@ class Branch:
     def frequency(self):
         return 1.0 / self.T
 
+    @property
+    def reliable(self) -> np.ndarray:
+        """Per point: the trivial multiplier within [`TRIVIAL_TOL`][] of 1, so that its
+        stability can be told (all True where `trivial_error` is unknown)."""
+        if self.trivial_error is None:
+            return np.ones(len(self.p), bool)
+        return np.asarray(self.trivial_error) <= TRIVIAL_TOL
+
     @classmethod
     def empty(cls, param: str, status: str) -> Branch:
         """A branch without points: the continuation could not start (`status` says why)."""
@@ -102,6 +112,7 @@ class Branch:
             amplitude_key: [float(x) for x in self.amplitude],
             "frequency_Hz": [float(x) for x in self.frequency],
             "stable": [bool(x) for x in self.stable],
+            "reliable": [bool(x) for x in self.reliable],
             "bifurcations": [
                 {
                     "type": b["type"],
@@ -289,7 +300,26 @@ def continuation(
     first = (np.asarray(x), np.asarray(t), (float(amp), np.asarray(mu)))
     steps = _Steps(ds, ds_min, ds_max, max_points, (p_lo, p_hi), min_amplitude, tol)
     pts, tans, data, status = _march(fam, first, steps)
-    return _assemble(fam, pts, tans, data, param, status, tol)
+    br = _assemble(fam, pts, tans, data, param, status, tol)
+    br.warnings += _short_of_range(br, steps, float(p_range[1]))
+    return br
+
+
+def _short_of_range(br, steps, p_stop):
+    """The warning of a branch that stopped before leaving its range or reaching the rest
+    branch (out of `max_points`, or its step shrank below `ds_min`)."""
+    if br.status not in ("max_points", "step_too_small") or not len(br.p):
+        return []
+    why = (
+        f"ran out of max_points = {steps.max_points}"
+        if br.status == "max_points"
+        else f"its step fell below ds_min = {steps.ds_min:g}"
+    )
+    return [
+        f"the branch stopped at {br.param} = {br.p[-1]:.4g}, short of the requested "
+        f"{steps.p_range[0]:.4g}..{steps.p_range[1]:.4g} (towards {p_stop:.4g}): it {why}"
+        + (" (raise max_points or ds_max)" if br.status == "max_points" else "")
+    ]
 
 
 def _start(y0, T, p0, hopf, c, o, width):

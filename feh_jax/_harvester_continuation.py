@@ -16,6 +16,7 @@ from ._hopf import cycle_side, hopf_cycle, hopf_normal_form
 from ._model import vector_field
 from ._orbit import harvester_orbit, orbit_guess
 from ._stability import rest_bifurcations
+from ._validity import deflection_limit
 
 __all__ = ["harvester_continuation"]
 
@@ -72,7 +73,9 @@ def harvester_continuation(
     `amplitude_scale` the tip amplitude (m) that scales the state in the arclength; `ds`,
     `ds_max`, `max_points` as in [`continuation`][].
 
-    **Returns:** a [`Branch`][] whose `amplitude` is the tip's half peak to peak (m).
+    **Returns:** a [`Branch`][] whose `amplitude` is the tip's half peak to peak (m); its
+    `warnings` also say where the amplitude passes the small-deflection limit
+    ([`feh_jax.validity`][]).
 
     **Raises:** `TypeError` for the old order `(model, table, p_range)`.
     """
@@ -126,6 +129,7 @@ def harvester_continuation(
             max(float(orb.amplitude_m), 1e-6) / abs(z[0]), 2 * np.pi / float(orb.T)
         )
         br = continuation(vector_field, orb.y0, orb.T, p0, **kw)
+    br.warnings += _past_small_deflection(model, br)
     br.bifurcations = sorted(
         br.bifurcations
         + [{"type": b["type"], "p": b["p"], "amplitude": 0.0, "index": -1} for b in rest],
@@ -154,3 +158,18 @@ def _from_hopf(model, h, start, eps, z_tip, dp, kw):
     )
     br.status = f"{br.status}; started from the Hopf point by {used}"
     return br
+
+
+def _past_small_deflection(model, br):
+    """The warning of a branch whose tip amplitude passes the small-deflection limit."""
+    L = float(model.beam.L)
+    limit = deflection_limit(model) * L
+    past = np.nonzero(np.asarray(br.amplitude) > limit)[0]
+    if not past.size:
+        return []
+    return [
+        f"the branch's tip amplitude reaches {np.max(br.amplitude) * 1e3:.3g} mm, past the "
+        f"small-deflection limit {limit * 1e3:.3g} mm (|w|/L = {limit / L:.3g}) for "
+        f"{past.size} points, first at {br.param} = {br.p[past[0]]:.4g}: the linear beam does not "
+        "hold there"
+    ]

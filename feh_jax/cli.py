@@ -476,6 +476,7 @@ def _continuation_range(U, param, prange):
 @click.option("--max-points", default=150, show_default=True)
 @_OUT_DIR
 @_NO_FIGURES
+@_STRICT
 def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, out, **flags):
     """Continue the branch of limit cycles; write branch.json and bifurcation.png."""
     from ._harvester_continuation import harvester_continuation
@@ -503,7 +504,6 @@ def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, o
 
         plots.bifurcation_diagram(br, os.path.join(out, "bifurcation.png"))
     folder.finish()
-    _warnings(br.warnings, False)
     counts = {}
     for b in br.bifurcations:
         counts[b["type"]] = counts.get(b["type"], 0) + 1
@@ -514,6 +514,7 @@ def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, o
         "status": br.status,
     }
     click.echo(json.dumps(summary))
+    _warnings(br.warnings, flags["strict"], out)
 
 
 @main.command("infer-defaults")

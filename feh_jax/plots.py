@@ -458,7 +458,8 @@ _BIF_MARKERS = {
 
 def bifurcation_diagram(branch, path=None, ax=None, xlabel=None):
     """Tip amplitude (mm) against the parameter of a [`Branch`][]: stable cycles solid,
-    unstable dashed, the rest position at zero amplitude, markers at the bifurcations."""
+    unstable dashed, the rest position at zero amplitude, markers at the bifurcations, hollow
+    grey circles at the points whose stability is not reliable (`Branch.reliable`)."""
     fig = None
     if ax is None:
         fig, ax = _subplots(path, figsize=(6.4, 4.2))
@@ -473,6 +474,19 @@ def bifurcation_diagram(branch, path=None, ax=None, xlabel=None):
             start = i
     ax.plot([], [], "k-", label="stable cycle")
     ax.plot([], [], "k--", label="unstable cycle")
+    bad = ~np.asarray(getattr(branch, "reliable", np.ones(len(p), bool)), bool)
+    if bad.any():  # stability not told there: hollow grey markers over the line
+        ax.plot(
+            p[bad],
+            a[bad],
+            "o",
+            color="0.55",
+            mfc="white",
+            ms=4,
+            mew=1.0,
+            zorder=3,
+            label="stability not reliable",
+        )
     seen = set()
     for b in branch.bifurcations:
         mk, col = _BIF_MARKERS[b["type"]]

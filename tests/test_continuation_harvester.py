@@ -165,3 +165,52 @@ def test_continuation_bad_start_and_old_order(model, table):
         fj.harvester_continuation(model, (0.5, 0.7), table, start="hopf")
     with pytest.raises(TypeError, match=r"harvester_continuation\(model, p_range, table\)"):
         fj.harvester_continuation(model, table, (0.5, 0.7))
+
+
+def test_cli_continue_marks_unreliable_points_and_strict_fails(tmp_path):
+    """A coarse, short run on the default model: branch.json says per point whether its
+    stability is reliable, a branch out of max_points warns that it stopped short of the
+    range, and --strict turns the warnings into a non-zero exit (outputs still written)."""
+    out = tmp_path / "out"
+    args = ["continue", "--U", "0.6:0.7", "--n-steps", "32", "--max-points", "4"]
+    r = CliRunner().invoke(main, args + ["--out", str(out), "--strict"])
+    assert r.exit_code != 0 and "--strict" in r.stderr
+    assert "short of the requested" in r.stderr and "max_points = 4" in r.stderr
+    d = json.loads((out / "branch.json").read_text())
+    assert d["status"] == "max_points" and len(d["reliable"]) == len(d["U"]) == 4
+    err = np.array(d["trivial_multiplier_error"])
+    assert d["reliable"] == [bool(e <= 1e-2) for e in err]
+    assert (out / "bifurcation.png").stat().st_size > 10_000
+
+
+def _branch(amplitude, trivial_error):
+    n = len(amplitude)
+    return fj.Branch(
+        s=np.arange(n, dtype=float),
+        p=np.linspace(0.6, 0.7, n),
+        T=np.full(n, 0.28),
+        y0=np.zeros((n, 2)),
+        amplitude=np.asarray(amplitude, float),
+        multipliers=np.ones((n, 2), complex),
+        stable=np.ones(n, bool),
+        bifurcations=[],
+        param="U",
+        trivial_error=np.asarray(trivial_error, float),
+    )
+
+
+def test_branch_past_small_deflection_warns_and_unreliable_points_are_drawn(model, tmp_path):
+    from matplotlib.figure import Figure
+
+    from feh_jax import plots
+    from feh_jax._harvester_continuation import _past_small_deflection
+    from feh_jax._validity import deflection_limit
+
+    limit = deflection_limit(model) * float(model.beam.L)
+    br = _branch([0.5 * limit, 2 * limit], [1e-4, 0.9])
+    assert list(br.reliable) == [True, False]
+    (w,) = _past_small_deflection(model, br)
+    assert "small-deflection limit" in w and "U = 0.7" in w
+    assert _past_small_deflection(model, _branch([0.5 * limit], [0.0])) == []
+    ax = plots.bifurcation_diagram(br, ax=Figure().gca())
+    assert "stability not reliable" in [t.get_text() for t in ax.get_legend().get_texts()]
