@@ -144,8 +144,8 @@ def validate_record(
     **Raises:** `ValueError` naming `where` and the row for: non-finite values, times that go
     backwards or repeat, uneven sampling beyond `sampling_tol` (relative, unless
     `resample`), a gap longer than `max_gap` samples, values that look like millimetres or
-    normalised by L, a missing, non-numeric or non-positive `U`, and a steady part shorter
-    than 10 periods.
+    normalised by L, a missing, non-numeric or non-positive `U`, a `w` that does not vary,
+    and a steady part shorter than 10 periods.
     """
     return _validate(t, w, where, U, sampling_tol, resample, discard, max_gap, L)[:2]
 
@@ -163,6 +163,11 @@ def _validate(t, w, where, U, sampling_tol, resample, discard, max_gap, L):
         bad = np.nonzero(~np.isfinite(v))[0]
         if len(bad):
             raise ValueError(f"{where}, row {bad[0] + 2}: non-finite {name} = {v[bad[0]]}")
+    if np.ptp(w) <= 1e-15:  # all zeros fails later inside LAPACK ("SVD did not converge")
+        raise ValueError(
+            f"{where}: w does not vary (every sample is {w[0]:g} m): the record holds no "
+            f"motion; check that the column is the tip displacement and the sensor was on"
+        )
     dt = np.diff(t)
     bad = np.nonzero(dt <= 0)[0]
     if len(bad):

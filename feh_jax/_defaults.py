@@ -99,13 +99,28 @@ def default_model():
     return load_params(data_path("params.json"))
 
 
+def check_load(where: str, R):
+    """`R` (ohm) as a float array, refused unless every value is > 0 (inf: open circuit): a
+    negative or zero load gives max_steps or NaN deep in the solve instead."""
+    Ra = np.asarray(R, dtype=float)
+    bad = Ra[~(Ra > 0)]
+    if bad.size:
+        raise ValueError(
+            f"{where}: the load R must be > 0 ohm (inf or None for open circuit), got "
+            f"{float(bad.flat[0]):g}"
+        )
+    return Ra
+
+
 def default_electrical(R=None):
     """The inferred PZT patch of the experiment ([`Electrical`][], from `electrical.json`;
-    see [`feh_jax.infer_patch`][]) with the load `R` (ohm; None: open circuit)."""
+    see [`feh_jax.infer_patch`][]) with the load `R` (ohm; None: open circuit).
+
+    **Raises:** `ValueError` for R <= 0."""
     from ._piezo import Electrical
 
     d = json.loads(data_path("electrical.json").read_text())["electrical"]
-    d["R"] = np.inf if R is None else R
+    d["R"] = np.inf if R is None else float(check_load("default_electrical", R))
     return Electrical(**d)
 
 

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._coordinates import chart
-from ._defaults import OLD_ORDER, default_electrical, table_in_order
+from ._defaults import OLD_ORDER, check_load, default_electrical, table_in_order
 from ._force_table import ForceTable
 from ._jsonio import write_json
 from ._model import Harvester
@@ -343,13 +343,14 @@ def power_map(model: Harvester, U, R, table: ForceTable | None = None, **sweep_k
     None where the maximum lies on the grid's edge or no lane is ok), `P_opt_W` and
     `efficiency_opt`.
 
-    **Raises:** `TypeError` for the order of versions up to 0.2, `(model, table, U, R)`.
+    **Raises:** `TypeError` for the order of versions up to 0.2, `(model, table, U, R)`;
+    `ValueError` for a load R <= 0 ohm.
     """
     table = table_in_order("power_map", model, U, table, args="U, R", old=OLD_ORDER)
     if model.electrical is None:
         raise ValueError("power_map needs a model with an electrical block")
     U = np.atleast_1d(np.asarray(U, float))
-    R = np.atleast_1d(np.asarray(R, float))
+    R = np.atleast_1d(check_load("power_map", R))
     sw = sweep(model, U, table, critical=False, **{"electrical.R": R}, **sweep_kw)
     shape = (len(U), len(R))
     status = np.array(sw.status).reshape(shape)

@@ -293,6 +293,8 @@ def make_effect(name: str, coefficients: dict | None = None) -> AbstractEffect:
             f"expected {list(cls.coefficients)}"
         )
     for k, v in coefficients.items():
+        if isinstance(v, str):  # "2e-3" would pass float(): a params.json typo, refused
+            raise ValueError(f"effects.{name}.{k} must be a number, not the string {v!r}")
         try:
             v = float(v)
         except (TypeError, ValueError):

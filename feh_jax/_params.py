@@ -73,6 +73,10 @@ def _suggest(key, options):
 
 
 def _number(where, value):
+    if isinstance(value, str):  # "0.108" would pass float(); JSON numbers carry no quotes
+        raise ValueError(
+            f"{where} must be a number, not the string {value!r}: write it without quotes"
+        )
     if isinstance(value, bool):
         raise ValueError(f"{where} must be a number, got {value!r}")
     try:

@@ -130,3 +130,10 @@ def test_resample_refuses_long_gaps_and_reports_the_filled_fraction(tmp_path):
     short[[50, 51, 300]] = False  # gaps of 2 and 1 samples are bridged
     r = fj.load_record(_write(tmp_path / "s.csv", t[short], w[short]), U=0.63, resample=True)
     assert r.filled_fraction == pytest.approx(3 / len(r.t))
+
+
+def test_a_record_without_motion_is_refused_by_name():
+    """An all-zero record failed inside LAPACK ("SVD did not converge")."""
+    t, _ = _sine()
+    with pytest.raises(ValueError, match=r"zeros.csv: w does not vary \(every sample is 0 m\)"):
+        fj.validate_record(t, np.zeros_like(t), where="zeros.csv", U=0.63)

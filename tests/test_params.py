@@ -50,6 +50,11 @@ def _bad(mutate):
         (lambda d: d["effects"].update(fluid_beam_velocity={"gama": 0.1}), "unknown coefficient"),
         (lambda d: d["effects"].update(added_mass={"m_a": -1.0}), "added_mass"),
         (lambda d: d.update(n_modes=0), "n_modes"),
+        (lambda d: d["beam"].update(L="0.108"), "beam.L must be a number, not the string '0.108'"),
+        (
+            lambda d: d["effects"].update(fluid_beam_velocity={"gamma": "0.1"}),
+            "gamma must be a number, not the string '0.1'",
+        ),
         (lambda d: d["beam"].update(Lenght=d["beam"].pop("L")), "beam.Lenght; did you mean 'L'"),
         (lambda d: d["beam"].update(thicknes=1e-3), "beam.thicknes; did you mean 'h'"),
         (lambda d: d["vi"].update(M=0.1), "unknown key vi.M; did you mean 'm'"),
