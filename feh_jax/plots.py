@@ -445,6 +445,8 @@ def design_figure(result, path=None):
         verdict = "confirmed" if g["confirmed"] else "NOT confirmed"
         ax.set_title(f"grid check: {verdict} (best/opt = {1 / g['best_grid_gain']:.4f})")
         ax.legend()
+    fig.tight_layout()
+    return _save(fig, path)
 
 
 _BIF_MARKERS = {

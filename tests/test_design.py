@@ -122,3 +122,12 @@ def test_old_argument_order_is_a_type_error():
         fj.transient_steady_state(m, tb, 0.63, fj.DesignSettings())
     with pytest.raises(TypeError, match="table must be a ForceTable"):
         fj.power_map(m, [0.63], [1e5], "table.csv")
+
+
+def test_cli_optimize_writes_the_figure_it_documents(tmp_path):
+    """optimize.png was documented and never written (design_figure did not save)."""
+    args = ["optimize", "--steps", "1", "--t1", "4", "--out", str(tmp_path / "o")]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "o" / "optimize.png").stat().st_size > 10_000
+    assert (tmp_path / "o" / "optimize.json").exists()

@@ -51,3 +51,25 @@ def test_sweep_figure_keeps_its_texts_on_the_canvas(tmp_path, scale):
     for left, right in zip(axs, axs[1:], strict=False):
         # The right panel's labels and ticks stay clear of the left panel's frame.
         assert right.get_tightbbox(renderer).x0 > left.bbox.x1
+
+
+def test_design_figure_writes_the_optimize_png(tmp_path):
+    """`feh-jax optimize` documents optimize.png; design_figure drew it and never saved it."""
+    R = np.geomspace(1e5, 1e6, 5)
+    res = types.SimpleNamespace(
+        parameters={"electrical.R": 3e5},
+        history=[{"P_el_W": [1e-4]}, {"P_el_W": [1.2e-4]}],
+        baseline_W=1e-4,
+        gain=1.2,
+        grid_check={
+            "electrical.R": {
+                "values": R,
+                "P_el_W": 1e-4 * (1 - np.log(R / 3e5) ** 2),
+                "coordinate": "log",
+                "confirmed": True,
+                "best_grid_gain": 1.0,
+            }
+        },
+    )
+    plots.design_figure(res, tmp_path / "optimize.png")
+    assert (tmp_path / "optimize.png").stat().st_size > 10_000
