@@ -2,7 +2,8 @@
 
 On a terminal the bar redraws in place. When stderr is a file or a pipe (a log, CI), a
 redrawn bar shows only as its first state, so instead a plain line is written every
-`log_every` seconds, and `close` always writes a final summary line.
+`log_every` seconds, and `close` always writes a final summary line. `stage` writes one
+line per stage of a command that has no loop to count.
 """
 
 from __future__ import annotations
@@ -11,6 +12,20 @@ import sys
 import time
 
 from tqdm.auto import tqdm
+
+# The clock of `stage`: started as the feh_jax package is imported (it imports this module),
+# so that a command's lines count the package's imports too.
+_T0 = time.perf_counter()
+
+
+def stage(command: str, what: str, stream=None) -> None:
+    """One progress line on stderr, `feh-jax <command> [12.3 s]: <what>`, the seconds since
+    the package was imported: a command that compiles or integrates for minutes says so within
+    seconds, before its first program is built, and its later lines say where the time
+    went."""
+    stream = stream or sys.stderr
+    stream.write(f"feh-jax {command} [{time.perf_counter() - _T0:.1f} s]: {what}\n")
+    stream.flush()
 
 
 def _fmt(info: dict) -> str:

@@ -11,6 +11,7 @@ import click
 import numpy as np
 
 from ._cli_outputs import Group, out_dir_option, outputs
+from ._progress import stage
 
 
 def _log(msg):
@@ -166,6 +167,7 @@ def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out, strict):
         folder = outputs(out, file=True, params=params, table=table)
         adaptive = fixed_step is None
         dt = 2e-3 if fixed_step is None else fixed_step  # 0 is refused, not replaced
+        stage("simulate", f"compiling and integrating {t1:g} s at U = {U:g} m/s")
         # A failure raises the library's message (static divergence named where it is).
         traj = sim(model, U, tb, t1=t1, fs=fs, w0=w0, v0=v0, adaptive=adaptive, dt=dt, check=False)
     except (ValueError, RuntimeError) as e:
@@ -340,6 +342,7 @@ def sweep(params, table, U, t1, method, out, overwrite, no_figures, strict):
         folder = outputs(out, overwrite, params=params, table=table)
         if t1 is None:
             t1 = 5.0 if method == "orbit" else 30.0
+        stage("sweep", f"compiling and running {len(Us)} lanes of {t1:g} s ({method})")
         res = run(model, Us, tb, t1=t1, method=method)
     except (ValueError, RuntimeError) as e:  # a solver failure: the library's message
         _fail(e)
@@ -485,6 +488,7 @@ def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, o
         rng, U_fixed = _continuation_range(U, param, prange)
         model, tb = _load(params, table)
         folder = outputs(out, flags["overwrite"], params=params, table=table)
+        stage("continue", f"compiling; the first orbit, then up to {max_points} points")
         br = harvester_continuation(
             model,
             rng,

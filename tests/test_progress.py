@@ -1,6 +1,9 @@
 """Progress on stderr: plain lines and a final summary in a log, a tqdm bar on a terminal."""
 
 import io
+import re
+
+import pytest
 
 from feh_jax._progress import Progress
 
@@ -56,3 +59,34 @@ def test_simulate_progress_bar_same_result(model, table, capfd):
     shown = fj.simulate(model, 0.6, table, progress=True, **kw)
     np.testing.assert_array_equal(np.asarray(shown.w), np.asarray(quiet.w))
     assert "100.00%" in capfd.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "module, name, args",
+    [
+        ("_simulate", "simulate", ["simulate", "--t1", "0.2", "--out"]),
+        ("_sweep", "sweep", ["sweep", "--U", "0.6:0.65:2", "--no-figures", "--out"]),
+        (
+            "_harvester_continuation",
+            "harvester_continuation",
+            ["continue", "--U", "0.6:0.65", "--out"],
+        ),
+    ],
+)
+def test_long_commands_say_what_they_do_before_the_work(tmp_path, monkeypatch, module, name, args):
+    """sweep, continue and simulate printed nothing for minutes: a stage line on stderr comes
+    before the library's work starts (here the work fails at once)."""
+    import importlib
+
+    from click.testing import CliRunner
+
+    from feh_jax.cli import main
+
+    def work(*a, **k):
+        raise RuntimeError("stopped here")
+
+    monkeypatch.setattr(importlib.import_module(f"feh_jax.{module}"), name, work)
+    r = CliRunner().invoke(main, [*args, str(tmp_path / "o")])
+    assert r.exit_code == 1
+    line = re.search(rf"feh-jax {args[0]} \[\d+\.\d s\]: compiling", r.stderr)
+    assert line and line.start() < r.stderr.index("stopped here"), r.stderr
