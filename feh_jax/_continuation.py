@@ -59,7 +59,8 @@ class Branch:
     """A branch of periodic orbits, NumPy arrays along the arclength (`n` points).
 
     **Fields:** `s` arclength (scaled units); `p` the parameter; `T` period (s); `y0`
-    `(n, d)` states at phase 0; `amplitude` half peak to peak of the observable; `multipliers`
+    `(n, d)` states at phase 0; `amplitude` half peak to peak of the observable, `fundamental`
+    the amplitude of its fundamental (what a sweep calls `amplitude_m`); `multipliers`
     `(n, d)` (complex); `stable` (bool); `bifurcations` a list of dicts `{type, p,
     amplitude, index}` (`index`: the point after which it lies); `param` the parameter's
     name; `status` why the continuation stopped; `trivial_error` `(n,)` how far the
@@ -82,6 +83,7 @@ class Branch:
     status: str = ""
     trivial_error: np.ndarray | None = None
     warnings: list = dataclasses.field(default_factory=list)
+    fundamental: np.ndarray | None = None
 
     @property
     def frequency(self):
@@ -105,10 +107,15 @@ class Branch:
     def of_type(self, kind: str) -> list:
         return [b for b in self.bifurcations if b["type"] == kind]
 
-    def to_dict(self, amplitude_key="amplitude", param_key=None) -> dict:
+    def to_dict(self, amplitude_key="amplitude", param_key=None, fundamental_key=None) -> dict:
+        """The branch as a dict; with `fundamental_key` also `fundamental` under that key."""
         pk = param_key or self.param
+        fund = {}
+        if fundamental_key is not None and self.fundamental is not None:
+            fund = {fundamental_key: [float(x) for x in self.fundamental]}
         return {
             pk: [float(x) for x in self.p],
+            **fund,
             amplitude_key: [float(x) for x in self.amplitude],
             "frequency_Hz": [float(x) for x in self.frequency],
             "stable": [bool(x) for x in self.stable],
@@ -155,13 +162,17 @@ class _OrbitFamily(eqx.Module):
         return jnp.concatenate([(y1 - y0) / self.scale[:-2], (self.c @ y0)[None]])
 
     def orbit(self, x, J):
-        """Amplitude and multipliers at `x`, from the Jacobian `J` of the residual there."""
+        """Amplitudes `[half peak to peak, fundamental]` of `o . y` and the multipliers at
+        `x`, from the Jacobian `J` of the residual there."""
         z = x * self.scale
         y0, T, p = z[:-2], z[-2], z[-1]
         _, ys = flow_map(self.f, y0, T, self.make_args(p, self.base), self.n_steps, self.solver)
         d = y0.shape[0]
         mu = jnp.linalg.eigvals(J[:d, :d] + jnp.eye(d))
-        return half_peak_to_peak(ys @ self.o), mu[jnp.argsort(-jnp.abs(mu))]
+        w = ys @ self.o
+        fundamental = 2.0 * jnp.abs(jnp.fft.rfft(w[:-1])[1]) / (w.shape[0] - 1)
+        amp = jnp.stack([half_peak_to_peak(w), fundamental])
+        return amp, mu[jnp.argsort(-jnp.abs(mu))]
 
 
 @eqx.filter_jit
@@ -297,7 +308,7 @@ def continuation(
         away = np.r_[np.asarray(x)[:d] - np.asarray(y0) / ys, 0.0, 0.0]
         if float(np.asarray(t) @ away) < 0:
             t = -t
-    first = (np.asarray(x), np.asarray(t), (float(amp), np.asarray(mu)))
+    first = (np.asarray(x), np.asarray(t), (float(amp[0]), np.asarray(mu), float(amp[1])))
     steps = _Steps(ds, ds_min, ds_max, max_points, (p_lo, p_hi), min_amplitude, tol)
     pts, tans, data, status = _march(fam, first, steps)
     br = _assemble(fam, pts, tans, data, param, status, tol)
@@ -398,7 +409,7 @@ def _march(fam, first, steps: _Steps):
         x, t = x_new, t_new
         pts.append(np.asarray(x))
         tans.append(np.asarray(t))
-        data.append((float(amp), np.asarray(mu)))
+        data.append((float(amp[0]), np.asarray(mu), float(amp[1])))
         # Few Newton iterations: the predictor was good, lengthen the step.
         h = min(h * (2.0 if int(iters) <= 3 else 1.2), steps.ds_max)
         p = float(x[-1] * fam.scale[-1])
@@ -428,7 +439,7 @@ def _refine_fold(fam, x, t, ds, tol):
         a, fa, b, fb, best = b, fb, m, fm, r
         if abs(fm) < 1e-10:
             break
-    return float(best[0][-1] * fam.scale[-1]), float(best[4])
+    return float(best[0][-1] * fam.scale[-1]), float(best[4][0])
 
 
 def _crossing_modulus(mu, kind):
@@ -460,7 +471,7 @@ def _refine_crossing(fam, x, t, ds, kind, f0, tol):
         a, fa, b, fb, best = b, fb, m, fm, r
         if abs(fm) < 1e-10:
             break
-    return float(best[0][-1] * fam.scale[-1]), float(best[4])
+    return float(best[0][-1] * fam.scale[-1]), float(best[4][0])
 
 
 def _crossings(fam, X, tans, amp, mu, nout, good, tol):
@@ -499,8 +510,8 @@ def _assemble(fam, pts, tans, data, param, status, tol):
     X = np.array(pts)
     Z = X * np.asarray(fam.scale)
     s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(X, axis=0), axis=1))]
-    amp = np.array([float(a) for a, _ in data])
-    mu = np.array([np.asarray(m) for _, m in data])
+    amp = np.array([d[0] for d in data])
+    mu = np.array([np.asarray(d[1]) for d in data])
     nout = np.array([np.sum(np.abs(_nontrivial(m)) > 1.0) for m in mu])
     triv = np.array([float(np.min(np.abs(np.asarray(m) - 1.0))) for m in mu])
     good = triv <= TRIVIAL_TOL
@@ -523,6 +534,7 @@ def _assemble(fam, pts, tans, data, param, status, tol):
         T=Z[:, -2],
         y0=Z[:, :-2],
         amplitude=amp,
+        fundamental=np.array([d[2] for d in data]),
         multipliers=mu,
         stable=nout == 0,
         bifurcations=bifs,

@@ -126,7 +126,7 @@ def harvester_continuation(
             return Branch.empty(param, "no Hopf point in range and no oscillation at its start")
         orb = harvester_orbit(m0, U0, table, y0=g[0], T=g[1], n_steps=n_steps)
         kw["y_scale"] = y_scale(
-            max(float(orb.amplitude_m), 1e-6) / abs(z[0]), 2 * np.pi / float(orb.T)
+            max(float(orb.half_peak_to_peak_m), 1e-6) / abs(z[0]), 2 * np.pi / float(orb.T)
         )
         br = continuation(vector_field, orb.y0, orb.T, p0, **kw)
     br.warnings += _past_small_deflection(model, br)

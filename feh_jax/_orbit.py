@@ -78,9 +78,13 @@ class Orbit(eqx.Module):
     # `observe` outputs at the phases `s_k`).
     @property
     def amplitude_m(self):
-        """Tip amplitude, half peak to peak (m), from the spectrally interpolated orbit. (A
-        sweep's `amplitude_m` is the fundamental, `harmonics_m(1)[0]`; it reports this value
-        as `half_peak_to_peak_m`.)"""
+        """Amplitude (m) of the tip's fundamental, `harmonics_m(1)[0]`: what
+        [`feh_jax.oscillation`][], a sweep and a calibration call `amplitude_m`."""
+        return self.harmonics_m(1)[0]
+
+    @property
+    def half_peak_to_peak_m(self):
+        """Half the tip's peak to peak (m), from the spectrally interpolated orbit."""
         return half_peak_to_peak(self.out["w"])
 
     @property
@@ -407,7 +411,8 @@ def harvester_orbit(
     [`orbit_guess`][]); `n_steps`, `solver`, `rtol`, `atol`, `max_steps` as in
     [`periodic_orbit`][].
 
-    **Returns:** an [`Orbit`][] with `out` filled: `amplitude_m`, `frequency_Hz`,
+    **Returns:** an [`Orbit`][] with `out` filled: `amplitude_m` (the fundamental),
+    `half_peak_to_peak_m`, `frequency_Hz`,
     `harmonics_m()`, `mean("P_f_to_VI")`, `multipliers`, `stable`, `converged`. Gradients
     with respect to `model`, `table` and `U` use the implicit function theorem.
     """

@@ -311,8 +311,8 @@ def _orbit_lanes(model, table, x, names, y0s, Ts, n_steps):
             pel = vamp = jnp.asarray(jnp.nan)
         return (
             o.result,
-            o.harmonics_m(1)[0],
             o.amplitude_m,
+            o.half_peak_to_peak_m,
             o.frequency_Hz,
             o.mean("P_f_to_VI"),
             bal,

@@ -502,15 +502,15 @@ def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, o
     except (ValueError, RuntimeError) as e:  # a solver failure: the library's message
         _fail(e)
     folder.begin()
-    br.save_json(os.path.join(out, "branch.json"), amplitude_key="amplitude_m")
+    kw = dict(amplitude_key="half_peak_to_peak_m", fundamental_key="amplitude_m")
+    br.save_json(os.path.join(out, "branch.json"), **kw)
     if not flags["no_figures"]:
         from . import plots
 
         plots.bifurcation_diagram(br, os.path.join(out, "bifurcation.png"))
     folder.finish()
-    counts = {}
-    for b in br.bifurcations:
-        counts[b["type"]] = counts.get(b["type"], 0) + 1
+    kinds = [b["type"] for b in br.bifurcations]
+    counts = {k: kinds.count(k) for k in dict.fromkeys(kinds)}
     summary = {
         "points": len(br.p),
         "stable": int(np.sum(br.stable)),

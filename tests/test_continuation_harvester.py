@@ -104,8 +104,8 @@ def test_sweep_by_orbits_matches_single_orbits(model, table):
     assert res.method_used == ["orbit", "orbit"] and res.stable == [True, True]
     for i, U in enumerate(Us):
         o = fj.harvester_orbit(model, U, table, n_steps=64)
-        assert res.half_peak_to_peak_m[i] == pytest.approx(float(o.amplitude_m), rel=1e-9)
-        assert res.amplitude_m[i] == pytest.approx(float(o.harmonics_m(1)[0]), rel=1e-9)
+        assert res.half_peak_to_peak_m[i] == pytest.approx(float(o.half_peak_to_peak_m), rel=1e-9)
+        assert res.amplitude_m[i] == pytest.approx(float(o.amplitude_m), rel=1e-9)
         assert res.frequency_Hz[i] == pytest.approx(float(o.frequency_Hz), rel=1e-9)
     with pytest.raises(ValueError, match="method"):
         fj.sweep(model, Us, table=table, t1=1.0, method="bogus", critical=False)
@@ -180,6 +180,9 @@ def test_cli_continue_marks_unreliable_points_and_strict_fails(tmp_path):
     assert d["status"] == "max_points" and len(d["reliable"]) == len(d["U"]) == 4
     err = np.array(d["trivial_multiplier_error"])
     assert d["reliable"] == [bool(e <= 1e-2) for e in err]
+    # amplitude_m is the fundamental here too, as in sweep.json; half peak to peak beside it.
+    a, h = np.array(d["amplitude_m"]), np.array(d["half_peak_to_peak_m"])
+    assert a.shape == (4,) and np.all((1.0 < h / a) & (h / a < 1.15))
     assert (out / "bifurcation.png").stat().st_size > 10_000
 
 

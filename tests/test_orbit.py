@@ -136,7 +136,7 @@ def test_harvester_orbit_matches_long_tight_transient(model, table):
     T_tr = _crossing_period(t[keep], w[keep])
     assert abs(float(o.frequency_Hz) * T_tr - 1) < 1e-6
     a_tr = 0.5 * (w[keep].max() - w[keep].min())  # 4 kHz samples: peak error ~1e-8
-    assert abs(float(o.amplitude_m) / a_tr - 1) < 1e-6
+    assert abs(float(o.half_peak_to_peak_m) / a_tr - 1) < 1e-6
     from feh_jax._orbit import _harvester_args
 
     # The adaptive monodromy's own error is ~1e-6 at rtol 1e-12 and 5e-8 at 1e-14.
@@ -156,7 +156,7 @@ def test_harvester_orbit_gradients_match_finite_differences(model, table):
 
     def amp(U, gamma):
         m = model.set("effects.fluid_beam_velocity.gamma", gamma)
-        return fj.harvester_orbit(m, U, table, y0=o.y0, T=o.T, n_steps=64).amplitude_m
+        return fj.harvester_orbit(m, U, table, y0=o.y0, T=o.T, n_steps=64).half_peak_to_peak_m
 
     g = jax.grad(amp, argnums=(0, 1))(0.63, 0.0626)
     h = 1e-6
