@@ -8,19 +8,32 @@ line per stage of a command that has no loop to count.
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 
 from tqdm.auto import tqdm
 
-# The clock of `stage`: started as the feh_jax package is imported (it imports this module),
-# so that a command's lines count the package's imports too.
-_T0 = time.perf_counter()
+
+def _seconds_running() -> float:
+    """How long this process has run (s), from Linux's /proc; 0 where that is not readable."""
+    try:
+        with open("/proc/self/stat") as f:
+            start = float(f.read().rsplit(")", 1)[1].split()[19]) / os.sysconf("SC_CLK_TCK")
+        with open("/proc/uptime") as f:
+            return max(float(f.read().split()[0]) - start, 0.0)
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
+# The clock of `stage`: the process's start (Linux), else the import of this module, so that a
+# command's lines count the interpreter's and the package's imports too.
+_T0 = time.perf_counter() - _seconds_running()
 
 
 def stage(command: str, what: str, stream=None) -> None:
     """One progress line on stderr, `feh-jax <command> [12.3 s]: <what>`, the seconds since
-    the package was imported: a command that compiles or integrates for minutes says so within
+    the process started: a command that compiles or integrates for minutes says so within
     seconds, before its first program is built, and its later lines say where the time
     went."""
     stream = stream or sys.stderr
