@@ -129,7 +129,11 @@ def default_piezo_model(R=None):
     circuit). Its mechanical part is [`default_model`][] unchanged: the paper's equivalent
     beam is taken as the short-circuit structure, the patch adding
     $\\boldsymbol\\theta\\boldsymbol\\theta^T/C_p$ in open circuit (README, piezoelectric
-    section)."""
+    section).
+
+    **Raises:** `ValueError` for R <= 0."""
+    if R is not None:
+        check_load("default_piezo_model", R)
     return default_model().with_electrical(default_electrical(R))
 
 

@@ -194,7 +194,9 @@ def test_other_commands_report_the_solvers_message(tmp_path, monkeypatch, module
 @pytest.mark.parametrize("R", [-1e5, 0.0])
 def test_a_load_that_is_not_positive_is_refused(model, R):
     """default_piezo_model(-1e5) and power_map with R < 0 gave max_steps or NaN."""
-    with pytest.raises(ValueError, match=r"load R must be > 0 ohm .*got -?0|load R must be > 0"):
+    with pytest.raises(
+        ValueError, match=f"default_piezo_model: the load R must be > 0 ohm.*got {R:g}"
+    ):
         fj.default_piezo_model(R)
     with pytest.raises(ValueError, match=f"power_map: the load R must be > 0 ohm.*got {R:g}"):
         fj.power_map(fj.default_piezo_model(1e5), [0.63], [1e5, R])
