@@ -59,13 +59,16 @@ class Branch:
     """A branch of periodic orbits, NumPy arrays along the arclength (`n` points).
 
     **Fields:** `s` arclength (scaled units); `p` the parameter; `T` period (s); `y0`
-    `(n, d)` states at phase 0; `amplitude` half peak to peak of the observable; `multipliers`
+    `(n, d)` states at phase 0; `amplitude` half peak to peak of the observable, `fundamental`
+    the amplitude of its fundamental (what a sweep calls `amplitude_m`); `multipliers`
     `(n, d)` (complex); `stable` (bool); `bifurcations` a list of dicts `{type, p,
     amplitude, index}` (`index`: the point after which it lies); `param` the parameter's
     name; `status` why the continuation stopped; `trivial_error` `(n,)` how far the
     multiplier nearest 1 lies from it (exactly 1 for the exact orbit: the error of the
     monodromy matrix), and `warnings` where it exceeds [`TRIVIAL_TOL`][] (there the stability
-    and the crossings beside the point are not reliable: each crossing carries `reliable`).
+    and the crossings beside the point are not reliable: each crossing carries `reliable`,
+    each point `reliable`); `warnings` also says when the branch stopped short of its range
+    (`max_points` or `step_too_small`).
     """
 
     s: np.ndarray
@@ -80,10 +83,19 @@ class Branch:
     status: str = ""
     trivial_error: np.ndarray | None = None
     warnings: list = dataclasses.field(default_factory=list)
+    fundamental: np.ndarray | None = None
 
     @property
     def frequency(self):
         return 1.0 / self.T
+
+    @property
+    def reliable(self) -> np.ndarray:
+        """Per point: the trivial multiplier within [`TRIVIAL_TOL`][] of 1, so that its
+        stability can be told (all True where `trivial_error` is unknown)."""
+        if self.trivial_error is None:
+            return np.ones(len(self.p), bool)
+        return np.asarray(self.trivial_error) <= TRIVIAL_TOL
 
     @classmethod
     def empty(cls, param: str, status: str) -> Branch:
@@ -95,13 +107,19 @@ class Branch:
     def of_type(self, kind: str) -> list:
         return [b for b in self.bifurcations if b["type"] == kind]
 
-    def to_dict(self, amplitude_key="amplitude", param_key=None) -> dict:
+    def to_dict(self, amplitude_key="amplitude", param_key=None, fundamental_key=None) -> dict:
+        """The branch as a dict; with `fundamental_key` also `fundamental` under that key."""
         pk = param_key or self.param
+        fund = {}
+        if fundamental_key is not None and self.fundamental is not None:
+            fund = {fundamental_key: [float(x) for x in self.fundamental]}
         return {
             pk: [float(x) for x in self.p],
+            **fund,
             amplitude_key: [float(x) for x in self.amplitude],
             "frequency_Hz": [float(x) for x in self.frequency],
             "stable": [bool(x) for x in self.stable],
+            "reliable": [bool(x) for x in self.reliable],
             "bifurcations": [
                 {
                     "type": b["type"],
@@ -144,13 +162,17 @@ class _OrbitFamily(eqx.Module):
         return jnp.concatenate([(y1 - y0) / self.scale[:-2], (self.c @ y0)[None]])
 
     def orbit(self, x, J):
-        """Amplitude and multipliers at `x`, from the Jacobian `J` of the residual there."""
+        """Amplitudes `[half peak to peak, fundamental]` of `o . y` and the multipliers at
+        `x`, from the Jacobian `J` of the residual there."""
         z = x * self.scale
         y0, T, p = z[:-2], z[-2], z[-1]
         _, ys = flow_map(self.f, y0, T, self.make_args(p, self.base), self.n_steps, self.solver)
         d = y0.shape[0]
         mu = jnp.linalg.eigvals(J[:d, :d] + jnp.eye(d))
-        return half_peak_to_peak(ys @ self.o), mu[jnp.argsort(-jnp.abs(mu))]
+        w = ys @ self.o
+        fundamental = 2.0 * jnp.abs(jnp.fft.rfft(w[:-1])[1]) / (w.shape[0] - 1)
+        amp = jnp.stack([half_peak_to_peak(w), fundamental])
+        return amp, mu[jnp.argsort(-jnp.abs(mu))]
 
 
 @eqx.filter_jit
@@ -286,10 +308,29 @@ def continuation(
         away = np.r_[np.asarray(x)[:d] - np.asarray(y0) / ys, 0.0, 0.0]
         if float(np.asarray(t) @ away) < 0:
             t = -t
-    first = (np.asarray(x), np.asarray(t), (float(amp), np.asarray(mu)))
+    first = (np.asarray(x), np.asarray(t), (float(amp[0]), np.asarray(mu), float(amp[1])))
     steps = _Steps(ds, ds_min, ds_max, max_points, (p_lo, p_hi), min_amplitude, tol)
     pts, tans, data, status = _march(fam, first, steps)
-    return _assemble(fam, pts, tans, data, param, status, tol)
+    br = _assemble(fam, pts, tans, data, param, status, tol)
+    br.warnings += _short_of_range(br, steps, float(p_range[1]))
+    return br
+
+
+def _short_of_range(br, steps, p_stop):
+    """The warning of a branch that stopped before leaving its range or reaching the rest
+    branch (out of `max_points`, or its step shrank below `ds_min`)."""
+    if br.status not in ("max_points", "step_too_small") or not len(br.p):
+        return []
+    why = (
+        f"ran out of max_points = {steps.max_points}"
+        if br.status == "max_points"
+        else f"its step fell below ds_min = {steps.ds_min:g}"
+    )
+    return [
+        f"the branch stopped at {br.param} = {br.p[-1]:.4g}, short of the requested "
+        f"{steps.p_range[0]:.4g}..{steps.p_range[1]:.4g} (towards {p_stop:.4g}): it {why}"
+        + (" (raise max_points or ds_max)" if br.status == "max_points" else "")
+    ]
 
 
 def _start(y0, T, p0, hopf, c, o, width):
@@ -368,7 +409,7 @@ def _march(fam, first, steps: _Steps):
         x, t = x_new, t_new
         pts.append(np.asarray(x))
         tans.append(np.asarray(t))
-        data.append((float(amp), np.asarray(mu)))
+        data.append((float(amp[0]), np.asarray(mu), float(amp[1])))
         # Few Newton iterations: the predictor was good, lengthen the step.
         h = min(h * (2.0 if int(iters) <= 3 else 1.2), steps.ds_max)
         p = float(x[-1] * fam.scale[-1])
@@ -398,7 +439,7 @@ def _refine_fold(fam, x, t, ds, tol):
         a, fa, b, fb, best = b, fb, m, fm, r
         if abs(fm) < 1e-10:
             break
-    return float(best[0][-1] * fam.scale[-1]), float(best[4])
+    return float(best[0][-1] * fam.scale[-1]), float(best[4][0])
 
 
 def _crossing_modulus(mu, kind):
@@ -430,7 +471,7 @@ def _refine_crossing(fam, x, t, ds, kind, f0, tol):
         a, fa, b, fb, best = b, fb, m, fm, r
         if abs(fm) < 1e-10:
             break
-    return float(best[0][-1] * fam.scale[-1]), float(best[4])
+    return float(best[0][-1] * fam.scale[-1]), float(best[4][0])
 
 
 def _crossings(fam, X, tans, amp, mu, nout, good, tol):
@@ -469,8 +510,8 @@ def _assemble(fam, pts, tans, data, param, status, tol):
     X = np.array(pts)
     Z = X * np.asarray(fam.scale)
     s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(X, axis=0), axis=1))]
-    amp = np.array([float(a) for a, _ in data])
-    mu = np.array([np.asarray(m) for _, m in data])
+    amp = np.array([d[0] for d in data])
+    mu = np.array([np.asarray(d[1]) for d in data])
     nout = np.array([np.sum(np.abs(_nontrivial(m)) > 1.0) for m in mu])
     triv = np.array([float(np.min(np.abs(np.asarray(m) - 1.0))) for m in mu])
     good = triv <= TRIVIAL_TOL
@@ -493,6 +534,7 @@ def _assemble(fam, pts, tans, data, param, status, tol):
         T=Z[:, -2],
         y0=Z[:, :-2],
         amplitude=amp,
+        fundamental=np.array([d[2] for d in data]),
         multipliers=mu,
         stable=nout == 0,
         bifurcations=bifs,

@@ -11,6 +11,7 @@ import click
 import numpy as np
 
 from ._cli_outputs import Group, out_dir_option, outputs
+from ._progress import stage
 
 
 def _log(msg):
@@ -166,6 +167,7 @@ def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out, strict):
         folder = outputs(out, file=True, params=params, table=table)
         adaptive = fixed_step is None
         dt = 2e-3 if fixed_step is None else fixed_step  # 0 is refused, not replaced
+        stage("simulate", f"compiling and integrating {t1:g} s at U = {U:g} m/s")
         # A failure raises the library's message (static divergence named where it is).
         traj = sim(model, U, tb, t1=t1, fs=fs, w0=w0, v0=v0, adaptive=adaptive, dt=dt, check=False)
     except (ValueError, RuntimeError) as e:
@@ -340,6 +342,7 @@ def sweep(params, table, U, t1, method, out, overwrite, no_figures, strict):
         folder = outputs(out, overwrite, params=params, table=table)
         if t1 is None:
             t1 = 5.0 if method == "orbit" else 30.0
+        stage("sweep", f"compiling and running {len(Us)} lanes of {t1:g} s ({method})")
         res = run(model, Us, tb, t1=t1, method=method)
     except (ValueError, RuntimeError) as e:  # a solver failure: the library's message
         _fail(e)
@@ -476,6 +479,7 @@ def _continuation_range(U, param, prange):
 @click.option("--max-points", default=150, show_default=True)
 @_OUT_DIR
 @_NO_FIGURES
+@_STRICT
 def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, out, **flags):
     """Continue the branch of limit cycles; write branch.json and bifurcation.png."""
     from ._harvester_continuation import harvester_continuation
@@ -484,6 +488,7 @@ def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, o
         rng, U_fixed = _continuation_range(U, param, prange)
         model, tb = _load(params, table)
         folder = outputs(out, flags["overwrite"], params=params, table=table)
+        stage("continue", f"compiling; the first orbit, then up to {max_points} points")
         br = harvester_continuation(
             model,
             rng,
@@ -497,16 +502,15 @@ def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, o
     except (ValueError, RuntimeError) as e:  # a solver failure: the library's message
         _fail(e)
     folder.begin()
-    br.save_json(os.path.join(out, "branch.json"), amplitude_key="amplitude_m")
+    kw = dict(amplitude_key="half_peak_to_peak_m", fundamental_key="amplitude_m")
+    br.save_json(os.path.join(out, "branch.json"), **kw)
     if not flags["no_figures"]:
         from . import plots
 
         plots.bifurcation_diagram(br, os.path.join(out, "bifurcation.png"))
     folder.finish()
-    _warnings(br.warnings, False)
-    counts = {}
-    for b in br.bifurcations:
-        counts[b["type"]] = counts.get(b["type"], 0) + 1
+    kinds = [b["type"] for b in br.bifurcations]
+    counts = {k: kinds.count(k) for k in dict.fromkeys(kinds)}
     summary = {
         "points": len(br.p),
         "stable": int(np.sum(br.stable)),
@@ -514,6 +518,7 @@ def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, o
         "status": br.status,
     }
     click.echo(json.dumps(summary))
+    _warnings(br.warnings, flags["strict"], out)
 
 
 @main.command("infer-defaults")
