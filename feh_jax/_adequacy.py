@@ -74,6 +74,19 @@ class Adequacy:
     unexplained: list
     alpha: float = ALPHA
     patterns: tuple = ()
+    features: tuple = ()
+    reason: str = ""
+    failed: tuple = ()
+
+    @property
+    def status(self) -> str:
+        """`failed` (a simulation failed: nothing to compare), `cannot judge` (zero degrees
+        of freedom, or too short a record), `explained` or `not explained`."""
+        if self.failed:
+            return "failed"
+        if self.dof <= 0:
+            return "cannot judge"
+        return "explained" if self.explained else "not explained"
 
     @property
     def reduced_chi2(self) -> float:
@@ -92,12 +105,22 @@ class Adequacy:
             "dof": self.dof,
             "p_value": self.p_value,
             "explained": self.explained,
+            "status": self.status,
+            "features": list(self.features),
+            "failed_records": list(self.failed),
             "unexplained": [dict(u) for u in self.unexplained],
         }
 
     @property
     def verdict(self) -> str:
         """Plain language: whether the data are explained, and if not, where and how."""
+        if self.failed:
+            return (
+                "the model cannot be judged: its simulation failed or left the bounded "
+                "regime for record(s) " + ", ".join(repr(n) for n in self.failed)
+            )
+        if self.reason:
+            return self.reason
         stat = f"chi2 = {self.chi2:.4g} on {self.dof} degrees of freedom"
         if self.dof <= 0:
             return (
@@ -107,7 +130,7 @@ class Adequacy:
         if self.explained:
             return (
                 f"the data are explained within their noise: {stat}, "
-                f"p = {self.p_value:.3g} >= {self.alpha:g}"
+                f"p = {self.p_value:.3g} >= {self.alpha:g}{self._judged()}"
             )
         where = _describe(self.unexplained)
         parts = [where] if where else []
@@ -116,7 +139,11 @@ class Adequacy:
         return (
             f"the library does not explain these data: {stat} (reduced chi2 "
             f"{self.reduced_chi2:.3g}, p = {self.p_value:.2g} < {self.alpha:g}); {how}"
+            f"{self._judged()}"
         )
+
+    def _judged(self) -> str:
+        return f" (features judged: {', '.join(self.features)})" if self.features else ""
 
 
 def _describe(unexplained) -> str:
@@ -136,7 +163,7 @@ def _describe(unexplained) -> str:
     return "; ".join(out)
 
 
-def adequacy(z, features, records, n_params: int, alpha: float = ALPHA, patterns=()):
+def adequacy(z, features, records, n_params: int, alpha: float = ALPHA, patterns=(), judged=None):
     """Test a fit against the noise scale of its data.
 
     **Arguments:**
@@ -148,6 +175,8 @@ def adequacy(z, features, records, n_params: int, alpha: float = ALPHA, patterns
     - `alpha`: the significance level (default `ALPHA` = 0.01).
     - `patterns`: plain-language descriptions to add to the verdict when the data are not
       explained (e.g. [`line_pattern`][]'s).
+    - `judged`: the names of the features judged, for the verdict (None: those of
+      `features`, in order).
 
     **Returns:** an [`Adequacy`][]; the sign of each z is reported as given.
     """
@@ -190,6 +219,7 @@ def adequacy(z, features, records, n_params: int, alpha: float = ALPHA, patterns
         unexplained=unexplained,
         alpha=alpha,
         patterns=tuple(patterns),
+        features=tuple(dict.fromkeys(features)) if judged is None else tuple(judged),
     )
 
 

@@ -37,6 +37,7 @@ import numpy as np
 from ._calibration_report import (
     CalibrationResult,
     fit_adequacy,
+    no_signal_result,
     parameter_uncertainty,
     record_report,
     table_dict,
@@ -67,6 +68,7 @@ from ._loss import (
 from ._model import Harvester
 from ._params import model_to_dict
 from ._progress import Progress
+from ._verdict import signal
 
 __all__ = ["CalibrationResult", "calibrate"]
 
@@ -174,8 +176,8 @@ class _Objective(eqx.Module):
         r = jax.vmap(lambda f, t, wt: spectral_residuals(f, t, self.settings, wt))(
             feats, self.targets, wts
         )
-        r = penalise_failures(r, traj.result)[0] / jnp.sqrt(r.shape[0])
-        r = r.ravel()
+        r, ok = penalise_failures(r, traj.result)
+        r = (r / jnp.sqrt(r.shape[0])).ravel()
         if "table" in self.free:
             dC = theta["table"] * self.table_scale
             smooth, ridge = self.table_reg
@@ -189,7 +191,8 @@ class _Objective(eqx.Module):
                     jnp.sqrt(ridge) * dC.ravel(),
                 ]
             )
-        return r, fr, traj.w
+        # A failed record has no simulated window: a status (NaN), not a number to draw.
+        return r, fr, jnp.where(ok[:, None], traj.w, jnp.nan)
 
     def residuals(self, theta):
         return self.outputs(theta)[0]
@@ -307,6 +310,10 @@ def calibrate(
     settings = LossSettings() if settings is None else settings
     sim = SimSettings() if sim is None else sim
     messages = []
+    quiet = signal(campaign.records)[1]
+    if quiet:  # nothing to fit: no record carries a cycle above its noise
+        log(quiet)
+        return no_signal_result(model, free, found, quiet, time.perf_counter() - t_start)
 
     def note(msg):
         messages.append(msg)
@@ -518,10 +525,9 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start)
     fit_test = fit_adequacy(
         campaign, w_fit, np.asarray(problem.ts), problem.mask, sim, settings, n_fit
     )
-    if fit_test is None:
-        messages.append(
-            f"the fit cannot be tested: a record is shorter than two windows of {sim.window:g} s"
-        )
+    unit = signal(campaign.records, [d["amplitude_model_m"] for d in records])[1]
+    if unit:  # the model cannot come down to the records: a unit, not a fit, is wrong
+        fit_test = dataclasses.replace(fit_test, explained=False, reason=unit)
     message = fit.message
     if not fit.converged:
         message += "; the parameters are not a converged fit"
@@ -537,7 +543,7 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start)
             np.asarray(fit.Jfr)[:, cols], D, scalar, params, typical, fit_test
         )
         messages.extend(said)
-    if fit_test is not None and not fit_test.explained:
+    if not fit_test.explained:
         messages.append(
             fit_test.verdict
             + (
@@ -546,7 +552,7 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start)
                 else "; the uncertainties are not meaningful (nothing left to test them on)"
             )
         )
-    inflated = fit_test is not None and np.isfinite(fit_test.inflation) and uncertainty
+    inflated = np.isfinite(fit_test.inflation) and uncertainty
     return CalibrationResult(
         parameters=params,
         uncertainty=unc,
@@ -561,7 +567,8 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start)
         message="; ".join([message] + messages),
         params=model_to_dict(model_fit),
         table=table_dict(table_fit) if "table" in problem.free else None,
-        adequacy=None if fit_test is None else fit_test.to_dict() | {"verdict": fit_test.verdict},
+        adequacy=fit_test.to_dict() | {"verdict": fit_test.verdict},
         uncertainty_inflation=fit_test.inflation if inflated else 1.0,
         unidentifiable=unident,
+        fit_status="failed" if fit_test.failed else "fitted",
     )

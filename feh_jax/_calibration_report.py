@@ -14,19 +14,23 @@ from __future__ import annotations
 import dataclasses
 import json
 
-import jax.numpy as jnp
 import numpy as np
 
-from ._adequacy import adequacy, shrunk_scatter
-from ._fit import FAILED, gauss_newton_cov
+from ._fit import gauss_newton_cov
 from ._force_table import ForceTable
 from ._jsonio import write_json
 from ._model import Harvester
-from ._params import model_from_dict
-from ._signatures import record_signature, signature_program
+from ._params import model_from_dict, model_to_dict
 from ._spectra import dominant_harmonic
+from ._verdict import judge
 
-__all__ = ["CalibrationResult", "fit_adequacy", "parameter_uncertainty", "unidentifiable"]
+__all__ = [
+    "CalibrationResult",
+    "fit_adequacy",
+    "no_signal_result",
+    "parameter_uncertainty",
+    "unidentifiable",
+]
 
 
 @dataclasses.dataclass
@@ -41,9 +45,8 @@ class CalibrationResult:
     a flat penalty or the iteration limit give False); `message` (why it stopped, and the
     adequacy verdict); `params` (the fitted params.json dict); `table` (the fitted table
     as {U, alpha_deg, F_D, F_L} lists, when corrected); `adequacy` (the goodness-of-fit
-    test of each record's log frequency and log amplitude against their scatter between
-    windows: `chi2`, `dof`, `p_value`, `explained`, `unexplained`, `verdict`, see
-    [`feh_jax.adequacy`][]; None when a record holds fewer than two windows);
+    test of [`feh_jax._verdict.judge`][], the one that diagnose shares: `chi2`, `dof`,
+    `p_value`, `explained`, `status`, `features`, `unexplained`, `verdict`);
     `uncertainty_inflation` (the factor $\\sqrt{\\max(1, \\chi^2/\\nu)}$ already applied to
     `uncertainty`); `unidentifiable` (parameters the data do not determine, from a
     degenerate Jacobian: their uncertainty is infinite); `warnings`
@@ -67,6 +70,7 @@ class CalibrationResult:
     uncertainty_inflation: float = 1.0
     unidentifiable: list = dataclasses.field(default_factory=list)
     warnings: list = dataclasses.field(default_factory=list)
+    fit_status: str = "fitted"
 
     @property
     def model(self) -> Harvester:
@@ -125,6 +129,7 @@ def record_report(campaign, w_fit, ts, mask) -> list:
         records.append(
             {
                 "name": r.name,
+                "model_status": "ok" if np.all(np.isfinite(w)) else "failed",
                 "U": r.U,
                 "frequency_measured_Hz": hm["frequency_Hz"],
                 "frequency_model_Hz": hs["frequency_Hz"],
@@ -204,47 +209,32 @@ def unidentifiable(J, D, names, rel=1e-8):
 
 
 def fit_adequacy(campaign, w_fit, ts, mask, sim, settings, n_params):
-    """The goodness-of-fit test of the fitted records: the log frequency and log amplitude
-    of each simulated window against the record's, over the record's own scatter between
-    windows of the simulation's length (shrunk half-way to the pooled scatter, as in
-    [`feh_jax.diagnose`][]), which holds the noise and the leakage of a finite window.
+    """The goodness-of-fit test of the fitted records: [`feh_jax._verdict.judge`][], the one
+    test that diagnose shares (the same features, the same noise model), on the simulated
+    windows `w_fit` against the records' scatter between windows of the simulation's length.
 
-    **Returns:** an [`Adequacy`][], or None when a record holds fewer than two windows."""
-    mus, sds, sims, names = [], [], [], []
-    for i, r in enumerate(campaign.records):
-        h = r.harmonic()
-        lines = np.array([0.5 * h["frequency_Hz"]])  # unused: only features 0 and 1 count
-        try:
-            mu, sd, _ = record_signature(r, lines, h["amplitude_m"], sim.window, settings)
-        except ValueError:
-            return None
-        w = np.asarray(w_fit[i])
-        s = np.asarray(
-            signature_program(
-                jnp.asarray(ts),
-                jnp.asarray(w),
-                jnp.asarray(lines),
-                jnp.asarray(float(h["amplitude_m"])),
-                settings,
-                mask,
-                0.0,
-            )
-        )
-        mus.append(mu[:2])
-        sds.append(sd[:2])
-        sims.append(s[:2] if np.all(np.isfinite(w)) else np.full(2, np.inf))
-        names.append(r.name)
-    mu, sd, sm = np.array(mus), np.array(sds), np.array(sims)
-    if not np.all(np.isfinite(sd)):
-        return None
-    sigma = shrunk_scatter(sd) + 1e-12
-    z = np.where(np.isfinite(sm), (sm - mu) / sigma, FAILED).ravel()
-    labels = (["log_frequency", "log_amplitude"] * len(names), [n for n in names for _ in (0, 1)])
-    test = adequacy(z, *labels, n_params)
-    if test.dof <= 0:
-        # As many parameters as residuals: a right model meets the data (chi2 near 0), so
-        # a chi2 that fails even on one degree of freedom shows that it cannot.
-        floor = adequacy(z, *labels, z.size - 1)
-        if not floor.explained:
-            return floor
-    return test
+    **Returns:** an [`Adequacy`][] (status `cannot judge` when a record holds fewer than two
+    windows, `failed` when a simulation failed)."""
+    return judge(campaign.records, w_fit, ts, mask, settings, sim.window, n_params)
+
+
+def no_signal_result(model, free, found, reason, wall_time_s) -> CalibrationResult:
+    """The result of a campaign with no cycle to fit: the start, marked as such."""
+    names = [k for k in free if k != "table"]
+    start = {k: float(model.get(found[k])) for k in names}
+    return CalibrationResult(
+        parameters=start,
+        uncertainty={k: float("nan") for k in names},
+        correlation={"names": names, "matrix": None},
+        loss_initial=float("nan"),
+        loss_final=float("nan"),
+        history=[],
+        records=[],
+        wall_time_s=wall_time_s,
+        iterations=0,
+        converged=False,
+        message="nothing was fitted: " + reason + "; the parameters are the start",
+        params=model_to_dict(model),
+        adequacy={"explained": False, "status": "no signal", "verdict": reason},
+        fit_status="no signal",
+    )

@@ -56,12 +56,13 @@ from ._diagnosis.context import build_context
 from ._diagnosis.judge import judge
 from ._diagnosis.measure import locate, measure
 from ._diagnosis.propose import propose
-from ._diagnosis.report import Diagnosis, report
+from ._diagnosis.report import Diagnosis, no_signal, report
 from ._diagnosis.rounds import RoundStart, fit_round
 from ._diagnosis.settings import CANDIDATES, DiagnoseSettings, check_arguments
 from ._force_table import ForceTable
 from ._loss import LossSettings
 from ._model import Harvester
+from ._verdict import signal
 
 __all__ = ["DiagnoseSettings", "Diagnosis", "diagnose", "CANDIDATES"]
 
@@ -104,6 +105,10 @@ def diagnose(
     t_start = time.perf_counter()
     log = log or (lambda s: None)
     setup = check_arguments(model, campaign, table, free, candidates, settings, loss_settings)
+    quiet = signal(setup.campaign.records)[1]
+    if quiet:  # nothing to diagnose: no record carries a cycle above its noise
+        log(quiet)
+        return no_signal(setup, quiet, t_start)
     data = measure(setup)  # the signature to match
     ctx = build_context(setup, data, propose(setup, data, log), progress)
     # Rounds: recalibrate the current model, score every candidate, name the best, add it.
@@ -111,7 +116,7 @@ def diagnose(
     while start is not None:
         rounds.append(judge(ctx, fit_round(ctx, start), log))
         start = start.after(rounds[-1].named, setup.settings.max_effects)
-    located = locate(data, rounds[0].current.r)
+    located = locate(data, rounds[0].current, ctx.compare)
     checked = check(ctx, rounds, log)  # swap in the strong alternatives, drop the unneeded
     ctx.solver.close()
     return report(ctx, rounds, located, checked, t_start)

@@ -280,6 +280,10 @@ def calibrate(
     except ValueError as e:
         _fail(e)
     folder.begin()
+    if res.fit_status != "fitted":  # no valid model: the record of why, no params.json
+        _save(os.path.join(out, "calibration.json"), res, early)
+        folder.finish()
+        _fail(f"calibrate: no valid fit ({res.fit_status}): {res.adequacy['verdict']}")
     msgs = list(dict.fromkeys(early + [str(i) for i in check_fit(res.model, camp, tb)]))
     _save(os.path.join(out, "calibration.json"), res, msgs)
     save_params(res.model, os.path.join(out, "params.json"))
@@ -418,6 +422,10 @@ def diagnose(campaign, params, table, free, candidates, out, overwrite, **settin
     except ValueError as e:
         _fail(e)
     folder.begin()
+    if d.adequacy.get("status") == "no signal":  # nothing fitted: the record of why only
+        _save(os.path.join(out, "diagnosis.json"), d, early)
+        folder.finish()
+        _fail(f"diagnose: {d.verdict}")
     fit = check_fit(d.model, camp, tb, window=settings["window"] + settings["transient"])
     msgs = list(dict.fromkeys(early + [str(i) for i in fit]))
     _save(os.path.join(out, "diagnosis.json"), d, msgs)

@@ -47,6 +47,12 @@ class Context:
         cands = self.setup.candidates
         return CANDIDATES.index(name) if name in CANDIDATES else len(CANDIDATES) + cands.index(name)
 
+    @property
+    def compare(self) -> tuple:
+        """`(ts, mask, settings)`: the simulated times (s), the compared window and the
+        [`LossSettings`][] by which a model's windows are turned into features."""
+        return np.asarray(self.residuals.ts), self.residuals.mask, self.setup.lset
+
     def gap(self, fit) -> dict:
         return gap(self.data, fit.chi2, fit.r)
 

@@ -66,15 +66,17 @@ class CampaignResiduals(eqx.Module):
 
     def residuals(self, theta, active):
         """`(r, w)`: the flat whitened residuals and the simulated tip records; a record
-        whose simulation failed has the failure residual on its compared features."""
+        whose simulation failed has the failure residual on its compared features and a
+        NaN window."""
         model = self.chart.to_model(self.model, theta, self.table, active)
         tr = simulate_records(
             model, self.table, self.U, self.rho_f, self.w0, self.ts, self.sim, forward=True
         )
         sig = functools.partial(signature, self.ts, settings=self.settings, mask=self.mask)
         s = jax.vmap(sig)(tr.w, self.lines, self.a_ref)
-        r, _ = penalise_failures((s - self.target) * self.weight, tr.result, self.weight > 0)
-        return r.ravel(), tr.w
+        r, ok = penalise_failures((s - self.target) * self.weight, tr.result, self.weight > 0)
+        # A failed record has no simulated window: a status (NaN), not a number to draw.
+        return r.ravel(), jnp.where(ok[:, None], tr.w, jnp.nan)
 
 
 def _lane(residuals, x, theta, E, active):

@@ -12,7 +12,9 @@ import dataclasses
 import numpy as np
 
 from .._adequacy import shrunk_scatter
-from .._signatures import FEATURES, _record_stats, extra_lines
+from .._fit import FAILED
+from .._signatures import FEATURES, _record_stats
+from .._verdict import model_features, record_lines
 from .settings import Setup
 
 __all__ = ["Data", "Disagreement", "gap", "locate", "measure"]
@@ -44,12 +46,15 @@ class Data:
     U: np.ndarray
 
     def model_signature(self, r) -> np.ndarray:
-        """The model's (R, F) features back from whitened residuals `r` (where the weight
-        is nonzero)."""
+        """The model's (R, F) features back from whitened residuals `r` where the weight
+        is nonzero; NaN where it is zero (no data value stands in for the model's) and on
+        a record whose simulation failed (its residuals the failure penalty)."""
         W = self.weight
         rr = np.asarray(r).reshape(W.shape)
+        failed = np.any((W > 0) & (np.abs(rr) == FAILED), axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(W > 0, rr / np.where(W > 0, W, 1.0), 0.0) + self.target
+            s = np.where(W > 0, rr / np.where(W > 0, W, 1.0), np.nan) + self.target
+        return np.where(failed[:, None], np.nan, s)
 
 
 def measure(setup: Setup) -> Data:
@@ -58,7 +63,7 @@ def measure(setup: Setup) -> Data:
     harm = [r.harmonic() for r in recs]
     f0 = np.array([h["frequency_Hz"] for h in harm])
     a_ref = np.array([h["amplitude_m"] for h in harm])
-    lines, line_ok, found = _lines(recs, f0, settings.max_lines)
+    lines, line_ok, found = record_lines(recs, f0, settings.max_lines)
     stats = [
         _record_stats(r, lines[i], a_ref[i], settings.window, setup.lset)
         for i, r in enumerate(recs)
@@ -105,21 +110,6 @@ def measure(setup: Setup) -> Data:
     )
 
 
-def _lines(recs, f0, L):
-    """`(lines, line_ok, found)`: the (R, L) extra lines tracked per record (Hz), which
-    slots hold one, and the lines as found."""
-    lines = np.zeros((len(recs), L))
-    line_ok = np.zeros((len(recs), L), bool)
-    found = []
-    for i, r in enumerate(recs):
-        ls = extra_lines(*r.steady(), f0[i], max_lines=L)
-        found.append(ls)
-        for j, ln in enumerate(ls):
-            lines[i, j], line_ok[i, j] = ln["frequency_Hz"], True
-    lines = np.where(line_ok, lines, 0.5 * f0[:, None])  # an unused slot: weight 0 below
-    return lines, line_ok, found
-
-
 def gap(data: Data, chi2, r) -> dict:
     """The gap of one fitted model, from its `chi2` and whitened residuals `r`: chi^2 (in
     all, per residual and per feature) and the per-record frequency and amplitude errors."""
@@ -132,9 +122,15 @@ def gap(data: Data, chi2, r) -> dict:
         "chi2_by_feature": _group_chi2(np.asarray(r).reshape(len(data.target), data.n_feat)),
         "frequency_error": [float(v) for v in f_err],
         "amplitude_error": [float(v) for v in a_err],
-        "max_abs_frequency_error": float(np.max(np.abs(f_err))),
-        "max_abs_amplitude_error": float(np.max(np.abs(a_err))),
+        "max_abs_frequency_error": _max_abs(f_err),
+        "max_abs_amplitude_error": _max_abs(a_err),
     }
+
+
+def _max_abs(err) -> float:
+    """The largest |error| over the records whose simulation did not fail (NaN if all did)."""
+    err = np.abs(np.asarray(err))
+    return float(np.max(err[np.isfinite(err)])) if np.isfinite(err).any() else float("nan")
 
 
 def _group_chi2(r2d):
@@ -161,16 +157,19 @@ class Disagreement:
         return dataclasses.asdict(self)
 
 
-def locate(data: Data, r) -> Disagreement:
-    """The disagreement of the model whose whitened residuals are `r` (the calibrated
-    starting model), per record and as trends over U."""
+def locate(data: Data, fit, compare) -> Disagreement:
+    """The disagreement of the model of `fit` (the calibrated starting model), per record
+    and as trends over U: its features computed from its simulated windows by `compare`
+    (`(ts, mask, settings)`), NaN (null) for a record whose simulation failed."""
     target, U, a_ref = data.target, data.U, data.a_ref
-    s = data.model_signature(r)
+    s = model_features(fit.w, *compare[:2], data.lines, a_ref, compare[2])
     names = list(FEATURES) + [f"line_{j}" for j in range(target.shape[1] - len(FEATURES))]
-    z = np.where(data.valid, (s - target) / data.sigma, 0.0)
+    ok = np.all(np.isfinite(s), axis=1)
+    z = np.where(data.valid & ok[:, None], (s - target) / data.sigma, 0.0)
     per_record = [
         {
             "U": float(U[i]),
+            "model_status": "ok" if ok[i] else "failed",
             "frequency_data_Hz": float(np.exp(target[i, 0])),
             "frequency_model_Hz": float(np.exp(s[i, 0])),
             "amplitude_data_m": float(np.exp(target[i, 1])),
@@ -182,7 +181,7 @@ def locate(data: Data, r) -> Disagreement:
             "h3_data": float(target[i, 4]),
             "h3_model": float(s[i, 4]),
             "extra_lines_Hz": [ln["frequency_Hz"] for ln in data.found[i]],
-            "z": {nm: float(z[i, j]) for j, nm in enumerate(names) if data.valid[i, j]},
+            "z": {nm: float(z[i, j]) for j, nm in enumerate(names) if data.valid[i, j] and ok[i]},
         }
         for i in range(len(U))
     ]
@@ -190,9 +189,9 @@ def locate(data: Data, r) -> Disagreement:
     return Disagreement(
         per_record=per_record,
         trends={
-            "frequency_error_per_mps": _trend(U, s[:, 0] - target[:, 0]),
-            "amplitude_error_per_mps": _trend(U, s[:, 1] - target[:, 1]),
-            "offset_per_mps": _trend(U, s[:, 2] - target[:, 2]),
+            "frequency_error_per_mps": _trend(U[ok], (s - target)[ok, 0]),
+            "amplitude_error_per_mps": _trend(U[ok], (s - target)[ok, 1]),
+            "offset_per_mps": _trend(U[ok], (s - target)[ok, 2]),
         },
         chi2_by_feature=chi_feat,
         largest=max(chi_feat, key=chi_feat.get),

@@ -8,18 +8,19 @@ import time
 
 import numpy as np
 
-from .._adequacy import Adequacy, adequacy, line_pattern
+from .._adequacy import line_pattern
 from .._jsonio import write_json
 from .._model import Harvester
 from .._params import model_from_dict, model_to_dict
-from .._signatures import FEATURES
+from .._verdict import judge, signal
 from .checks import Checked
 from .context import Context
 from .judge import Round
 from .lanes import Fit
-from .measure import Data, Disagreement, gap
+from .measure import Disagreement, gap
+from .settings import Setup
 
-__all__ = ["Diagnosis", "report"]
+__all__ = ["Diagnosis", "no_signal", "report"]
 
 
 @dataclasses.dataclass
@@ -77,8 +78,13 @@ def report(
     call (s)."""
     setup, data = ctx.setup, ctx.data
     first, final = rounds[0].current, checked.final
-    kept = [s for s in checked.steps if not s.removed]
+    # The start's amplitude (before any calibration): a record far below it is a unit error.
+    a_start = np.exp(data.model_signature(first.r_start)[:, 1])
+    unit = signal(data.records, a_start)[1]
+    kept = [] if unit else [s for s in checked.steps if not s.removed]
     named = [s.effect for s in kept]
+    if unit:
+        final = first
     # The named effects' coefficients refitted together at the end, with their deviations.
     unc_f = ctx.uncertainty(final) if final.J.shape[1] else [0.0] * len(setup.paths)
     step_dicts = [
@@ -92,11 +98,16 @@ def report(
     removed = [s.to_dict() for s in checked.steps if s.removed]
     round_dicts = [r.to_dict() for r in rounds]
     gap_initial, gap_final = _gap_initial(ctx, first), ctx.gap(final)
-    fit = _adequacy(data, final)
+    fit = judge(
+        data.records, final.w, *ctx.compare[:2], setup.lset, setup.settings.window,
+        len(final.free), setup.settings.max_lines, lambda found: line_pattern(found, data.U),
+    )  # fmt: skip
+    if unit:
+        fit = dataclasses.replace(fit, explained=False, reason=unit)
     verdict = _verdict(named, step_dicts, round_dicts, gap_initial, gap_final, setup.settings, fit)
     proposal = ctx.proposal
     return Diagnosis(
-        adequacy=fit.to_dict(),
+        adequacy=fit.to_dict() | {"verdict": fit.verdict},
         steps=step_dicts,
         named_effects=named,
         gap_initial=gap_initial,
@@ -121,6 +132,25 @@ def report(
     )
 
 
+def no_signal(setup: Setup, reason: str, t_start: float) -> Diagnosis:
+    """The [`Diagnosis`][] of records that carry no cycle above their noise: nothing is
+    fitted and nothing named; `params` is the given model."""
+    return Diagnosis(
+        steps=[],
+        named_effects=[],
+        gap_initial={},
+        gap_final={},
+        verdict="No effect is named: " + reason + ".",
+        disagreement={},
+        candidates=[],
+        criterion="none: nothing was fitted",
+        params=model_to_dict(setup.model),
+        lines=[],
+        wall_time_s=time.perf_counter() - t_start,
+        adequacy={"explained": False, "status": "no signal", "verdict": reason},
+    )
+
+
 def _gap_initial(ctx: Context, first: Fit) -> dict:
     """The gap of the calibrated starting model, with the one before its calibration."""
     raw = gap(ctx.data, float(first.r_start @ first.r_start), first.r_start)
@@ -139,21 +169,6 @@ def _fitted_model(ctx: Context, final: Fit, named) -> Harvester:
         if c not in named:
             fitted = fitted.without_effect(c)
     return fitted
-
-
-def _adequacy(data: Data, final: Fit) -> Adequacy:
-    """The goodness-of-fit test of the final model, with the pattern of the extra lines it
-    leaves unexplained."""
-    names = list(FEATURES) + [f"line_{j}" for j in range(data.n_feat - len(FEATURES))]
-    recs = data.records
-    z_f = np.asarray(final.r).reshape(len(recs), data.n_feat)
-    ii, jj = np.nonzero(data.valid)
-    fit = adequacy(z_f[ii, jj], [names[j] for j in jj], [recs[i].name for i in ii], len(final.free))
-    if not fit.explained and any(u["feature"].startswith("line") for u in fit.unexplained):
-        pat = line_pattern(data.found, data.U)
-        if pat:
-            fit = dataclasses.replace(fit, patterns=(pat,))
-    return fit
 
 
 def _spectra(ctx: Context, first: Fit, final: Fit) -> dict:
@@ -185,6 +200,8 @@ def _removed_text(removed) -> str:
 def _verdict(named, steps, rounds, gap_initial, gap_final, settings, fit=None):
     refused = [r["best_not_named"]["reason"] for r in rounds if "best_not_named" in r]
     tail = (" " + "; ".join(refused) + ".") if refused else ""
+    if fit is not None and fit.reason and not fit.failed and fit.dof > 0 and not fit.explained:
+        return "No effect is named: " + fit.verdict + "."
     if fit is not None and not fit.explained:
         tail += " Adequacy of the final model: " + fit.verdict + "."
     if not named:

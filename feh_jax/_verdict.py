@@ -1,0 +1,188 @@
+"""One verdict for every command: does each record carry a limit cycle above its noise
+(`signal`, before any fit), and does a fitted model explain the records (`judge`, the one
+adequacy test that calibrate, diagnose and the CLI share).
+
+**Signal.** A record carries a limit cycle when the largest line of its Hann amplitude
+spectrum (below 0.45 of the sampling rate) rises above the noise floor estimated from the
+record itself at a false-alarm probability of 1 % over the band: for Gaussian noise the
+periodogram is exponential, so the threshold is $\\ln(N_{bins}/0.01)$ times the mean noise
+power, the mean taken from the median (robust to the lines, which fill few bins). A record
+whose cycle is more than `UNIT_RATIO` = 100 times below the amplitude the model produces at
+its speed is reported as a likely unit error.
+
+**Judged features** (the same for data and model, whatever the command): the log frequency,
+the log amplitude and the offset of every record; `h2` and `h3` where the harmonic lies
+below 0.45 of the record's Nyquist rate (above, it is aliased: the record cannot carry it);
+each extra line the record holds. The model's features are computed from its own simulated
+windows, never copied from the data. The noise model is the scatter over windows, shrunk
+half-way to the pooled scatter and never below the noise's own scatter of a power ratio.
+A simulation that failed gives the status `failed`, zero degrees of freedom `cannot judge`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+
+from ._adequacy import Adequacy, adequacy, shrunk_scatter
+from ._signatures import FEATURES, _record_stats, extra_lines, signature_program
+from ._spectra import amplitude_spectrum
+
+__all__ = ["UNIT_RATIO", "carried", "judge", "model_features", "record_lines", "signal"]
+
+UNIT_RATIO = 100.0
+_FALSE_ALARM = 0.01
+
+
+def _line(record) -> dict:
+    """The largest spectral line of a record's steady part against its noise floor."""
+    t, w = record.steady()
+    f, amp = amplitude_spectrum(t, w)
+    fs = (len(t) - 1) / (t[-1] - t[0])
+    band = (f > 0) & (f < 0.45 * fs)
+    power = np.where(band, amp**2, 0.0)
+    noise = float(np.median(power[band]) / np.log(2.0)) if band.any() else 0.0
+    thresh = np.log(max(band.sum(), 1) / _FALSE_ALARM) * noise
+    k = int(np.argmax(power))
+    return {
+        "record": record.name,
+        "line_Hz": float(f[k]),
+        "line_amplitude_m": float(amp[k]),
+        "threshold_m": float(np.sqrt(thresh)),
+        "above_noise": bool(power[k] > thresh and power[k] > 0),
+    }
+
+
+def signal(records, model_amplitude=None) -> tuple[list, str | None]:
+    """Test, before any fit, whether each record carries a limit cycle above its noise.
+
+    **Arguments:** `records`, a sequence of [`Record`][]; `model_amplitude`, per record the
+    amplitude (m) that the model produces at its speed (None: not checked).
+
+    **Returns:** `(lines, reason)`: per record its largest line and the noise threshold
+    (`record`, `line_Hz`, `line_amplitude_m`, `threshold_m`, `above_noise`); `reason` None
+    when every record carries a cycle the model can meet, else a sentence naming the
+    records that do not ("no oscillation above the noise", "amplitude 1000x below anything
+    the model produces: check the unit").
+    """
+    lines = [_line(r) for r in records]
+    quiet = [ln for ln in lines if not ln["above_noise"]]
+    if quiet:
+        return lines, "; ".join(
+            f"record {ln['record']!r}: no oscillation above the noise (its largest spectral "
+            f"line, {ln['line_amplitude_m']:.3g} m at {ln['line_Hz']:.3g} Hz, is below the "
+            f"{ln['threshold_m']:.3g} m that the noise reaches with probability 1 %)"
+            for ln in quiet
+        )
+    if model_amplitude is None:
+        return lines, None
+    small = []
+    for r, a_model in zip(records, np.asarray(model_amplitude, float), strict=True):
+        a_data = float(r.harmonic()["amplitude_m"])
+        if np.isfinite(a_model) and a_model > UNIT_RATIO * a_data:
+            small.append(
+                f"record {r.name!r}: amplitude {a_model / a_data:.0f}x below anything the "
+                f"model produces ({a_data:.3g} m against {a_model:.3g} m at U = {r.U:g} m/s): "
+                f"check the unit"
+            )
+    return lines, ("; ".join(small) or None)
+
+
+def record_lines(records, f0, max_lines):
+    """`(lines, line_ok, found)`: the (R, L) extra lines tracked per record (Hz), which
+    slots hold one, and the lines as found (unused slots hold f0/2)."""
+    lines = np.zeros((len(records), max_lines))
+    line_ok = np.zeros((len(records), max_lines), bool)
+    found = []
+    for i, r in enumerate(records):
+        ls = extra_lines(*r.steady(), f0[i], max_lines=max_lines)
+        found.append(ls)
+        for j, ln in enumerate(ls):
+            lines[i, j], line_ok[i, j] = ln["frequency_Hz"], True
+    lines = np.where(line_ok, lines, 0.5 * np.asarray(f0, float)[:, None])
+    return lines, line_ok, found
+
+
+def carried(f0, fs, line_ok) -> np.ndarray:
+    """The (R, 5 + L) features that each record can carry (module docstring)."""
+    f0, fs = np.asarray(f0, float), np.asarray(fs, float)
+    ok = np.ones((f0.size, len(FEATURES) + np.shape(line_ok)[1]), bool)
+    ok[:, 3] = 2 * f0 < 0.45 * fs
+    ok[:, 4] = 3 * f0 < 0.45 * fs
+    ok[:, 5:] = line_ok
+    return ok
+
+
+def model_features(w, ts, mask, lines, a_ref, settings) -> np.ndarray:
+    """The (R, 5 + L) signature of the model's simulated windows `w` (R, n) at times `ts`
+    (s) over the compared `mask`, at each record's tracked `lines` (R, L) and reference
+    amplitude `a_ref` (R,): computed from the model, never from the data; a record whose
+    window is not finite (its simulation failed) gives a row of NaN."""
+    w = np.asarray(w, float)
+    out = np.full((w.shape[0], len(FEATURES) + np.shape(lines)[1]), np.nan)
+    for i in range(w.shape[0]):
+        if np.all(np.isfinite(w[i])):
+            out[i] = np.asarray(
+                signature_program(
+                    jnp.asarray(ts), jnp.asarray(w[i]), jnp.asarray(lines[i], dtype=float),
+                    jnp.asarray(float(a_ref[i])), settings, mask, 0.0,
+                )
+            )  # fmt: skip
+    return out
+
+
+def _cannot(reason, features=()) -> Adequacy:
+    return Adequacy(
+        chi2=float("nan"), dof=0, p_value=float("nan"), explained=False, unexplained=[],
+        features=tuple(features), reason=reason,
+    )  # fmt: skip
+
+
+def judge(records, w, ts, mask, settings, window, n_params, max_lines=3, patterns=None):
+    """The one adequacy test of a fitted model: its simulated windows `w` (R, n) at times
+    `ts` (s) over the compared `mask`, against the records' signatures over windows of
+    `window` s ([`LossSettings`][] `settings`), with `n_params` fitted parameters.
+
+    `patterns`, when given, is called with the extra lines found per record and returns
+    descriptions to add to a failed verdict. **Returns:** an [`Adequacy`][] whose `status`
+    is `explained`, `not explained`, `cannot judge` (zero degrees of freedom, or a record
+    shorter than two windows) or `failed` (a simulation failed or left the bounded regime).
+    """
+    w = np.asarray(w, float)
+    failed = [r.name for r, wi in zip(records, w, strict=True) if not np.all(np.isfinite(wi))]
+    if failed:
+        return Adequacy(
+            chi2=float("nan"), dof=0, p_value=float("nan"), explained=False, unexplained=[],
+            failed=tuple(failed),
+        )  # fmt: skip
+    harm = [r.harmonic() for r in records]
+    f0 = np.array([h["frequency_Hz"] for h in harm])
+    a_ref = np.array([h["amplitude_m"] for h in harm])
+    lines, line_ok, found = record_lines(records, f0, max_lines)
+    try:
+        stats = [
+            _record_stats(r, lines[i], a_ref[i], window, settings) for i, r in enumerate(records)
+        ]
+    except ValueError as e:
+        return _cannot(f"the fit cannot be judged: {e}")
+    target, std, _, floor = (np.array(x) for x in zip(*stats, strict=True))
+    valid = carried(f0, [r.fs for r in records], line_ok)
+    sigma = np.maximum(shrunk_scatter(std, valid) + 1e-12, floor)
+    model = model_features(w, ts, mask, lines, a_ref, settings)
+    z = (model - target) / sigma
+    valid &= np.isfinite(z)
+    names = list(FEATURES) + [f"line_{j}" for j in range(lines.shape[1])]
+    ii, jj = np.nonzero(valid)
+    judged = tuple(nm for j, nm in enumerate(names) if valid[:, j].any())
+    test = adequacy(
+        z[ii, jj], [names[j] for j in jj], [records[i].name for i in ii], n_params,
+        judged=judged,
+    )  # fmt: skip
+    if patterns is not None and not test.explained and test.dof > 0:
+        if any(u["feature"].startswith("line") for u in test.unexplained):
+            pat = patterns(found)
+            if pat:
+                test = dataclasses.replace(test, patterns=(pat,))
+    return test

@@ -1,0 +1,123 @@
+"""One verdict for the same data (issue 20): a record without a cycle above its noise is
+never fitted, zero degrees of freedom never pass for explained, a failed simulation is a
+status (never a penalty number), and calibrate and diagnose judge by the same test."""
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+import feh_jax as fj
+from feh_jax._adequacy import adequacy
+from feh_jax._diagnosis.measure import Data
+from feh_jax._jsonio import strict_json
+from feh_jax._loss import LossSettings
+from feh_jax._verdict import judge, signal
+from feh_jax.cli import main
+
+FAST = fj.DiagnoseSettings(transient=2.0, window=6.0, max_effects=1)
+
+
+def _noise(U=0.63, T=45.0, fs=60.0, sd=2e-4, seed=0):
+    t = np.arange(0.0, T, 1.0 / fs)
+    w = sd * np.random.default_rng(seed).standard_normal(t.size)
+    return fj.Record(t=t, w=w, U=U, name="noise")
+
+
+@pytest.fixture(scope="module")
+def one_record(model, table):
+    return fj.synthetic_campaign(model, table, (0.63,), T=30.0, fs=60.0, noise=2e-4, seed=1)
+
+
+def test_pure_noise_carries_no_cycle(one_record):
+    lines, reason = signal([_noise()])
+    assert not lines[0]["above_noise"] and "no oscillation above the noise" in reason
+    assert signal(one_record.records) == (signal(one_record.records)[0], None)
+
+
+def test_record_far_below_the_model_is_a_unit_error(one_record):
+    r = one_record.records[0]
+    small = fj.Record(t=r.t, w=r.w / 1000.0, U=r.U, name="mm_as_m")
+    # The noise scales with the record: the cycle is still above it.
+    assert signal([small])[1] is None
+    a_model = r.harmonic()["amplitude_m"]
+    reason = signal([small], [a_model])[1]
+    assert "1000x below anything the model produces" in reason and "check the unit" in reason
+
+
+def test_calibrate_and_diagnose_refuse_pure_noise(model, table):
+    rec = _noise()
+    res = fj.calibrate(model, rec, table=table, progress=False)
+    assert res.fit_status == "no signal" and res.adequacy["explained"] is False
+    assert "no oscillation above the noise" in res.adequacy["verdict"]
+    assert res.iterations == 0 and "the parameters are the start" in res.message
+    d = fj.diagnose(model, fj.Campaign("noise", (rec,)), table, settings=FAST, progress=False)
+    assert d.named_effects == [] and d.adequacy["status"] == "no signal"
+    assert "no oscillation above the noise" in d.verdict and "adequate" not in d.verdict
+
+
+def test_cli_refuses_pure_noise(tmp_path):
+    manifest = fj.save_campaign(fj.Campaign("noise", (_noise(),)), tmp_path / "camp")
+    for cmd, name in (("calibrate", "calibration.json"), ("diagnose", "diagnosis.json")):
+        out = tmp_path / cmd
+        r = CliRunner().invoke(main, [cmd, str(manifest), "--out", str(out), "--no-figures"])
+        assert r.exit_code != 0 and "no oscillation above the noise" in r.output, r.output
+        assert not (out / "params.json").exists()  # nothing fitted: no params.json as a fit
+        d = json.loads((out / name).read_text())
+        assert d["adequacy"]["status"] == "no signal" and d["adequacy"]["explained"] is False
+
+
+def test_zero_degrees_of_freedom_cannot_judge():
+    a = adequacy([0.1, -0.2], ["log_frequency", "log_amplitude"], ["r", "r"], 2)
+    assert a.status == "cannot judge" and a.explained is False
+    assert "cannot be tested" in a.verdict and a.to_dict()["status"] == "cannot judge"
+    b = adequacy([0.1, -0.2, 0.3], ["log_frequency", "log_amplitude", "offset"], ["r"] * 3, 2)
+    assert b.status == "explained" and "features judged: log_frequency" in b.verdict
+
+
+def test_short_record_cannot_judge(one_record):
+    r = one_record.records[0]
+    keep = r.t < 3.0
+    short = fj.Record(t=r.t[keep], w=r.w[keep], U=r.U, name="short")
+    ts = np.arange(0.0, 6.0, 1 / 60.0)
+    a = judge([short], np.sin(ts)[None], ts, np.ones(ts.size), LossSettings(), 6.0, 2)
+    assert a.status == "cannot judge" and "fewer than two windows" in a.verdict
+
+
+def test_failed_simulation_is_a_status(one_record):
+    r = one_record.records[0]
+    ts = np.arange(0.0, 6.0, 1 / 60.0)
+    w = np.full((1, ts.size), np.nan)
+    a = judge([r], w, ts, np.ones(ts.size), LossSettings(), 6.0, 2)
+    assert a.status == "failed" and a.unexplained == [] and "simulation failed" in a.verdict
+    d = strict_json(a.to_dict())
+    assert d["chi2"] is None and d["failed_records"] == [r.name]
+    assert "1e+03" not in a.verdict and "all of one sign" not in a.verdict
+
+
+def test_model_features_never_copy_the_data():
+    """A feature that does not count (weight 0) has no model value; a failed record's
+    features (the failure penalty on its residuals) are NaN, never 2e31 Hz."""
+    target = np.log([[3.6, 0.01, 1.0, 1.0, 1.0], [3.7, 0.012, 1.0, 1.0, 1.0]])
+    weight = np.array([[10.0, 10.0, 10.0, 10.0, 0.0], [10.0, 10.0, 10.0, 10.0, 0.0]])
+    r = np.array([[0.1, 0.1, 0.1, 0.1, 0.0], [1e3, 1e3, 1e3, 1e3, 0.0]])
+    z = np.zeros((2, 0))
+    data = Data((), z, z, z, [], target, weight, weight > 0, weight, 5, 8, np.ones(2), np.ones(2))
+    s = data.model_signature(r)
+    assert np.isnan(s[0, 4]) and np.all(np.isnan(s[1]))
+    assert s[0, 0] == pytest.approx(target[0, 0] + 0.01)
+
+
+def test_one_record_one_verdict(model, table, one_record):
+    """A one-record campaign: calibrate and diagnose judge by the same test on the same
+    features, and the right model is explained by both."""
+    res = fj.calibrate(model, one_record, table=table, progress=False, max_iter=10)
+    d = fj.diagnose(model, one_record, table, settings=FAST, progress=False)
+    a, b = res.adequacy, d.adequacy
+    print(a["verdict"], "|", b["verdict"])
+    assert a["features"] == b["features"] and "log_amplitude" in a["features"]
+    assert a["dof"] > 0 and b["dof"] > 0
+    assert a["status"] == b["status"] == "explained"
+    for rec in d.disagreement["per_record"]:
+        assert rec["h3_model"] != rec["h3_data"] and rec["model_status"] == "ok"
