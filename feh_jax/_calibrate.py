@@ -332,6 +332,11 @@ def calibrate(
     else:
         loss_fn = _loss
     theta, loss0 = _bounded_start(problem, theta, found, loss_fn, note)
+    # The start's cycle at each speed: a record far below it is a unit error, not a fit.
+    w_start = _eval(problem, ravel_pytree(theta)[0], unravel)[3]
+    a_start = [
+        d["amplitude_model_m"] for d in record_report(campaign, w_start, problem.ts, problem.mask)
+    ]
     bar = Progress(max_iter, "calibrate", enabled=progress)
     if gauss_newton:
         fit = _fit_gauss_newton(problem, theta, targets, loss_fn, max_iter, tol, patience, bar)
@@ -340,7 +345,7 @@ def calibrate(
             problem, theta, loss0, loss_fn, optimizer, learning_rate, max_iter, tol, patience, bar
         )
     bar.close(fit.message)
-    return _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start)
+    return _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start, a_start)
 
 
 def _checked_free(model, free):
@@ -512,7 +517,7 @@ def _fit_first_order(
     )
 
 
-def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start):
+def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start, a_start):
     """The [`CalibrationResult`][] of a finished fit: records, adequacy, uncertainty."""
     problem, theta = fit.objective, fit.theta
     model_fit, table_fit = problem.physical(theta)
@@ -525,7 +530,7 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start)
     fit_test = fit_adequacy(
         campaign, w_fit, np.asarray(problem.ts), problem.mask, sim, settings, n_fit
     )
-    unit = signal(campaign.records, [d["amplitude_model_m"] for d in records])[1]
+    unit = signal(campaign.records, a_start)[1]
     if unit:  # the model cannot come down to the records: a unit, not a fit, is wrong
         fit_test = dataclasses.replace(fit_test, explained=False, reason=unit)
     message = fit.message

@@ -10,7 +10,7 @@ import click
 
 from ._run_folder import RunFolder, input_files
 
-__all__ = ["Group", "out_dir_option", "outputs"]
+__all__ = ["Group", "not_fitted", "out_dir_option", "outputs"]
 
 
 def out_dir_option(f):
@@ -23,6 +23,17 @@ def out_dir_option(f):
     return click.option(
         "--out", "out", required=True, type=click.Path(file_okay=False), help="Output folder."
     )(f)
+
+
+def not_fitted(folder: RunFolder, path, result, msgs, why: str):
+    """A run that produced no valid model: write its result (the record of why) to `path`
+    with the warnings `msgs`, close the run folder, and fail with `why` (a non-zero exit;
+    no params.json that would pass for a fit)."""
+    from ._jsonio import write_json
+
+    write_json(path, result.to_dict() | {"warnings": list(msgs)})
+    folder.finish()
+    raise click.ClickException(why)
 
 
 def outputs(out, overwrite=False, file=False, **inputs) -> RunFolder:

@@ -10,7 +10,7 @@ import os
 import click
 import numpy as np
 
-from ._cli_outputs import Group, out_dir_option, outputs
+from ._cli_outputs import Group, not_fitted, out_dir_option, outputs
 
 
 def _log(msg):
@@ -281,9 +281,8 @@ def calibrate(
         _fail(e)
     folder.begin()
     if res.fit_status != "fitted":  # no valid model: the record of why, no params.json
-        _save(os.path.join(out, "calibration.json"), res, early)
-        folder.finish()
-        _fail(f"calibrate: no valid fit ({res.fit_status}): {res.adequacy['verdict']}")
+        why = f"calibrate: no valid fit ({res.fit_status}): {res.adequacy['verdict']}"
+        not_fitted(folder, os.path.join(out, "calibration.json"), res, early, why)
     msgs = list(dict.fromkeys(early + [str(i) for i in check_fit(res.model, camp, tb)]))
     _save(os.path.join(out, "calibration.json"), res, msgs)
     save_params(res.model, os.path.join(out, "params.json"))
@@ -423,9 +422,7 @@ def diagnose(campaign, params, table, free, candidates, out, overwrite, **settin
         _fail(e)
     folder.begin()
     if d.adequacy.get("status") == "no signal":  # nothing fitted: the record of why only
-        _save(os.path.join(out, "diagnosis.json"), d, early)
-        folder.finish()
-        _fail(f"diagnose: {d.verdict}")
+        not_fitted(folder, os.path.join(out, "diagnosis.json"), d, early, f"diagnose: {d.verdict}")
     fit = check_fit(d.model, camp, tb, window=settings["window"] + settings["transient"])
     msgs = list(dict.fromkeys(early + [str(i) for i in fit]))
     _save(os.path.join(out, "diagnosis.json"), d, msgs)

@@ -46,7 +46,17 @@ def test_a_perfect_fit_is_explained():
     assert a.chi2 == 0 and a.dof == 13 and a.p_value == pytest.approx(1.0)
     assert a.explained and a.unexplained == [] and a.inflation == 1.0
     assert a.verdict.startswith("the data are explained")
-    assert set(a.to_dict()) == {"chi2", "dof", "p_value", "explained", "unexplained"}
+    assert set(a.to_dict()) == {
+        "chi2",
+        "dof",
+        "p_value",
+        "explained",
+        "status",
+        "features",
+        "failed_records",
+        "unexplained",
+    }
+    assert a.status == "explained" and a.to_dict()["features"] == list(FEATS)
 
 
 def test_noise_alone_is_explained_at_the_stated_rate():

@@ -121,3 +121,16 @@ def test_one_record_one_verdict(model, table, one_record):
     assert a["status"] == b["status"] == "explained"
     for rec in d.disagreement["per_record"]:
         assert rec["h3_model"] != rec["h3_data"] and rec["model_status"] == "ok"
+
+
+def test_record_1000x_too_small_names_nothing(model, table, one_record):
+    """A record in m divided by 1000 once more: far below any cycle of the model."""
+    r = one_record.records[0]
+    small = fj.Campaign("small", (fj.Record(t=r.t, w=r.w / 1000.0, U=r.U, name="small"),))
+    d = fj.diagnose(model, small, table, settings=FAST, progress=False)
+    print(d.verdict)
+    assert d.named_effects == [] and "check the unit" in d.verdict
+    assert d.adequacy["explained"] is False
+    res = fj.calibrate(model, small, table=table, progress=False, max_iter=5)
+    print(res.adequacy["verdict"])
+    assert res.adequacy["explained"] is False and "check the unit" in res.adequacy["verdict"]
