@@ -64,7 +64,11 @@ class Adequacy:
     **Fields:** `chi2`; `dof` (residuals minus fitted parameters); `p_value`; `explained`
     (p-value ≥ `alpha`; False when dof ≤ 0, where nothing can be tested); `unexplained`,
     a list of `{"record", "feature", "z"}`, largest |z| first; `alpha`; `patterns`,
-    plain-language descriptions of patterns across records ([`line_pattern`][]).
+    plain-language descriptions of patterns across records ([`line_pattern`][]);
+    `features`, the names of the features judged; `reason`, a sentence that replaces the
+    verdict (why nothing could be judged, or a unit error); `failed`, the records whose
+    simulation failed (then `status` is `failed` and there is no χ²). `status` (property):
+    `explained`, `not explained`, `cannot judge` (dof ≤ 0: never explained) or `failed`.
     """
 
     chi2: float
