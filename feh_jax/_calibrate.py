@@ -221,6 +221,11 @@ def _loss(prob, theta):
 
 
 @exported
+@eqx.filter_jit
+def _windows(prob, theta):
+    return prob.outputs(theta)[2]
+
+
 def _physical_jac(prob, x, unravel):
     """d(physical scalar parameters)/d(optimiser coordinates); beta_div couples them."""
 
@@ -333,7 +338,10 @@ def calibrate(
         loss_fn = _loss
     theta, loss0 = _bounded_start(problem, theta, found, loss_fn, note)
     # The start's cycle at each speed: a record far below it is a unit error, not a fit.
-    w_start = _eval(problem, ravel_pytree(theta)[0], unravel)[3]
+    if gauss_newton:  # the compiled pass of the steps
+        w_start = _eval(problem, ravel_pytree(theta)[0], unravel)[3]
+    else:  # reverse mode: no forward Jacobian of its custom VJP
+        w_start = _windows(problem, theta)
     a_start = [
         d["amplitude_model_m"] for d in record_report(campaign, w_start, problem.ts, problem.mask)
     ]

@@ -2,6 +2,7 @@
 never fitted, zero degrees of freedom never pass for explained, a failed simulation is a
 status (never a penalty number), and calibrate and diagnose judge by the same test."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -134,3 +135,22 @@ def test_record_1000x_too_small_names_nothing(model, table, one_record):
     res = fj.calibrate(model, small, table=table, progress=False, max_iter=5)
     print(res.adequacy["verdict"])
     assert res.adequacy["explained"] is False and "check the unit" in res.adequacy["verdict"]
+
+
+def test_cli_failed_calibration_exits_non_zero(tmp_path, monkeypatch, model, one_record):
+    """A calibration whose fitted model's simulation fails is no fit: exit 1, the JSON says
+    `fit_status: failed`, and no params.json passes for one."""
+    import feh_jax._calibrate as cal
+    from feh_jax._calibration_report import no_signal_result
+
+    def failed(m, *a, **k):
+        res = no_signal_result(m, ("m",), {"m": "vi.m"}, "simulation failed", 0.0)
+        return dataclasses.replace(res, fit_status="failed")
+
+    monkeypatch.setattr(cal, "calibrate", failed)
+    manifest = fj.save_campaign(one_record, tmp_path / "camp")
+    out = tmp_path / "cal"
+    r = CliRunner().invoke(main, ["calibrate", str(manifest), "--out", str(out), "--no-figures"])
+    assert r.exit_code != 0 and "no valid fit (failed)" in r.output, r.output
+    assert not (out / "params.json").exists()
+    assert json.loads((out / "calibration.json").read_text())["fit_status"] == "failed"
