@@ -37,6 +37,7 @@ import numpy as np
 from ._calibration_report import (
     CalibrationResult,
     fit_adequacy,
+    no_signal_result,
     parameter_uncertainty,
     record_report,
     table_dict,
@@ -67,6 +68,7 @@ from ._loss import (
 from ._model import Harvester
 from ._params import model_to_dict
 from ._progress import Progress
+from ._verdict import signal
 
 __all__ = ["CalibrationResult", "calibrate"]
 
@@ -174,8 +176,8 @@ class _Objective(eqx.Module):
         r = jax.vmap(lambda f, t, wt: spectral_residuals(f, t, self.settings, wt))(
             feats, self.targets, wts
         )
-        r = penalise_failures(r, traj.result)[0] / jnp.sqrt(r.shape[0])
-        r = r.ravel()
+        r, ok = penalise_failures(r, traj.result)
+        r = (r / jnp.sqrt(r.shape[0])).ravel()
         if "table" in self.free:
             dC = theta["table"] * self.table_scale
             smooth, ridge = self.table_reg
@@ -189,7 +191,8 @@ class _Objective(eqx.Module):
                     jnp.sqrt(ridge) * dC.ravel(),
                 ]
             )
-        return r, fr, traj.w
+        # A failed record has no simulated window: a status (NaN), not a number to draw.
+        return r, fr, jnp.where(ok[:, None], traj.w, jnp.nan)
 
     def residuals(self, theta):
         return self.outputs(theta)[0]
@@ -218,6 +221,11 @@ def _loss(prob, theta):
 
 
 @exported
+@eqx.filter_jit
+def _windows(prob, theta):
+    return prob.outputs(theta)[2]
+
+
 def _physical_jac(prob, x, unravel):
     """d(physical scalar parameters)/d(optimiser coordinates); beta_div couples them."""
 
@@ -307,6 +315,10 @@ def calibrate(
     settings = LossSettings() if settings is None else settings
     sim = SimSettings() if sim is None else sim
     messages = []
+    quiet = signal(campaign.records)[1]
+    if quiet:  # nothing to fit: no record carries a cycle above its noise
+        log(quiet)
+        return no_signal_result(model, free, found, quiet, time.perf_counter() - t_start)
 
     def note(msg):
         messages.append(msg)
@@ -325,6 +337,14 @@ def calibrate(
     else:
         loss_fn = _loss
     theta, loss0 = _bounded_start(problem, theta, found, loss_fn, note)
+    # The start's cycle at each speed: a record far below it is a unit error, not a fit.
+    if gauss_newton:  # the compiled pass of the steps
+        w_start = _eval(problem, ravel_pytree(theta)[0], unravel)[3]
+    else:  # reverse mode: no forward Jacobian of its custom VJP
+        w_start = _windows(problem, theta)
+    a_start = [
+        d["amplitude_model_m"] for d in record_report(campaign, w_start, problem.ts, problem.mask)
+    ]
     bar = Progress(max_iter, "calibrate", enabled=progress)
     if gauss_newton:
         fit = _fit_gauss_newton(problem, theta, targets, loss_fn, max_iter, tol, patience, bar)
@@ -333,7 +353,7 @@ def calibrate(
             problem, theta, loss0, loss_fn, optimizer, learning_rate, max_iter, tol, patience, bar
         )
     bar.close(fit.message)
-    return _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start)
+    return _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start, a_start)
 
 
 def _checked_free(model, free):
@@ -505,7 +525,7 @@ def _fit_first_order(
     )
 
 
-def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start):
+def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start, a_start):
     """The [`CalibrationResult`][] of a finished fit: records, adequacy, uncertainty."""
     problem, theta = fit.objective, fit.theta
     model_fit, table_fit = problem.physical(theta)
@@ -518,10 +538,9 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start)
     fit_test = fit_adequacy(
         campaign, w_fit, np.asarray(problem.ts), problem.mask, sim, settings, n_fit
     )
-    if fit_test is None:
-        messages.append(
-            f"the fit cannot be tested: a record is shorter than two windows of {sim.window:g} s"
-        )
+    unit = signal(campaign.records, a_start)[1]
+    if unit:  # the model cannot come down to the records: a unit, not a fit, is wrong
+        fit_test = dataclasses.replace(fit_test, explained=False, reason=unit)
     message = fit.message
     if not fit.converged:
         message += "; the parameters are not a converged fit"
@@ -537,7 +556,7 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start)
             np.asarray(fit.Jfr)[:, cols], D, scalar, params, typical, fit_test
         )
         messages.extend(said)
-    if fit_test is not None and not fit_test.explained:
+    if not fit_test.explained:
         messages.append(
             fit_test.verdict
             + (
@@ -546,7 +565,7 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start)
                 else "; the uncertainties are not meaningful (nothing left to test them on)"
             )
         )
-    inflated = fit_test is not None and np.isfinite(fit_test.inflation) and uncertainty
+    inflated = np.isfinite(fit_test.inflation) and uncertainty
     return CalibrationResult(
         parameters=params,
         uncertainty=unc,
@@ -561,7 +580,8 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start)
         message="; ".join([message] + messages),
         params=model_to_dict(model_fit),
         table=table_dict(table_fit) if "table" in problem.free else None,
-        adequacy=None if fit_test is None else fit_test.to_dict() | {"verdict": fit_test.verdict},
+        adequacy=fit_test.to_dict() | {"verdict": fit_test.verdict},
         uncertainty_inflation=fit_test.inflation if inflated else 1.0,
         unidentifiable=unident,
+        fit_status="failed" if fit_test.failed else "fitted",
     )

@@ -10,7 +10,8 @@ import os
 import click
 import numpy as np
 
-from ._cli_outputs import Group, out_dir_option, outputs
+from ._cli_outputs import Group, not_fitted, out_dir_option, outputs
+from ._cli_specs import continuation_range, speeds
 from ._progress import stage
 
 
@@ -207,21 +208,6 @@ def _campaign(path, model, table, resample, max_gap):
     return camp, early
 
 
-def _parse_U(spec: str):
-    try:
-        if ":" in spec:
-            a, b, n = spec.split(":")
-            n = int(n)
-            if n < 1:
-                raise ValueError
-            return np.linspace(float(a), float(b), n)
-        return np.array([float(v) for v in spec.split(",")])
-    except ValueError:
-        raise click.BadParameter(
-            f"expected start:stop:count or a comma list, got {spec!r}"
-        ) from None
-
-
 _CALIBRATION_SUMMARY = (
     "parameters",
     "uncertainty",
@@ -282,6 +268,9 @@ def calibrate(
     except (ValueError, RuntimeError) as e:  # a solver failure: the library's message
         _fail(e)
     folder.begin()
+    if res.fit_status != "fitted":  # no valid model: the record of why, no params.json
+        why = f"calibrate: no valid fit ({res.fit_status}): {res.adequacy['verdict']}"
+        not_fitted(folder, os.path.join(out, "calibration.json"), res, early, why)
     msgs = list(dict.fromkeys(early + [str(i) for i in check_fit(res.model, camp, tb)]))
     _save(os.path.join(out, "calibration.json"), res, msgs)
     save_params(res.model, os.path.join(out, "params.json"))
@@ -334,7 +323,7 @@ def sweep(params, table, U, t1, method, out, overwrite, no_figures, strict):
     from ._beside_lanes import beside_lanes
     from ._sweep import sweep as run
 
-    Us = _parse_U(U)
+    Us = speeds(U)
     if not no_figures:
         beside_lanes(_import_figure_backend)
     try:
@@ -421,6 +410,8 @@ def diagnose(campaign, params, table, free, candidates, out, overwrite, **settin
     except (ValueError, RuntimeError) as e:  # a solver failure: the library's message
         _fail(e)
     folder.begin()
+    if d.adequacy.get("status") == "no signal":  # nothing fitted: the record of why only
+        not_fitted(folder, os.path.join(out, "diagnosis.json"), d, early, f"diagnose: {d.verdict}")
     fit = check_fit(d.model, camp, tb, window=settings["window"] + settings["transient"])
     msgs = list(dict.fromkeys(early + [str(i) for i in fit]))
     _save(os.path.join(out, "diagnosis.json"), d, msgs)
@@ -438,29 +429,6 @@ def diagnose(campaign, params, table, free, candidates, out, overwrite, **settin
         "warnings": msgs,
     }
     click.echo(json.dumps(summary))
-
-
-def _span(spec, what):
-    """START:STOP as two different floats."""
-    try:
-        a, b = (float(v) for v in spec.split(":"))
-    except (ValueError, AttributeError):
-        raise click.BadParameter(f"{what}: expected START:STOP, got {spec!r}") from None
-    if a == b:
-        raise click.BadParameter(f"{what}: START and STOP must differ")
-    return a, b
-
-
-def _continuation_range(U, param, prange):
-    """`(range, fixed U)`: the span of U itself, or of `param` at one fixed speed."""
-    if param == "U":
-        return _span(U, "--U"), None
-    if prange is None:
-        raise click.BadParameter("--param needs --range START:STOP")
-    try:
-        return _span(prange, "--range"), float(U)
-    except ValueError:
-        raise click.BadParameter("with --param, --U is one speed (m/s)") from None
 
 
 @main.command("continue")
@@ -485,7 +453,7 @@ def continue_cmd(params, table, U, param, prange, n_steps, ds_max, max_points, o
     from ._harvester_continuation import harvester_continuation
 
     try:
-        rng, U_fixed = _continuation_range(U, param, prange)
+        rng, U_fixed = continuation_range(U, param, prange)
         model, tb = _load(params, table)
         folder = outputs(out, flags["overwrite"], params=params, table=table)
         stage("continue", f"compiling; the first orbit, then up to {max_points} points")
