@@ -532,11 +532,12 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start,
     flat_fit, unravel = ravel_pytree(theta)
     scalar = problem.scalars()
     w_fit = np.asarray(fit.w_fit)
-    records = record_report(campaign, w_fit, problem.ts, problem.mask)
+    L = float(model_fit.beam.L)
+    records = record_report(campaign, w_fit, problem.ts, problem.mask, L)
     params = {k: float(model_fit.get(found[k])) for k in scalar}
     n_fit = int(flat_fit.shape[0])
     fit_test = fit_adequacy(
-        campaign, w_fit, np.asarray(problem.ts), problem.mask, sim, settings, n_fit
+        campaign, w_fit, np.asarray(problem.ts), problem.mask, sim, settings, n_fit, L
     )
     unit = signal(campaign.records, a_start)[1]
     if unit:  # the model cannot come down to the records: a unit, not a fit, is wrong

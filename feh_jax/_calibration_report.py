@@ -16,6 +16,7 @@ import json
 
 import numpy as np
 
+from ._bounded import BAD, row_status
 from ._fit import gauss_newton_cov
 from ._force_table import ForceTable
 from ._jsonio import write_json
@@ -112,24 +113,26 @@ class CalibrationResult:
         return cls(**d)
 
 
-def record_report(campaign, w_fit, ts, mask) -> list:
+def record_report(campaign, w_fit, ts, mask, L=None) -> list:
     """Per record: the measured and fitted frequency (Hz) and amplitude (m), by harmonic
     fit of the compared window (`mask`) of the simulated `w_fit` (R, n) at times `ts` (s),
-    and their relative errors."""
+    and their relative errors; `model_status` `ok`, `failed` or `unbounded` (past the
+    beam's length `L`, m; `feh_jax._bounded`), the last two with null numbers."""
     w_fit = np.asarray(w_fit)
     ts, mask = np.asarray(ts), np.asarray(mask) > 0
+    status = row_status(w_fit, L)
     records = []
     for i, r in enumerate(campaign.records):
         hm = r.harmonic()
         w = w_fit[i]
-        if np.all(np.isfinite(w)) and np.std(w[mask]) > 0:
+        if status[i] not in BAD and np.std(w[mask]) > 0:
             hs = dominant_harmonic(ts[mask], w[mask])
         else:
             hs = {"frequency_Hz": float("nan"), "amplitude_m": float("nan")}
         records.append(
             {
                 "name": r.name,
-                "model_status": "ok" if np.all(np.isfinite(w)) else "failed",
+                "model_status": status[i],
                 "U": r.U,
                 "frequency_measured_Hz": hm["frequency_Hz"],
                 "frequency_model_Hz": hs["frequency_Hz"],
@@ -208,14 +211,15 @@ def unidentifiable(J, D, names, rel=1e-8):
     return out
 
 
-def fit_adequacy(campaign, w_fit, ts, mask, sim, settings, n_params):
+def fit_adequacy(campaign, w_fit, ts, mask, sim, settings, n_params, L=None):
     """The goodness-of-fit test of the fitted records: [`feh_jax._verdict.judge`][], the one
     test that diagnose shares (the same features, the same noise model), on the simulated
-    windows `w_fit` against the records' scatter between windows of the simulation's length.
+    windows `w_fit` against the records' scatter between windows of the simulation's length;
+    `L` (m) the beam's length, past which a run is `unbounded` (`feh_jax._bounded`).
 
     **Returns:** an [`Adequacy`][] (status `cannot judge` when a record holds fewer than two
     windows, `failed` when a simulation failed)."""
-    return judge(campaign.records, w_fit, ts, mask, settings, sim.window, n_params)
+    return judge(campaign.records, w_fit, ts, mask, settings, sim.window, n_params, L=L)
 
 
 def no_signal_result(model, free, found, reason, wall_time_s) -> CalibrationResult:

@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._adequacy import Adequacy, adequacy, shrunk_scatter
+from ._bounded import BAD, row_status
 from ._signatures import FEATURES, _record_stats, extra_lines, signature_program
 from ._spectra import amplitude_spectrum
 
@@ -115,15 +116,17 @@ def carried(f0, fs, line_ok) -> np.ndarray:
     return ok
 
 
-def model_features(w, ts, mask, lines, a_ref, settings) -> np.ndarray:
+def model_features(w, ts, mask, lines, a_ref, settings, L=None) -> np.ndarray:
     """The (R, 5 + L) signature of the model's simulated windows `w` (R, n) at times `ts`
     (s) over the compared `mask`, at each record's tracked `lines` (R, L) and reference
     amplitude `a_ref` (R,): computed from the model, never from the data; a record whose
-    window is not finite (its simulation failed) gives a row of NaN."""
+    run failed or left the bounded regime (`feh_jax._bounded`: not finite, or past the
+    beam's length `L` (m), None: not checked) gives a row of NaN."""
     w = np.asarray(w, float)
     out = np.full((w.shape[0], len(FEATURES) + np.shape(lines)[1]), np.nan)
+    status = row_status(w, L)
     for i in range(w.shape[0]):
-        if np.all(np.isfinite(w[i])):
+        if status[i] not in BAD:
             out[i] = np.asarray(
                 signature_program(
                     jnp.asarray(ts), jnp.asarray(w[i]), jnp.asarray(lines[i], dtype=float),
@@ -140,18 +143,20 @@ def _cannot(reason, features=()) -> Adequacy:
     )  # fmt: skip
 
 
-def judge(records, w, ts, mask, settings, window, n_params, max_lines=3, patterns=None):
+def judge(records, w, ts, mask, settings, window, n_params, max_lines=3, patterns=None, L=None):
     """The one adequacy test of a fitted model: its simulated windows `w` (R, n) at times
     `ts` (s) over the compared `mask`, against the records' signatures over windows of
     `window` s ([`LossSettings`][] `settings`), with `n_params` fitted parameters.
 
     `patterns`, when given, is called with the extra lines found per record and returns
-    descriptions to add to a failed verdict. **Returns:** an [`Adequacy`][] whose `status`
+    descriptions to add to a failed verdict; `L` (m) the beam's length, past which a run
+    has left the bounded regime (`feh_jax._bounded`; None: only failures count). **Returns:** an [`Adequacy`][] whose `status`
     is `explained`, `not explained`, `cannot judge` (zero degrees of freedom, or a record
     shorter than two windows) or `failed` (a simulation failed or left the bounded regime).
     """
     w = np.asarray(w, float)
-    failed = [r.name for r, wi in zip(records, w, strict=True) if not np.all(np.isfinite(wi))]
+    status = row_status(w, L)
+    failed = [r.name for r, st in zip(records, status, strict=True) if st in BAD]
     if failed:
         return Adequacy(
             chi2=float("nan"), dof=0, p_value=float("nan"), explained=False, unexplained=[],
@@ -170,7 +175,7 @@ def judge(records, w, ts, mask, settings, window, n_params, max_lines=3, pattern
     target, std, _, floor = (np.array(x) for x in zip(*stats, strict=True))
     valid = carried(f0, [r.fs for r in records], line_ok)
     sigma = np.maximum(shrunk_scatter(std, valid) + 1e-12, floor)
-    model = model_features(w, ts, mask, lines, a_ref, settings)
+    model = model_features(w, ts, mask, lines, a_ref, settings, L)
     z = (model - target) / sigma
     valid &= np.isfinite(z)
     names = list(FEATURES) + [f"line_{j}" for j in range(lines.shape[1])]

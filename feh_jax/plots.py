@@ -10,6 +10,7 @@ import os
 
 import numpy as np
 
+from ._bounded import BAD, run_status
 from ._jsonio import atomic_path
 from ._spectra import amplitude_spectrum, dominant_harmonic, steady_part
 
@@ -146,8 +147,17 @@ def fig5_comparison(
     window_s=4.0,
     rec_label="record",
     mod_label="model",
+    mod_status="ok",
 ):
-    """Fig. 5: (a) time histories and (b) amplitude spectra, record against model."""
+    """Fig. 5: (a) time histories and (b) amplitude spectra, record against model.
+
+    `mod_status` is the model run's status (`feh_jax._bounded`): a `failed` or `unbounded`
+    run is not drawn (a note says so), one `past_small_deflection` is drawn dashed."""
+    if mod_status in BAD:
+        return _record_only(t_rec, w_rec, path, discard, window_s, rec_label, mod_label, mod_status)
+    style = "r-" if mod_status == "ok" else "r--"
+    if mod_status != "ok":
+        mod_label += f" ({mod_status.replace('_', ' ')} limit)"
     fig, (a, b) = _subplots(path, 1, 2, figsize=(11, 3.8))
     tr, wr = steady_part(t_rec, w_rec, discard)
     tm, wm = steady_part(t_mod, w_mod, discard)
@@ -167,7 +177,7 @@ def fig5_comparison(
     sel = (tr >= tr[0]) & (tr <= tr[0] + window_s)
     a.plot(tr[sel] - tr[0], wr[sel] * 1e3, "k-", lw=0.8, label=rec_label)
     selm = (tm >= tm[0] + lag) & (tm <= tm[0] + lag + window_s)
-    a.plot(tm[selm] - tm[0] - lag, wm[selm] * 1e3, "r-", lw=1.0, label=mod_label)
+    a.plot(tm[selm] - tm[0] - lag, wm[selm] * 1e3, style, lw=1.0, label=mod_label)
     a.set_xlabel("t (s, steady part)")
     a.set_ylabel("w(L, t) (mm)")
     a.set_title("(a) tip motion")
@@ -175,12 +185,35 @@ def fig5_comparison(
     fr, Ar = amplitude_spectrum(tr, wr)
     fm, Am = amplitude_spectrum(tm, wm)
     b.plot(fr, Ar * 1e3, "k-", lw=0.8, label=f"{rec_label}: {hr['frequency_Hz']:.3f} Hz")
-    b.plot(fm, Am * 1e3, "r-", lw=1.0, label=f"{mod_label}: {hm['frequency_Hz']:.3f} Hz")
+    b.plot(fm, Am * 1e3, style, lw=1.0, label=f"{mod_label}: {hm['frequency_Hz']:.3f} Hz")
     b.set_xlim(0, max(12.0, 3.5 * hr["frequency_Hz"]))
     b.set_xlabel("f (Hz)")
     b.set_ylabel("amplitude (mm)")
     b.set_title("(b) spectrum of the tip motion")
     b.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _record_only(t_rec, w_rec, path, discard, window_s, rec_label, mod_label, status):
+    """Fig. 5 without the model: its run failed or left the bounded regime (no curve)."""
+    fig, (a, b) = _subplots(path, 1, 2, figsize=(11, 3.8))
+    tr, wr = steady_part(t_rec, w_rec, discard)
+    sel = tr <= tr[0] + window_s
+    a.plot(tr[sel] - tr[0], wr[sel] * 1e3, "k-", lw=0.8, label=rec_label)
+    fr, Ar = amplitude_spectrum(tr, wr)
+    b.plot(fr, Ar * 1e3, "k-", lw=0.8, label=rec_label)
+    note = {
+        "unbounded": f"{mod_label}: unbounded (the tip passes the beam's length), not drawn",
+        "failed": f"{mod_label}: the simulation failed, not drawn",
+    }[status]
+    for ax, title in ((a, "(a) tip motion"), (b, "(b) spectrum of the tip motion")):
+        ax.text(0.5, 0.9, note, transform=ax.transAxes, ha="center", color="r", fontsize=8)
+        ax.set_title(title)
+        ax.set_ylabel("w(L, t) (mm)" if ax is a else "amplitude (mm)")
+        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), frameon=False)
+    a.set_xlabel("t (s, steady part)")
+    b.set_xlabel("f (Hz)")
     fig.tight_layout()
     return _save(fig, path)
 
@@ -242,13 +275,18 @@ def fig7_power(traj, balance, path=None, periods=3):
 
 
 def calibration_figures(campaign, result, table, out_dir, discard=0.5):
-    """Fig. 5 for every record of a calibrated campaign (measured against the fitted model)."""
+    """Fig. 5 for every record of a calibrated campaign (measured against the fitted model);
+    a model run that failed or left the bounded regime (`feh_jax._bounded`) is not drawn."""
     from ._simulate import simulate
+    from ._validity import deflection_limit
 
     model = result.model
+    L, w_limit = float(model.beam.L), deflection_limit(model)
     paths = []
     for k, r in enumerate(campaign.records):
-        tr = simulate(model, r.U, table, t1=45.0, fs=100.0, w0=r.harmonic()["amplitude_m"])
+        w0 = r.harmonic()["amplitude_m"]
+        tr = simulate(model, r.U, table, t1=45.0, fs=100.0, w0=w0, throw=False)
+        status = run_status(tr.w, L, w_limit, solver_ok=int(tr.result) == 0)
         p = os.path.join(out_dir, f"fig5_record{k:02d}.png")
         fig5_comparison(
             r.t,
@@ -259,6 +297,7 @@ def calibration_figures(campaign, result, table, out_dir, discard=0.5):
             discard=discard,
             rec_label=f"measured, U = {r.U:.3f} m/s",
             mod_label="calibrated model",
+            mod_status=status,
         )
         paths.append(p)
     if len(result.history) > 1:
@@ -370,6 +409,10 @@ def diagnosis_figures(diag, out_dir):
             f, a = amplitude_spectrum(t, w)
             ax.semilogy(f, a * 1e3 + 1e-9, "k-", lw=0.8, label="data")
             for key, style, lab in (("initial", "r--", "start"), ("final", "b-", "final")):
+                st = sp.get("status", {}).get(key, ["ok"] * n)[i]
+                if st in BAD:  # no curve: a note in the legend says why
+                    ax.plot([], [], style, lw=0.9, label=f"{lab} model: {st}, not drawn")
+                    continue
                 fm, am = amplitude_spectrum(sp["t"], sp[key][i])
                 ax.semilogy(fm, am * 1e3 + 1e-9, style, lw=0.9, label=f"{lab} model")
             for ln in diag.lines[i]:
@@ -378,7 +421,9 @@ def diagnosis_figures(diag, out_dir):
             ax.set_ylabel("amplitude (mm)")
             ax.set_title(f"U = {sp['U'][i]:.3f} m/s", fontsize=9)
         axs[-1, 0].set_xlabel("frequency (Hz)")
-        axs[0, 0].legend(fontsize=7)
+        for i, ax in enumerate(axs[:, 0]):
+            if i == 0 or any(s[i] in BAD for s in sp.get("status", {}).values()):
+                ax.legend(fontsize=7)
         paths.append(_save(fig, os.path.join(out_dir, "spectra.png")))
 
     fig, ax = _subplots(out_dir, figsize=(5, 3.2))

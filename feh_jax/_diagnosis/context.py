@@ -8,6 +8,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
+from .._bounded import BAD, row_status
 from .._fit import SimSettings, gauss_newton_cov
 from .._progress import Progress
 from .lanes import CampaignResiduals, LaneSolver, predict
@@ -54,7 +55,10 @@ class Context:
         return np.asarray(self.residuals.ts), self.residuals.mask, self.setup.lset
 
     def gap(self, fit) -> dict:
-        return gap(self.data, fit.chi2, fit.r)
+        """The gap of `fit`; a record whose run failed or left the bounded regime has no
+        errors (`feh_jax._bounded`)."""
+        bad = [s in BAD for s in row_status(fit.w, float(self.setup.model.beam.L))]
+        return gap(self.data, fit.chi2, fit.r, bad)
 
     def discriminate(self, names, fits, log) -> dict:
         """Which speed tells the models of `fits` (named `names`) apart."""

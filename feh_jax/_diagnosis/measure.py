@@ -12,6 +12,7 @@ import dataclasses
 import numpy as np
 
 from .._adequacy import shrunk_scatter
+from .._bounded import BAD, row_status
 from .._fit import FAILED
 from .._signatures import FEATURES, _record_stats
 from .._verdict import model_features, record_lines
@@ -110,10 +111,13 @@ def measure(setup: Setup) -> Data:
     )
 
 
-def gap(data: Data, chi2, r) -> dict:
+def gap(data: Data, chi2, r, bad=None) -> dict:
     """The gap of one fitted model, from its `chi2` and whitened residuals `r`: chi^2 (in
-    all, per residual and per feature) and the per-record frequency and amplitude errors."""
+    all, per residual and per feature) and the per-record frequency and amplitude errors
+    (NaN, null in JSON, on the records `bad` (R,) marks: failed or unbounded runs)."""
     sig_model = data.model_signature(r)
+    if bad is not None:
+        sig_model = np.where(np.asarray(bad, bool)[:, None], np.nan, sig_model)
     f_err = np.exp(sig_model[:, 0] - data.target[:, 0]) - 1.0
     a_err = np.exp(sig_model[:, 1] - data.target[:, 1]) - 1.0
     return {
@@ -157,19 +161,22 @@ class Disagreement:
         return dataclasses.asdict(self)
 
 
-def locate(data: Data, fit, compare) -> Disagreement:
+def locate(data: Data, fit, compare, L=None) -> Disagreement:
     """The disagreement of the model of `fit` (the calibrated starting model), per record
     and as trends over U: its features computed from its simulated windows by `compare`
-    (`(ts, mask, settings)`), NaN (null) for a record whose simulation failed."""
+    (`(ts, mask, settings)`), NaN (null) for a record whose simulation failed or left the
+    bounded regime (past the beam's length `L`, m: `feh_jax._bounded`), its
+    `model_status` saying which."""
     target, U, a_ref = data.target, data.U, data.a_ref
-    s = model_features(fit.w, *compare[:2], data.lines, a_ref, compare[2])
+    s = model_features(fit.w, *compare[:2], data.lines, a_ref, compare[2], L)
+    status = row_status(fit.w, L)
     names = list(FEATURES) + [f"line_{j}" for j in range(target.shape[1] - len(FEATURES))]
     ok = np.all(np.isfinite(s), axis=1)
     z = np.where(data.valid & ok[:, None], (s - target) / data.sigma, 0.0)
     per_record = [
         {
             "U": float(U[i]),
-            "model_status": "ok" if ok[i] else "failed",
+            "model_status": status[i] if status[i] in BAD or ok[i] else "failed",
             "frequency_data_Hz": float(np.exp(target[i, 0])),
             "frequency_model_Hz": float(np.exp(s[i, 0])),
             "amplitude_data_m": float(np.exp(target[i, 1])),

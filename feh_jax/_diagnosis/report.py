@@ -9,6 +9,7 @@ import time
 import numpy as np
 
 from .._adequacy import line_pattern
+from .._bounded import row_status
 from .._jsonio import write_json
 from .._model import Harvester
 from .._params import model_from_dict, model_to_dict
@@ -101,6 +102,7 @@ def report(
     fit = judge(
         data.records, final.w, *ctx.compare[:2], setup.lset, setup.settings.window,
         len(final.free), setup.settings.max_lines, lambda found: line_pattern(found, data.U),
+        float(setup.model.beam.L),
     )  # fmt: skip
     if unit:
         fit = dataclasses.replace(fit, explained=False, reason=unit)
@@ -174,7 +176,10 @@ def _fitted_model(ctx: Context, final: Fit, named) -> Harvester:
 def _spectra(ctx: Context, first: Fit, final: Fit) -> dict:
     """The compared windows of the records and of the initial and final models (plots)."""
     ts, mask = (np.asarray(a) for a in (ctx.residuals.ts, ctx.residuals.mask))
+    L = float(ctx.setup.model.beam.L)
     return {
+        # A run that failed or left the bounded regime is not drawn (`feh_jax._bounded`).
+        "status": {k: row_status(f.w, L) for k, f in (("initial", first), ("final", final))},
         "t": ts[mask > 0],
         "initial": np.asarray(first.w)[:, mask > 0],
         "final": np.asarray(final.w)[:, mask > 0],
