@@ -324,6 +324,11 @@ def calibrate(
         messages.append(msg)
         log(msg)
 
+    # The bar's clock runs from the call: compiling and the start's windows count too.
+    bar = Progress(
+        max_iter, "calibrate", enabled=progress, t0=t_start,
+        first=f"compiling and simulating the start ({len(campaign.records)} record(s))",
+    )  # fmt: skip
     gauss_newton = optimizer == "gauss-newton"
     problem, theta, targets = _objective(
         model, campaign, table, free, found, settings, sim, gauss_newton, table_reg, note
@@ -345,15 +350,16 @@ def calibrate(
     a_start = [
         d["amplitude_model_m"] for d in record_report(campaign, w_start, problem.ts, problem.mask)
     ]
-    bar = Progress(max_iter, "calibrate", enabled=progress)
     if gauss_newton:
         fit = _fit_gauss_newton(problem, theta, targets, loss_fn, max_iter, tol, patience, bar)
     else:
         fit = _fit_first_order(
             problem, theta, loss0, loss_fn, optimizer, learning_rate, max_iter, tol, patience, bar
         )
-    bar.close(fit.message)
-    return _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start, a_start)
+    bar.note("iterations done; the uncertainty and the adequacy of the fit")
+    res = _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start, a_start)
+    bar.close(fit.message)  # after the result: the summary counts all of the call's time
+    return res
 
 
 def _checked_free(model, free):

@@ -52,7 +52,7 @@ import time
 
 from ._data import Campaign, Record
 from ._diagnosis.checks import check
-from ._diagnosis.context import build_context
+from ._diagnosis.context import build_context, diagnose_bar
 from ._diagnosis.judge import judge
 from ._diagnosis.measure import locate, measure
 from ._diagnosis.propose import propose
@@ -109,8 +109,10 @@ def diagnose(
     if quiet:  # nothing to diagnose: no record carries a cycle above its noise
         log(quiet)
         return no_signal(setup, quiet, t_start)
+    # The bar's clock runs from the call, and its first line comes before any compiling.
+    bar = diagnose_bar(setup.settings, progress, t_start, "measuring the records, compiling")
     data = measure(setup)  # the signature to match
-    ctx = build_context(setup, data, propose(setup, data, log), progress)
+    ctx = build_context(setup, data, propose(setup, data, log), bar)
     # Rounds: recalibrate the current model, score every candidate, name the best, add it.
     rounds, start = [], RoundStart.first(ctx)
     while start is not None:
@@ -118,5 +120,6 @@ def diagnose(
         start = start.after(rounds[-1].named, setup.settings.max_effects)
     located = locate(data, rounds[0].current, ctx.compare, float(setup.model.beam.L))
     checked = check(ctx, rounds, log)  # swap in the strong alternatives, drop the unneeded
-    ctx.solver.close()
-    return report(ctx, rounds, located, checked, t_start)
+    out = report(ctx, rounds, located, checked, t_start)
+    ctx.solver.close()  # after the report: the bar's summary counts all of the call's time
+    return out

@@ -12,7 +12,9 @@ import os
 import sys
 import time
 
-from tqdm.auto import tqdm
+# tqdm.std, not tqdm.auto: the bar is drawn on a terminal only, and tqdm.auto warns in a
+# notebook without ipywidgets (the warning, with a machine path, stood in every notebook).
+from tqdm import tqdm
 
 
 def _seconds_running() -> float:
@@ -46,7 +48,12 @@ def _fmt(info: dict) -> str:
 
 
 class Progress:
-    """`with Progress(total, "calibrating") as bar: bar.update(k, loss=...)`."""
+    """`with Progress(total, "calibrating") as bar: bar.update(k, loss=...)`.
+
+    `t0` is the `time.perf_counter()` from which the seconds count (default: now): a command
+    passes the moment it was called, so that its lines count all of its time (compilation,
+    the start's simulation) and not only that of its iterations. `first`, when given, is a
+    line written at once (`desc 0/total 0.4s: first`), before any work that compiles."""
 
     def __init__(
         self,
@@ -56,10 +63,12 @@ class Progress:
         stream=None,
         width=24,
         log_every=10.0,
+        t0=None,
+        first=None,
     ):
         self.total, self.desc, self.enabled = total, desc, enabled
         self.stream = stream or sys.stderr
-        self.t0 = time.perf_counter()
+        self.t0 = time.perf_counter() if t0 is None else float(t0)
         self._tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self._log_every = log_every
         self._last = -float("inf")
@@ -74,9 +83,23 @@ class Progress:
                 leave=True,
                 mininterval=0.2,
             )
+            self._bar.start_t -= time.perf_counter() - self.t0  # its clock from t0 too
+        if enabled and first:
+            self.note(first)
 
     def __enter__(self):
         return self
+
+    def note(self, what: str):
+        """One line now, with the seconds since `t0`: what the command is doing."""
+        if not self.enabled:
+            return
+        line = f"{self.desc} {self._k}/{self.total} {time.perf_counter() - self.t0:.1f}s: {what}"
+        if self._bar is not None:
+            self._bar.write(line, file=self.stream)
+        else:
+            self.stream.write(line + "\n")
+            self.stream.flush()
 
     def update(self, k: int, **info):
         if not self.enabled:

@@ -256,6 +256,7 @@ def calibrate(
         model, tb = _load(params, table)
         camp, early = _campaign(campaign, model, tb, resample, max_gap)
         folder = outputs(out, overwrite, params=params, table=table, campaign=campaign)
+        stage("calibrate", f"compiling; fitting {free} on {len(camp.records)} record(s)")
         res = run(
             model,
             camp,
@@ -398,6 +399,7 @@ def diagnose(campaign, params, table, free, candidates, out, overwrite, **settin
         model, tb = _load(params, table)
         camp, early = _campaign(campaign, model, tb, resample, max_gap)
         folder = outputs(out, overwrite, params=params, table=table, campaign=campaign)
+        stage("diagnose", f"compiling; {len(camp.records)} record(s), the candidates in rounds")
         d = run(
             model,
             camp,
@@ -539,6 +541,7 @@ def optimize(params, table, U, free, steps, t1, out, overwrite, no_figures):
         if not Us or min(Us) <= 0:
             raise ValueError(f"--U must be positive speeds, got {U!r}")
         folder = outputs(out, overwrite, params=params, table=table)
+        stage("optimize", f"compiling; {steps} steps of {t1:g}-s transients at {len(Us)} speed(s)")
         model = design_start(model, Us[0], tb, t1=t1, log=_log)
         settings = DesignSettings(steps=steps, t1=t1)
         res = optimize_design(model, Us, _split(free), tb, settings=settings, log=_log)

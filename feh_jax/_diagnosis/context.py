@@ -16,7 +16,7 @@ from .measure import Data, gap
 from .propose import Proposal
 from .settings import CANDIDATES, Setup
 
-__all__ = ["Context", "build_context"]
+__all__ = ["Context", "build_context", "diagnose_bar"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,8 +67,9 @@ class Context:
         return _discriminate(self.residuals, list(names), thetas, actives, self.data, log)
 
 
-def build_context(setup: Setup, data: Data, proposal: Proposal, progress: bool) -> Context:
-    """The compiled residuals and their solver, from the setup, the data and the proposal."""
+def build_context(setup: Setup, data: Data, proposal: Proposal, progress) -> Context:
+    """The compiled residuals and their solver, from the setup, the data and the proposal;
+    `progress` a bool, or the [`Progress`][feh_jax._progress.Progress] bar to use."""
     settings = setup.settings
     fs = settings.fs or float(max(50.0, data.fs_rec.max()))
     dt = settings.dt or float(min(1e-2, 1.0 / (12.0 * data.f0.max())))
@@ -96,9 +97,15 @@ def build_context(setup: Setup, data: Data, proposal: Proposal, progress: bool) 
     n_keys = max([len(setup.keys(c)) for c in proposal.candidates] or [1])
     p_max = len(setup.free) + settings.max_effects * n_keys
     k = 1 + sum(len(proposal.starts[c]) for c in proposal.candidates)
-    bar = Progress(settings.max_iter * (settings.max_effects + 1), "diagnose", enabled=progress)
+    bar = progress if isinstance(progress, Progress) else diagnose_bar(settings, progress)
     solver = LaneSolver(residuals, k, p_max, settings.max_iter, bar)
     return Context(setup, data, proposal, residuals, solver)
+
+
+def diagnose_bar(settings, enabled: bool, t0=None, first=None) -> Progress:
+    """The progress bar of a diagnosis: every round's iterations; seconds from `t0`."""
+    total = settings.max_iter * (settings.max_effects + 1)
+    return Progress(total, "diagnose", enabled=enabled, t0=t0, first=first)
 
 
 def _discriminate(residuals, names, thetas, actives, data, log):
