@@ -27,12 +27,25 @@ def sources(prefixes=()):
     return [p for p in found if not prefixes or p.name.startswith(tuple(prefixes))]
 
 
+# Run in the kernel before the first cell: a warning shows as "Category: message", without
+# the path of the cell's temporary file (/tmp/ipykernel_NNN/...py) that Python's default
+# format puts first; stored outputs carry no machine path (tests/test_notebooks.py).
+KERNEL_SETUP = (
+    "import warnings; warnings.formatwarning = "
+    "lambda message, category, *a, **k: f'{category.__name__}: {message}\\n'"
+)
+
+
 def execute(py: Path, timeout=3600):
     """The notebook of `py`, executed in `notebooks/` (a notebook that raises fails here)."""
     nb = jupytext.read(py)
     nb.metadata.setdefault("jupytext", {})["formats"] = "ipynb,py:percent"
     NotebookClient(
-        nb, timeout=timeout, kernel_name="python3", resources={"metadata": {"path": str(py.parent)}}
+        nb,
+        timeout=timeout,
+        kernel_name="python3",
+        resources={"metadata": {"path": str(py.parent)}},
+        extra_arguments=[f"--InteractiveShellApp.exec_lines={[KERNEL_SETUP]!r}"],
     ).execute()
     return nb
 

@@ -2,7 +2,9 @@
 (FEH_JAX_FAST=1), and its stored, executed `.ipynb` is in sync with it and shows figures."""
 
 import importlib.util
+import json
 import os
+import re
 from pathlib import Path
 
 import jupytext
@@ -41,6 +43,45 @@ def test_stored_notebook_in_sync_and_executed(py):
     outputs = [o for c in code for o in c.get("outputs", [])]
     assert not [o for o in outputs if o.get("output_type") == "error"]
     assert any("image/png" in o.get("data", {}) for o in outputs), f"{ipynb.name}: no figure"
+
+
+# A build machine's paths: the checkout, a home, a temporary folder (a kernel's cell files,
+# /tmp/ipykernel_NNN/...), an installed package's folder.
+_MACHINE = re.compile(
+    "|".join([re.escape(str(ROOT)), r"/work/", r"/home/", r"/Users/", r"/tmp/", r"site-packages"])
+)
+
+
+@pytest.mark.parametrize("py", SOURCES, ids=[p.name for p in SOURCES])
+def test_stored_outputs_show_no_machine_path(py):
+    """The stored outputs are what a reader sees: no path of the machine that ran them (a
+    tqdm.auto warning from site-packages and a kernel's /tmp cell file stood in them)."""
+    stored = nbformat.read(py.with_suffix(".ipynb"), as_version=4)
+    found = [
+        (i, m.group(0))
+        for i, c in enumerate(stored.cells)
+        if c.cell_type == "code"
+        for o in c.get("outputs", [])
+        for m in [_MACHINE.search(json.dumps(o))]
+        if m
+    ]
+    assert not found, (
+        f"{py.with_suffix('.ipynb').name}: machine paths in the outputs of cells {found}: "
+        f"run python3 quickstart.py notebooks"
+    )
+
+
+def test_kernel_setup_drops_the_warning_path():
+    """The notebooks' kernels print a warning as "Category: message" (no cell-file path)."""
+    import warnings
+
+    before = warnings.formatwarning
+    try:
+        exec(run_notebooks.KERNEL_SETUP, {})
+        text = warnings.formatwarning("near_divergence: U", UserWarning, "/tmp/x.py", 3)
+    finally:
+        warnings.formatwarning = before
+    assert text == "UserWarning: near_divergence: U\n"
 
 
 @pytest.mark.parametrize("py", SOURCES, ids=[p.name for p in SOURCES])
