@@ -68,7 +68,7 @@ from ._loss import (
 from ._model import Harvester
 from ._params import model_to_dict
 from ._progress import Progress
-from ._verdict import signal
+from ._verdict import rest_growth, signal
 
 __all__ = ["CalibrationResult", "calibrate"]
 
@@ -342,14 +342,19 @@ def calibrate(
     else:
         loss_fn = _loss
     theta, loss0 = _bounded_start(problem, theta, found, loss_fn, note)
-    # The start's cycle at each speed: a record far below it is a unit error, not a fit.
+    # The start's cycle at each speed and its rest growth rate: a record far below the
+    # smallest cycle the model can hold is a unit error, not a fit (`_verdict.signal`).
     if gauss_newton:  # the compiled pass of the steps
         w_start = _eval(problem, ravel_pytree(theta)[0], unravel)[3]
     else:  # reverse mode: no forward Jacobian of its custom VJP
         w_start = _windows(problem, theta)
-    a_start = [
-        d["amplitude_model_m"] for d in record_report(campaign, w_start, problem.ts, problem.mask)
-    ]
+    a_start = (
+        [
+            d["amplitude_model_m"]
+            for d in record_report(campaign, w_start, problem.ts, problem.mask)
+        ],
+        rest_growth(*problem.physical(theta), campaign.records),
+    )
     if gauss_newton:
         fit = _fit_gauss_newton(problem, theta, targets, loss_fn, max_iter, tol, patience, bar)
     else:
@@ -545,7 +550,7 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start,
     fit_test = fit_adequacy(
         campaign, w_fit, np.asarray(problem.ts), problem.mask, sim, settings, n_fit, L
     )
-    unit = signal(campaign.records, a_start)[1]
+    unit = signal(campaign.records, *a_start)[1]
     if unit:  # the model cannot come down to the records: a unit, not a fit, is wrong
         fit_test = dataclasses.replace(fit_test, explained=False, reason=unit)
     message = fit.message

@@ -6,9 +6,22 @@ adequacy test that calibrate, diagnose and the CLI share).
 spectrum (below 0.45 of the sampling rate) rises above the noise floor estimated from the
 record itself at a false-alarm probability of 1 % over the band: for Gaussian noise the
 periodogram is exponential, so the threshold is $\\ln(N_{bins}/0.01)$ times the mean noise
-power, the mean taken from the median (robust to the lines, which fill few bins). A record
-whose cycle is more than `UNIT_RATIO` = 100 times below the amplitude the model produces at
-its speed is reported as a likely unit error.
+power, the mean taken from the median (robust to the lines, which fill few bins).
+
+**Unit check.** A record whose cycle is more than `UNIT_RATIO` = 10 times below the
+smallest bounded cycle the model can hold at its speed ([`smallest_cycle`][]) is reported as
+a likely unit error. That smallest cycle is over the free parameters' admissible range:
+moving a damping-like coefficient toward the Hopf point takes the rest growth rate
+$\\mu$ down to 0, where a supercritical cycle vanishes, so the bound comes from the record:
+a cycle that a record of $T$ s holds as a steady one attracts within it, $2\\mu T \\ge 1$,
+and the Hopf normal form's $a^2 \\propto \\mu$, extrapolated from the start's cycle $a_0$ at
+its growth rate $\\mu_0$, gives $a_{min} = a_0\\sqrt{\\min(1, \\mu_{min}/|\\mu_0|)}$ with
+$\\mu_{min} = 1/(2T)$: one rest-stability margin per record, no simulation. On the default
+model at 0.63 m/s ($a_0$ = 8.9 mm at $\\mu_0$ = 22.8 1/s), $\\gamma$ moved to growth rates
+5, 1 and 0.2 1/s gives cycles of 3.0, 2.1 and 2.0 mm against the extrapolated 4.2, 1.9 and
+0.83 mm (measured): the extrapolation stays within a factor 1.4 above the real cycle and
+falls far below it near the Hopf point (the real cycle does not vanish there); `UNIT_RATIO`
+= 10 leaves a margin of 7 over that error.
 
 **Judged features** (the same for data and model, whatever the command): the log frequency,
 the log amplitude and the offset of every record; `h2` and `h3` where the harmonic lies
@@ -28,12 +41,23 @@ import numpy as np
 
 from ._adequacy import Adequacy, adequacy, shrunk_scatter
 from ._bounded import BAD, row_status
+from ._compile import float_array
 from ._signatures import FEATURES, _record_stats, extra_lines, signature_program
 from ._spectra import amplitude_spectrum
+from ._stability import _margins_program
 
-__all__ = ["UNIT_RATIO", "carried", "judge", "model_features", "record_lines", "signal"]
+__all__ = [
+    "UNIT_RATIO",
+    "carried",
+    "judge",
+    "model_features",
+    "record_lines",
+    "rest_growth",
+    "signal",
+    "smallest_cycle",
+]
 
-UNIT_RATIO = 100.0
+UNIT_RATIO = 10.0
 _FALSE_ALARM = 0.01
 
 
@@ -56,11 +80,34 @@ def _line(record) -> dict:
     }
 
 
-def signal(records, model_amplitude=None) -> tuple[list, str | None]:
+def rest_growth(model, table, records) -> np.ndarray:
+    """Per record the rest position's growth rate (1/s, the largest real part of the rest
+    eigenvalues, [`feh_jax.rest_eigenvalues`][]) of `model` on `table` at the record's U
+    and fluid density."""
+    out = []
+    for r in records:
+        m = model if r.rho_f is None else model.set("fluid.rho_f", r.rho_f)
+        out.append(float(_margins_program(m, table, float_array(r.U))[0]))
+    return np.array(out)
+
+
+def smallest_cycle(a_start, growth, T) -> np.ndarray:
+    """The smallest bounded cycle (m) the model can hold in a record of `T` s (module
+    docstring, unit check): $a_0\\sqrt{\\min(1, \\mu_{min}/|\\mu_0|)}$, $\\mu_{min} = 1/(2T)$,
+    from the start's cycle `a_start` (m) at its rest growth rate `growth` (1/s)."""
+    a, mu, T = (np.asarray(x, float) for x in (a_start, growth, T))
+    mu_min = 1.0 / (2.0 * T)
+    return a * np.sqrt(np.minimum(1.0, mu_min / np.maximum(np.abs(mu), 1e-300)))
+
+
+def signal(records, model_amplitude=None, growth=None) -> tuple[list, str | None]:
     """Test, before any fit, whether each record carries a limit cycle above its noise.
 
     **Arguments:** `records`, a sequence of [`Record`][]; `model_amplitude`, per record the
-    amplitude (m) that the model produces at its speed (None: not checked).
+    amplitude (m) that the model produces at its speed (None: not checked); `growth`, per
+    record the start's rest growth rate (1/s, [`rest_growth`][]): the check is then against
+    the smallest cycle the model can hold ([`smallest_cycle`][]), else against
+    `model_amplitude` itself.
 
     **Returns:** `(lines, reason)`: per record its largest line and the noise threshold
     (`record`, `line_Hz`, `line_amplitude_m`, `threshold_m`, `above_noise`); `reason` None
@@ -79,14 +126,23 @@ def signal(records, model_amplitude=None) -> tuple[list, str | None]:
         )
     if model_amplitude is None:
         return lines, None
+    a_model = np.asarray(model_amplitude, float)
+    T = [np.ptp(r.steady()[0]) for r in records]
+    a_min = a_model if growth is None else smallest_cycle(a_model, growth, T)
     small = []
-    for r, a_model in zip(records, np.asarray(model_amplitude, float), strict=True):
+    for i, r in enumerate(records):
         a_data = float(r.harmonic()["amplitude_m"])
-        if np.isfinite(a_model) and a_model > UNIT_RATIO * a_data:
+        if np.isfinite(a_min[i]) and a_min[i] > UNIT_RATIO * a_data:
+            least = (
+                ""
+                if growth is None
+                else f"; its smallest cycle in a {T[i]:.3g}-s record, the damping moved toward "
+                f"the Hopf point, is {a_min[i]:.3g} m, {a_min[i] / a_data:.0f}x larger"
+            )
             small.append(
-                f"record {r.name!r}: amplitude {a_model / a_data:.0f}x below anything the "
-                f"model produces ({a_data:.3g} m against {a_model:.3g} m at U = {r.U:g} m/s): "
-                f"check the unit"
+                f"record {r.name!r}: amplitude {a_model[i] / a_data:.0f}x below anything the "
+                f"model produces ({a_data:.3g} m against {a_model[i]:.3g} m at U = {r.U:g} m/s"
+                f"{least}): check the unit"
             )
     return lines, ("; ".join(small) or None)
 

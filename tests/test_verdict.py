@@ -14,7 +14,7 @@ from feh_jax._adequacy import adequacy
 from feh_jax._diagnosis.measure import Data
 from feh_jax._jsonio import strict_json
 from feh_jax._loss import LossSettings
-from feh_jax._verdict import judge, signal
+from feh_jax._verdict import judge, rest_growth, signal, smallest_cycle
 from feh_jax.cli import main
 
 FAST = fj.DiagnoseSettings(transient=2.0, window=6.0, max_effects=1)
@@ -45,6 +45,27 @@ def test_record_far_below_the_model_is_a_unit_error(one_record):
     a_model = r.harmonic()["amplitude_m"]
     reason = signal([small], [a_model])[1]
     assert "1000x below anything the model produces" in reason and "check the unit" in reason
+
+
+def test_unit_check_against_the_smallest_cycle_the_model_can_hold(model, table, one_record):
+    """The unit check compares with the smallest cycle over the free damping (the start's,
+    extrapolated toward the Hopf point for the record's length), not the start's cycle: a
+    record in m divided by 1000 once more is flagged; a real cycle 24 times below the start's
+    (a strong quadratic damping, c_q at its bound, that the start lacks: a missing effect for
+    diagnose to find) is not."""
+    r = one_record.records[0]
+    a0 = [r.harmonic()["amplitude_m"]]  # the start's cycle (the data are the start's)
+    growth = rest_growth(model, table, [r])
+    assert growth[0] > 1.0  # 22.8 1/s: the rest is far from its Hopf point
+    small = fj.Record(t=r.t, w=r.w / 1000.0, U=r.U, name="mm_as_m")
+    reason = signal([small], a0, growth)[1]
+    assert "check the unit" in reason and "smallest cycle in a 30-s record" in reason, reason
+    truth = model.with_effect(fj.QuadraticDamping(c_q=1e4))
+    (damped,) = fj.synthetic_campaign(truth, table, (0.63,), T=30.0, noise=5e-5, seed=2).records
+    assert a0[0] / damped.harmonic()["amplitude_m"] > 20
+    assert signal([damped], a0, growth)[1] is None
+    assert "check the unit" in signal([damped], a0)[1]  # against the start's cycle alone
+    assert float(smallest_cycle(a0[0], growth[0], 30.0)) < a0[0]
 
 
 def test_calibrate_and_diagnose_refuse_pure_noise(model, table):

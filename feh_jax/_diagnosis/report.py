@@ -13,7 +13,7 @@ from .._bounded import row_status
 from .._jsonio import write_json
 from .._model import Harvester
 from .._params import model_from_dict, model_to_dict
-from .._verdict import judge, signal
+from .._verdict import judge, rest_growth, signal
 from .checks import Checked
 from .context import Context
 from .judge import Round
@@ -79,9 +79,11 @@ def report(
     call (s)."""
     setup, data = ctx.setup, ctx.data
     first, final = rounds[0].current, checked.final
-    # The start's amplitude (before any calibration): a record far below it is a unit error.
+    # The start's amplitude (before any calibration) and rest growth rate: a record far below
+    # the smallest cycle the model can hold is a unit error (`_verdict.signal`).
     a_start = np.exp(data.model_signature(first.r_start)[:, 1])
-    unit = signal(data.records, a_start)[1]
+    growth = rest_growth(setup.model, setup.table, data.records)
+    unit = signal(data.records, a_start, growth)[1]
     kept = [] if unit else [s for s in checked.steps if not s.removed]
     named = [s.effect for s in kept]
     if unit:
