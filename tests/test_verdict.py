@@ -131,11 +131,16 @@ def test_model_features_never_copy_the_data():
     assert s[0, 0] == pytest.approx(target[0, 0] + 0.01)
 
 
-def test_one_record_one_verdict(model, table, one_record):
+@pytest.fixture(scope="module")
+def one_diagnosis(model, table, one_record):
+    return fj.diagnose(model, one_record, table, settings=FAST, progress=False)
+
+
+def test_one_record_one_verdict(model, table, one_record, one_diagnosis):
     """A one-record campaign: calibrate and diagnose judge by the same test on the same
     features, and the right model is explained by both."""
     res = fj.calibrate(model, one_record, table=table, progress=False, max_iter=10)
-    d = fj.diagnose(model, one_record, table, settings=FAST, progress=False)
+    d = one_diagnosis
     a, b = res.adequacy, d.adequacy
     print(a["verdict"], "|", b["verdict"])
     assert a["features"] == b["features"] and "log_amplitude" in a["features"]
@@ -143,6 +148,58 @@ def test_one_record_one_verdict(model, table, one_record):
     assert a["status"] == b["status"] == "explained"
     for rec in d.disagreement["per_record"]:
         assert rec["h3_model"] != rec["h3_data"] and rec["model_status"] == "ok"
+
+
+def test_every_model_feature_in_diagnosis_json_is_the_models(
+    model, table, one_record, one_diagnosis, tmp_path
+):
+    """Every model value that diagnosis.json writes per record (`*_model`, the final gap's
+    errors, the start's before calibration) equals the feature of a fresh simulation of the
+    model it names (`params`, the given start), by the public `fj.simulate` and
+    `fj.signature`, never a data value. Nothing is named here, so the located model (the
+    calibrated start) is the final one. Tolerance: the spread of each feature over windows
+    started at eight phases of one period (the leakage of a finite window, the scale on
+    which a window's features are defined); the run's fixed step and window give the same
+    numbers to ~1e-15 (measured)."""
+    path = tmp_path / "diagnosis.json"
+    one_diagnosis.save(path)
+    d = json.loads(path.read_text())
+    assert d["named_effects"] == [] and d["adequacy"]["status"] == "explained"
+    (per,) = d["disagreement"]["per_record"]
+    r = one_record.records[0]
+    h = r.harmonic()
+    a_ref, f0 = h["amplitude_m"], h["frequency_Hz"]
+    # The run's simulation: fixed step min(10 ms, 1/(12 f0)) from the record's amplitude,
+    # sampled at max(50 Hz, the record's rate) over transient + window (DiagnoseSettings).
+    fs, dt = max(50.0, r.fs), min(1e-2, 1.0 / (12.0 * f0))
+    n = int(round((FAST.transient + FAST.window) * fs)) + 1
+    shifts = np.round(np.arange(8) / (8 * f0) * fs).astype(int)
+    ts = np.arange(n + shifts[-1]) / fs
+
+    def features(m):
+        w = np.asarray(fj.simulate(m, r.U, table, ts=ts, w0=a_ref, adaptive=False, dt=dt).w)
+        rows = []
+        for k in shifts:  # k = 0: the run's own window
+            sel = slice(k + int(round(FAST.transient * fs)), k + n)
+            sig = np.asarray(fj.signature(ts[sel], w[sel], np.zeros(0), a_ref, LossSettings()))
+            rows.append(
+                [np.exp(sig[0]), np.exp(sig[1]), sig[2] * a_ref, sig[3], sig[4]]
+            )  # fmt: skip
+        return np.array(rows[0]), np.ptp(np.array(rows), axis=0)
+
+    final, spread = features(fj.model_from_dict(d["params"]))
+    names = ["frequency_model_Hz", "amplitude_model_m", "offset_model_m", "h2_model", "h3_model"]
+    written = np.array([per[k] for k in names])
+    assert np.all(np.abs(written - final) <= spread), (written, final, spread)
+    data = np.array([per["frequency_data_Hz"], per["amplitude_data_m"]])
+    start, start_spread = features(model)  # before calibration: the given model
+    for gap, row, sp in (
+        (d["gap_final"], final, spread),
+        (d["gap_initial"], final, spread),
+        (d["gap_initial"]["before_calibration"], start, start_spread),
+    ):
+        err = np.array([gap["frequency_error"][0], gap["amplitude_error"][0]])
+        assert np.all(np.abs(data * (1 + err) - row[:2]) <= sp[:2]), (gap, row, sp)
 
 
 def test_record_1000x_too_small_names_nothing(model, table, one_record):
