@@ -25,6 +25,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from ._beside_lanes import start_beside_lanes
+from ._bounded import run_status
 from ._compile import bucket, exported
 from ._defaults import table_in_order
 from ._fit import SimSettings, simulate_record
@@ -46,7 +47,7 @@ from ._validity import check_values, deflection_limit
 
 __all__ = ["STATUS", "SweepResult", "sweep"]
 
-STATUS = ("ok", "decayed", "static_divergence", "left_table", "solver_failure")
+STATUS = ("ok", "decayed", "static_divergence", "left_table", "solver_failure", "unbounded")
 
 
 @dataclasses.dataclass
@@ -211,11 +212,13 @@ def _lane(traj, i) -> Trajectory:
     )
 
 
-def _transient_results(model, table, traj, static, w0, discard):
+def _transient_results(model, table, traj, static, w0, discard, L=None):
     """Each lane's status and steady results from its transient: `(status, columns)`,
     `columns` the arrays `amplitude_m, frequency_Hz, P_f_to_VI_W, P_f_to_b_W,
     max_abs_alpha_r_deg, P_el_W, V_amplitude_V, half_peak_to_peak_m` (NaN where a lane has
-    none); `amplitude_m` is the fundamental's amplitude, as in `oscillation`."""
+    none); `amplitude_m` is the fundamental's amplitude, as in `oscillation`. A finite lane
+    whose tip passes its beam's length `L` (m, per lane; None: not checked) is `unbounded`,
+    without numbers (`feh_jax._bounded`)."""
     lanes = len(static)
     cols = tuple(np.full(lanes, np.nan) for _ in range(8))
     amp, freq, pvi, pfb, amax, pel, vamp, hpp = cols
@@ -235,6 +238,9 @@ def _transient_results(model, table, traj, static, w0, discard):
             a = np.abs(a[np.isfinite(a)])
             escaped = a.size and a.max() > table.edges()[2]
             status.append("left_table" if escaped else "solver_failure")
+            continue
+        if L is not None and run_status(w, L[i]) == "unbounded":
+            status.append("unbounded")  # no cantilever tip moves past its length
             continue
         amax[i] = np.rad2deg(float(tr.max_abs_alpha_r))
         o = oscillation(tr, discard)
@@ -427,7 +433,8 @@ def sweep(
     names = tuple(axes)
     devices = jax.devices() if devices is None else list(devices)
     x, traj, growth, static = _dispatch(model, table, values, names, devices, t1, fs, dt, w0)
-    status, cols = _transient_results(model, table, traj, static, w0, discard)
+    Ls = values[:, names.index("L")] if "L" in names else np.full(len(values), model.beam.L)
+    status, cols = _transient_results(model, table, traj, static, w0, discard, Ls)
     amp, freq, pvi, pfb, amax, pel, vamp, hpp = cols
     res = SweepResult(
         axes=dict(zip(names, values.T, strict=True)),

@@ -338,6 +338,7 @@ def sweep_figure(res, path=None):
             ("decayed", "v", "tab:purple"),
             ("static_divergence", "x", "tab:orange"),
             ("solver_failure", "s", "tab:green"),
+            ("unbounded", "^", "tab:red"),
         ):
             sel = np.array([s == st for s in res.status])
             fin = sel & np.isfinite(y)

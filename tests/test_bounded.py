@@ -2,6 +2,7 @@
 the calibrated model that a figure drew at 400,000 mm is not drawn, its JSON numbers are
 null and the verdict says the run failed, by the one definition of `feh_jax._bounded`."""
 
+import json
 import types
 
 import numpy as np
@@ -78,3 +79,15 @@ def test_figure_does_not_draw_an_unbounded_model(
     a, b = fig.axes
     assert len(a.lines) == 1 and len(b.lines) == 1  # the record only
     assert "unbounded" in a.texts[0].get_text() and "not drawn" in a.texts[0].get_text()
+
+
+def test_sweep_lane_past_the_beam_length_is_unbounded(model, table, tmp_path):
+    """gamma = 0.5 at 0.63 m/s: finite samples, the solver content, the tip at 0.18 m on a
+    0.108-m beam; the lane was `left_table` with an amplitude of 0.165 m."""
+    res = fj.sweep(model.set("effects.fluid_beam_velocity.gamma", 0.5), [0.63], table)
+    assert res.status == ["unbounded"] and "unbounded" in fj.STATUS
+    assert np.isnan(res.amplitude_m[0]) and np.isnan(res.frequency_Hz[0])
+    res.save_json(tmp_path / "sweep.json")
+    d = json.loads((tmp_path / "sweep.json").read_text())
+    assert d["amplitude_m"] == [None] and d["status"] == ["unbounded"]
+    plots.sweep_figure(res, tmp_path / "sweep.png")
