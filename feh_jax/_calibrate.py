@@ -68,7 +68,7 @@ from ._loss import (
 from ._model import Harvester
 from ._params import model_to_dict
 from ._progress import Progress
-from ._verdict import signal
+from ._verdict import rest_growth, signal
 
 __all__ = ["CalibrationResult", "calibrate"]
 
@@ -324,6 +324,11 @@ def calibrate(
         messages.append(msg)
         log(msg)
 
+    # The bar's clock runs from the call: compiling and the start's windows count too.
+    bar = Progress(
+        max_iter, "calibrate", enabled=progress, t0=t_start,
+        first=f"compiling and simulating the start ({len(campaign.records)} record(s))",
+    )  # fmt: skip
     gauss_newton = optimizer == "gauss-newton"
     problem, theta, targets = _objective(
         model, campaign, table, free, found, settings, sim, gauss_newton, table_reg, note
@@ -337,23 +342,29 @@ def calibrate(
     else:
         loss_fn = _loss
     theta, loss0 = _bounded_start(problem, theta, found, loss_fn, note)
-    # The start's cycle at each speed: a record far below it is a unit error, not a fit.
+    # The start's cycle at each speed and its rest growth rate: a record far below the
+    # smallest cycle the model can hold is a unit error, not a fit (`_verdict.signal`).
     if gauss_newton:  # the compiled pass of the steps
         w_start = _eval(problem, ravel_pytree(theta)[0], unravel)[3]
     else:  # reverse mode: no forward Jacobian of its custom VJP
         w_start = _windows(problem, theta)
-    a_start = [
-        d["amplitude_model_m"] for d in record_report(campaign, w_start, problem.ts, problem.mask)
-    ]
-    bar = Progress(max_iter, "calibrate", enabled=progress)
+    a_start = (
+        [
+            d["amplitude_model_m"]
+            for d in record_report(campaign, w_start, problem.ts, problem.mask)
+        ],
+        rest_growth(*problem.physical(theta), campaign.records),
+    )
     if gauss_newton:
         fit = _fit_gauss_newton(problem, theta, targets, loss_fn, max_iter, tol, patience, bar)
     else:
         fit = _fit_first_order(
             problem, theta, loss0, loss_fn, optimizer, learning_rate, max_iter, tol, patience, bar
         )
-    bar.close(fit.message)
-    return _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start, a_start)
+    bar.note("iterations done; the uncertainty and the adequacy of the fit")
+    res = _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start, a_start)
+    bar.close(fit.message)  # after the result: the summary counts all of the call's time
+    return res
 
 
 def _checked_free(model, free):
@@ -532,13 +543,14 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start,
     flat_fit, unravel = ravel_pytree(theta)
     scalar = problem.scalars()
     w_fit = np.asarray(fit.w_fit)
-    records = record_report(campaign, w_fit, problem.ts, problem.mask)
+    L = float(model_fit.beam.L)
+    records = record_report(campaign, w_fit, problem.ts, problem.mask, L)
     params = {k: float(model_fit.get(found[k])) for k in scalar}
     n_fit = int(flat_fit.shape[0])
     fit_test = fit_adequacy(
-        campaign, w_fit, np.asarray(problem.ts), problem.mask, sim, settings, n_fit
+        campaign, w_fit, np.asarray(problem.ts), problem.mask, sim, settings, n_fit, L
     )
-    unit = signal(campaign.records, a_start)[1]
+    unit = signal(campaign.records, *a_start)[1]
     if unit:  # the model cannot come down to the records: a unit, not a fit, is wrong
         fit_test = dataclasses.replace(fit_test, explained=False, reason=unit)
     message = fit.message

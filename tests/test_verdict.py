@@ -14,7 +14,7 @@ from feh_jax._adequacy import adequacy
 from feh_jax._diagnosis.measure import Data
 from feh_jax._jsonio import strict_json
 from feh_jax._loss import LossSettings
-from feh_jax._verdict import judge, signal
+from feh_jax._verdict import judge, rest_growth, signal, smallest_cycle
 from feh_jax.cli import main
 
 FAST = fj.DiagnoseSettings(transient=2.0, window=6.0, max_effects=1)
@@ -45,6 +45,27 @@ def test_record_far_below_the_model_is_a_unit_error(one_record):
     a_model = r.harmonic()["amplitude_m"]
     reason = signal([small], [a_model])[1]
     assert "1000x below anything the model produces" in reason and "check the unit" in reason
+
+
+def test_unit_check_against_the_smallest_cycle_the_model_can_hold(model, table, one_record):
+    """The unit check compares with the smallest cycle over the free damping (the start's,
+    extrapolated toward the Hopf point for the record's length), not the start's cycle: a
+    record in m divided by 1000 once more is flagged; a real cycle 24 times below the start's
+    (a strong quadratic damping, c_q at its bound, that the start lacks: a missing effect for
+    diagnose to find) is not."""
+    r = one_record.records[0]
+    a0 = [r.harmonic()["amplitude_m"]]  # the start's cycle (the data are the start's)
+    growth = rest_growth(model, table, [r])
+    assert growth[0] > 1.0  # 22.8 1/s: the rest is far from its Hopf point
+    small = fj.Record(t=r.t, w=r.w / 1000.0, U=r.U, name="mm_as_m")
+    reason = signal([small], a0, growth)[1]
+    assert "check the unit" in reason and "smallest cycle in a 30-s record" in reason, reason
+    truth = model.with_effect(fj.QuadraticDamping(c_q=1e4))
+    (damped,) = fj.synthetic_campaign(truth, table, (0.63,), T=30.0, noise=5e-5, seed=2).records
+    assert a0[0] / damped.harmonic()["amplitude_m"] > 20
+    assert signal([damped], a0, growth)[1] is None
+    assert "check the unit" in signal([damped], a0)[1]  # against the start's cycle alone
+    assert float(smallest_cycle(a0[0], growth[0], 30.0)) < a0[0]
 
 
 def test_calibrate_and_diagnose_refuse_pure_noise(model, table):
@@ -110,11 +131,16 @@ def test_model_features_never_copy_the_data():
     assert s[0, 0] == pytest.approx(target[0, 0] + 0.01)
 
 
-def test_one_record_one_verdict(model, table, one_record):
+@pytest.fixture(scope="module")
+def one_diagnosis(model, table, one_record):
+    return fj.diagnose(model, one_record, table, settings=FAST, progress=False)
+
+
+def test_one_record_one_verdict(model, table, one_record, one_diagnosis):
     """A one-record campaign: calibrate and diagnose judge by the same test on the same
     features, and the right model is explained by both."""
     res = fj.calibrate(model, one_record, table=table, progress=False, max_iter=10)
-    d = fj.diagnose(model, one_record, table, settings=FAST, progress=False)
+    d = one_diagnosis
     a, b = res.adequacy, d.adequacy
     print(a["verdict"], "|", b["verdict"])
     assert a["features"] == b["features"] and "log_amplitude" in a["features"]
@@ -122,6 +148,58 @@ def test_one_record_one_verdict(model, table, one_record):
     assert a["status"] == b["status"] == "explained"
     for rec in d.disagreement["per_record"]:
         assert rec["h3_model"] != rec["h3_data"] and rec["model_status"] == "ok"
+
+
+def test_every_model_feature_in_diagnosis_json_is_the_models(
+    model, table, one_record, one_diagnosis, tmp_path
+):
+    """Every model value that diagnosis.json writes per record (`*_model`, the final gap's
+    errors, the start's before calibration) equals the feature of a fresh simulation of the
+    model it names (`params`, the given start), by the public `fj.simulate` and
+    `fj.signature`, never a data value. Nothing is named here, so the located model (the
+    calibrated start) is the final one. Tolerance: the spread of each feature over windows
+    started at eight phases of one period (the leakage of a finite window, the scale on
+    which a window's features are defined); the run's fixed step and window give the same
+    numbers to ~1e-15 (measured)."""
+    path = tmp_path / "diagnosis.json"
+    one_diagnosis.save(path)
+    d = json.loads(path.read_text())
+    assert d["named_effects"] == [] and d["adequacy"]["status"] == "explained"
+    (per,) = d["disagreement"]["per_record"]
+    r = one_record.records[0]
+    h = r.harmonic()
+    a_ref, f0 = h["amplitude_m"], h["frequency_Hz"]
+    # The run's simulation: fixed step min(10 ms, 1/(12 f0)) from the record's amplitude,
+    # sampled at max(50 Hz, the record's rate) over transient + window (DiagnoseSettings).
+    fs, dt = max(50.0, r.fs), min(1e-2, 1.0 / (12.0 * f0))
+    n = int(round((FAST.transient + FAST.window) * fs)) + 1
+    shifts = np.round(np.arange(8) / (8 * f0) * fs).astype(int)
+    ts = np.arange(n + shifts[-1]) / fs
+
+    def features(m):
+        w = np.asarray(fj.simulate(m, r.U, table, ts=ts, w0=a_ref, adaptive=False, dt=dt).w)
+        rows = []
+        for k in shifts:  # k = 0: the run's own window
+            sel = slice(k + int(round(FAST.transient * fs)), k + n)
+            sig = np.asarray(fj.signature(ts[sel], w[sel], np.zeros(0), a_ref, LossSettings()))
+            rows.append(
+                [np.exp(sig[0]), np.exp(sig[1]), sig[2] * a_ref, sig[3], sig[4]]
+            )  # fmt: skip
+        return np.array(rows[0]), np.ptp(np.array(rows), axis=0)
+
+    final, spread = features(fj.model_from_dict(d["params"]))
+    names = ["frequency_model_Hz", "amplitude_model_m", "offset_model_m", "h2_model", "h3_model"]
+    written = np.array([per[k] for k in names])
+    assert np.all(np.abs(written - final) <= spread), (written, final, spread)
+    data = np.array([per["frequency_data_Hz"], per["amplitude_data_m"]])
+    start, start_spread = features(model)  # before calibration: the given model
+    for gap, row, sp in (
+        (d["gap_final"], final, spread),
+        (d["gap_initial"], final, spread),
+        (d["gap_initial"]["before_calibration"], start, start_spread),
+    ):
+        err = np.array([gap["frequency_error"][0], gap["amplitude_error"][0]])
+        assert np.all(np.abs(data * (1 + err) - row[:2]) <= sp[:2]), (gap, row, sp)
 
 
 def test_record_1000x_too_small_names_nothing(model, table, one_record):

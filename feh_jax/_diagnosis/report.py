@@ -9,10 +9,11 @@ import time
 import numpy as np
 
 from .._adequacy import line_pattern
+from .._bounded import row_status
 from .._jsonio import write_json
 from .._model import Harvester
 from .._params import model_from_dict, model_to_dict
-from .._verdict import judge, signal
+from .._verdict import judge, rest_growth, signal
 from .checks import Checked
 from .context import Context
 from .judge import Round
@@ -78,9 +79,11 @@ def report(
     call (s)."""
     setup, data = ctx.setup, ctx.data
     first, final = rounds[0].current, checked.final
-    # The start's amplitude (before any calibration): a record far below it is a unit error.
+    # The start's amplitude (before any calibration) and rest growth rate: a record far below
+    # the smallest cycle the model can hold is a unit error (`_verdict.signal`).
     a_start = np.exp(data.model_signature(first.r_start)[:, 1])
-    unit = signal(data.records, a_start)[1]
+    growth = rest_growth(setup.model, setup.table, data.records)
+    unit = signal(data.records, a_start, growth)[1]
     kept = [] if unit else [s for s in checked.steps if not s.removed]
     named = [s.effect for s in kept]
     if unit:
@@ -101,6 +104,7 @@ def report(
     fit = judge(
         data.records, final.w, *ctx.compare[:2], setup.lset, setup.settings.window,
         len(final.free), setup.settings.max_lines, lambda found: line_pattern(found, data.U),
+        float(setup.model.beam.L),
     )  # fmt: skip
     if unit:
         fit = dataclasses.replace(fit, explained=False, reason=unit)
@@ -174,7 +178,10 @@ def _fitted_model(ctx: Context, final: Fit, named) -> Harvester:
 def _spectra(ctx: Context, first: Fit, final: Fit) -> dict:
     """The compared windows of the records and of the initial and final models (plots)."""
     ts, mask = (np.asarray(a) for a in (ctx.residuals.ts, ctx.residuals.mask))
+    L = float(ctx.setup.model.beam.L)
     return {
+        # A run that failed or left the bounded regime is not drawn (`feh_jax._bounded`).
+        "status": {k: row_status(f.w, L) for k, f in (("initial", first), ("final", final))},
         "t": ts[mask > 0],
         "initial": np.asarray(first.w)[:, mask > 0],
         "final": np.asarray(final.w)[:, mask > 0],
