@@ -26,6 +26,8 @@ from ._beam import mode_shape as mode_shape
 from ._beam import tip_mass_root as tip_mass_root
 from ._calibrate import CalibrationResult as CalibrationResult
 from ._calibrate import calibrate as calibrate
+from ._channels import ChannelWarning as ChannelWarning
+from ._channels import observe_channel as observe_channel
 from ._coefficient import Coefficient as Coefficient
 from ._compile import cache_dir as cache_dir
 from ._compile import enable_compilation_cache as enable_compilation_cache

@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _channel_fit as chf
 from ._calibration_report import (
     CalibrationResult,
     fit_adequacy,
@@ -132,6 +133,9 @@ class _Objective(eqx.Module):
     forward: bool = eqx.field(static=True, default=False)
     weights: jnp.ndarray | None = None  # (R, 3) of `noise_weights`; None: all 1
     table_scale: float = eqx.field(static=True, default=0.1)
+    # Fitted channels, loads (ohm, NaN: the model's): feh_jax._channel_fit; w-only default.
+    channels: tuple = eqx.field(static=True, default=("w",))
+    loads: jnp.ndarray | None = None
 
     def scalars(self):
         return [k for k in self.free if k != "table"]
@@ -148,6 +152,8 @@ class _Objective(eqx.Module):
         return model, table
 
     def features(self, model, table):
+        if self.channels != ("w",) or self.loads is not None:
+            return chf.channel_features(self, model, table)
         traj = simulate_records(
             model, table, self.U, self.rho_f, self.w0, self.ts, self.sim, self.forward
         )
@@ -315,6 +321,7 @@ def calibrate(
     settings = LossSettings() if settings is None else settings
     sim = SimSettings() if sim is None else sim
     messages = []
+    campaign = chf.channel_campaign(campaign, model, messages) or campaign
     quiet = signal(campaign.records)[1]
     if quiet:  # nothing to fit: no record carries a cycle above its noise
         log(quiet)
@@ -345,6 +352,8 @@ def calibrate(
     a_start = [
         d["amplitude_model_m"] for d in record_report(campaign, w_start, problem.ts, problem.mask)
     ]
+    for msg in chf.scale_warnings(campaign, a_start):  # a channel far above the model's
+        note(msg)
     bar = Progress(max_iter, "calibrate", enabled=progress)
     if gauss_newton:
         fit = _fit_gauss_newton(problem, theta, targets, loss_fn, max_iter, tol, patience, bar)
@@ -375,10 +384,9 @@ def _objective(model, campaign, table, free, found, settings, sim, forward, tabl
     # sides carry the same leakage (the adequacy test compares the same windows).
     targets = [make_target(r, settings, window=sim.window) for r in campaign.records]
     ts, mask = sim.times()
-    U = jnp.asarray([r.U for r in campaign.records])
-    rho = jnp.asarray(
-        [float(model.fluid.rho_f) if r.rho_f is None else r.rho_f for r in campaign.records]
-    )
+    sources = getattr(campaign, "sources", campaign.records)  # the simulated records
+    U = jnp.asarray([r.U for r in sources])
+    rho = jnp.asarray([float(model.fluid.rho_f) if r.rho_f is None else r.rho_f for r in sources])
     scalar = [k for k in free if k != "table"]
     # Calibration measures the softening coordinate from divergence (centre=False): its
     # stopping rule's rtol |x| was set on that coordinate.
@@ -392,7 +400,7 @@ def _objective(model, campaign, table, free, found, settings, sim, forward, tabl
         table=table,
         U=U,
         rho_f=rho,
-        w0=jnp.asarray([float(t.amplitude) for t in targets]),
+        w0=jnp.asarray(chf.start_amplitudes(model, campaign, targets)),
         targets=stack_targets(targets),
         ts=ts,
         mask=mask,
@@ -403,6 +411,7 @@ def _objective(model, campaign, table, free, found, settings, sim, forward, tabl
         table_reg=tuple(table_reg),
         forward=forward,
         weights=jnp.ones((len(targets), 3)),
+        **chf.objective_fields(campaign),
     )
     return objective, theta, targets
 
@@ -566,6 +575,7 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start,
             )
         )
     inflated = np.isfinite(fit_test.inflation) and uncertainty
+    channels, sweep = chf.channel_report(campaign, problem, fit, fit_test, sim, settings, n_fit)
     return CalibrationResult(
         parameters=params,
         uncertainty=unc,
@@ -580,8 +590,9 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start,
         message="; ".join([message] + messages),
         params=model_to_dict(model_fit),
         table=table_dict(table_fit) if "table" in problem.free else None,
-        adequacy=fit_test.to_dict() | {"verdict": fit_test.verdict},
+        adequacy=fit_test.to_dict() | {"verdict": fit_test.verdict} | channels,
         uncertainty_inflation=fit_test.inflation if inflated else 1.0,
         unidentifiable=unident,
         fit_status="failed" if fit_test.failed else "fitted",
+        load_sweep=sweep,
     )

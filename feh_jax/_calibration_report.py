@@ -50,7 +50,9 @@ class CalibrationResult:
     `uncertainty_inflation` (the factor $\\sqrt{\\max(1, \\chi^2/\\nu)}$ already applied to
     `uncertainty`); `unidentifiable` (parameters the data do not determine, from a
     degenerate Jacobian: their uncertainty is infinite); `warnings`
-    (validity warnings, written by the CLI).
+    (validity warnings, written by the CLI); `load_sweep` (records of one speed at several
+    loads: the fitted model's P(R), `optimal_load_ohm` and its `sigma`, and the measured
+    powers; `feh_jax._channel_fit.load_sweep`).
     """
 
     parameters: dict
@@ -71,6 +73,7 @@ class CalibrationResult:
     unidentifiable: list = dataclasses.field(default_factory=list)
     warnings: list = dataclasses.field(default_factory=list)
     fit_status: str = "fitted"
+    load_sweep: dict | None = None
 
     @property
     def model(self) -> Harvester:

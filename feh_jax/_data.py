@@ -22,6 +22,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from ._channels import is_channel, parse_channel, validate_channel
 from ._coefficient import Coefficient
 from ._inputs import read_json, read_text
 from ._jsonio import write_csv, write_json
@@ -43,6 +44,12 @@ class Record:
     transient, 0 for a record that is steady throughout), `filled_fraction` (share of the
     samples that resampling filled across gaps, [`load_record`][]).
 
+    **Channels** (`feh_jax._channels`): `channels` {name: samples} of the other measured
+    channels (`V` in V, `w@x` in m, `a_vi` in m/s^2; `w` may then be None), `noise`
+    {channel: standard deviation of its measurement noise, in its unit} where known, `R`
+    the load during the record (ohm; inf: open circuit; None: the model's), and `fit` the
+    channels to fit (None: every channel present).
+
     Building one runs the checks of [`validate_record`][] (without resampling): a record
     in millimetres, with a string U or too few periods is refused however it was made.
     """
@@ -55,20 +62,47 @@ class Record:
     extra: dict = dataclasses.field(default_factory=dict)
     discard: float = 0.0
     filled_fraction: float = 0.0
+    channels: dict = dataclasses.field(default_factory=dict)
+    noise: dict = dataclasses.field(default_factory=dict)
+    R: float | None = None
+    fit: tuple | None = None
     # A measured speed beyond 1 km/s is a wrong unit (mm/s), refused at load.
     meta: ClassVar[dict] = {"U": Coefficient(sign=1, positive=True, limits=(0.0, 1e3), unit="m/s")}
 
     def __post_init__(self):
-        t, w = validate_record(self.t, self.w, where=self.name, U=self.U, discard=self.discard)
+        if self.w is None:  # a record of other channels only (a voltage, say)
+            t = _channel_times(self.name, self.t, self.channels)
+        else:
+            t, w = validate_record(self.t, self.w, where=self.name, U=self.U, discard=self.discard)
+            object.__setattr__(self, "w", w)
         object.__setattr__(self, "t", t)
-        object.__setattr__(self, "w", w)
         object.__setattr__(self, "U", _speed(self.name, self.U))
+        if self.channels or self.noise or self.R is not None or self.fit is not None:
+            _check_channels(self)
+
+    @property
+    def measured(self) -> tuple:
+        """The channels the record holds (`w` first when present)."""
+        return (("w",) if self.w is not None else ()) + tuple(self.channels)
+
+    def channel(self, name: str) -> np.ndarray:
+        """The samples of channel `name`."""
+        if name == "w" and self.w is not None:
+            return self.w
+        if name not in self.channels:
+            raise ValueError(f"{self.name}: no channel {name!r}; it holds {list(self.measured)}")
+        return self.channels[name]
 
     @property
     def fs(self) -> float:
         return (len(self.t) - 1) / (self.t[-1] - self.t[0])
 
     def steady(self):
+        if self.w is None:
+            raise ValueError(
+                f"{self.name}: the record holds no tip displacement w (channels "
+                f"{list(self.measured)}); this reads w only"
+            )
         return steady_part(self.t, self.w, self.discard)
 
     def harmonic(self) -> dict:
@@ -122,6 +156,60 @@ def _speed(where, U):
     if not (np.isfinite(U) and U > 0):
         raise ValueError(f"{where}: U must be > 0 m/s, got {U}")
     return Record.meta["U"].check_limits(f"{where}: U", float(U))
+
+
+def _channel_times(where, t, channels) -> np.ndarray:
+    """The times of a record without `w`: 1-D, increasing, evenly sampled, with at least
+    one channel of at least `MIN_PERIODS` periods."""
+    t = np.asarray(t, dtype=float)
+    if not channels:
+        raise ValueError(f"{where}: the record holds no channel; give w, V, w@<x> or a_vi")
+    if t.ndim != 1 or len(t) < 16 or not np.all(np.isfinite(t)):
+        raise ValueError(f"{where}: t must be 1-D, finite, with at least 16 samples")
+    dt = np.diff(t)
+    if np.any(dt <= 0):
+        k = int(np.nonzero(dt <= 0)[0][0])
+        raise ValueError(f"{where}, row {k + 3}: time does not increase (t = {t[k + 1]})")
+    dev = np.abs(dt - np.median(dt)) / np.median(dt)
+    if dev.max() > 1e-3:
+        k = int(np.argmax(dev))
+        raise ValueError(f"{where}, row {k + 3}: uneven sampling ({dev[k]:.1%} off the median)")
+    return t
+
+
+def _check_channels(rec: Record):
+    """The channel fields of a [`Record`][]: known names, valid samples, noise levels > 0,
+    a load > 0 (inf: open circuit), `fit` among the channels held."""
+    where = rec.name
+    chans = {}
+    for name, v in rec.channels.items():
+        if name == "w":
+            raise ValueError(f"{where}: w is the record's own field, not one of its channels")
+        chans[name] = validate_channel(rec.t, name, v, where)
+    object.__setattr__(rec, "channels", chans)
+    for name, v in chans.items():
+        if rec.w is None:  # with w, a channel's cycle is checked when it is fitted
+            ts, vs = steady_part(rec.t, v, rec.discard)
+            f = dominant_harmonic(ts, vs)["frequency_Hz"]
+            if not f * (ts[-1] - ts[0]) >= MIN_PERIODS:
+                raise ValueError(
+                    f"{where}: column {name}: the steady part holds "
+                    f"{f * (ts[-1] - ts[0]):.1f} periods; at least {MIN_PERIODS} are needed"
+                )
+    for name, s in rec.noise.items():
+        if name not in rec.measured:
+            raise ValueError(f"{where}: noise given for {name!r}, a channel the record lacks")
+        if s is not None and not (isinstance(s, int | float) and np.isfinite(s) and s > 0):
+            raise ValueError(f"{where}: the noise of {name} must be > 0 (or null), got {s!r}")
+    if rec.R is not None and not (float(rec.R) > 0):
+        raise ValueError(f"{where}: the load R must be > 0 ohm (null: open circuit), got {rec.R}")
+    if rec.fit is not None:
+        for name in rec.fit:
+            if name not in rec.measured:
+                raise ValueError(
+                    f"{where}: channel {name!r} is to be fitted but the record holds "
+                    f"{list(rec.measured)}"
+                )
 
 
 def validate_record(
@@ -237,18 +325,20 @@ def load_record(
     resample=False,
     max_gap=3,
     L=None,
+    R=None,
+    noise=None,
+    fit=None,
 ) -> Record:
-    """Read a `t,w` CSV (s, m), keep extra columns, validate ([`validate_record`][]: the
-    keyword arguments are its own)."""
+    """Read a record's CSV: `t` (s) and `w` (m) and/or other channels (`V`, `w@x`, `a_vi`,
+    `feh_jax._channels`); keep extra columns, validate ([`validate_record`][]: the keyword
+    arguments are its own; `R`, `noise`, `fit` are the [`Record`][]'s)."""
     path = os.fspath(path)
     reader = csv.reader(io.StringIO(read_text(path), newline=""))
     try:
         header = [h.strip() for h in next(reader)]
     except StopIteration:
         raise ValueError(f"{path}: empty file") from None
-    missing = [c for c in ("t", "w") if c not in header]
-    if missing:
-        raise ValueError(f"{path}: missing column(s) {missing}; got {header}")
+    chans = _channel_columns(path, header)
     cols = {h: [] for h in header}
     for k, row in enumerate(reader, start=2):
         if not row:
@@ -260,9 +350,17 @@ def load_record(
                 cols[h].append(float(v))
             except ValueError:
                 raise ValueError(f"{path}, row {k}: column {h}: not a number: {v!r}") from None
-    t, w, filled = _validate(
-        cols["t"], cols["w"], path, U, sampling_tol, resample, discard, max_gap, L
-    )
+    t0 = np.asarray(cols["t"], float)
+    if "w" in header:
+        t, w, filled = _validate(
+            cols["t"], cols["w"], path, U, sampling_tol, resample, discard, max_gap, L
+        )
+    else:
+        t, w, filled = t0, None, 0.0
+        U = _speed(path, U)
+    # Resampling moved w onto a uniform grid: the other channels follow it.
+    same = len(t) == len(t0) and np.array_equal(t, t0)
+    channels = {h: np.asarray(cols[h]) if same else np.interp(t, t0, cols[h]) for h in chans}
     extra = {h: np.asarray(v) for h, v in cols.items() if h not in ("t", "w")}
     return Record(
         t=t,
@@ -273,11 +371,62 @@ def load_record(
         extra=extra,
         discard=discard,
         filled_fraction=filled,
+        channels=channels,
+        noise=dict(noise or {}),
+        R=R,
+        fit=None if fit is None else tuple(fit),
     )
 
 
+def _channel_columns(path, header) -> list:
+    """The measured channels among the CSV's columns other than `t` and `w`. With `w`,
+    other unknown columns are extra; without, every column must be a channel."""
+    if "t" not in header:
+        raise ValueError(f"{path}: missing column(s) ['t']; got {header}")
+    rest = [h for h in header if h not in ("t", "w")]
+    for h in rest:
+        if h.startswith("w@") or "w" not in header:
+            parse_channel(h, f"{path}: column {h}")  # a malformed point, or no w at all
+    chans = [h for h in rest if is_channel(h)]
+    if "w" not in header and not chans:
+        raise ValueError(
+            f"{path}: missing column(s) ['w'] (or another channel: V, w@<x>, a_vi); got {header}"
+        )
+    return chans
+
+
+def _manifest_channels(where, r) -> dict:
+    """The `R`, `noise` and `fit` of a manifest entry (see [`load_campaign`][])."""
+    out = {}
+    if "R" in r:
+        R = r["R"]
+        if R is not None and (isinstance(R, bool) or not isinstance(R, int | float) or R <= 0):
+            raise ValueError(
+                f"{where}: R must be a load > 0 in ohm, or null (open circuit), got {R!r}"
+            )
+        out["R"] = np.inf if R is None else float(R)
+    if "channels" in r:
+        ch = r["channels"]
+        if isinstance(ch, list):
+            ch = {c: None for c in ch}
+        if not isinstance(ch, dict) or not ch:
+            raise ValueError(
+                f"{where}: channels must map each channel to its noise level (or null), "
+                f"e.g. {{'V': 0.05}}, got {ch!r}"
+            )
+        for c in ch:
+            parse_channel(c, f"{where}: channels")
+        out["fit"] = tuple(ch)
+        out["noise"] = {c: v for c, v in ch.items() if v is not None}
+    return out
+
+
 def load_campaign(path, **kw) -> Campaign:
-    """Read a campaign manifest and its records (paths relative to the manifest)."""
+    """Read a campaign manifest and its records (paths relative to the manifest).
+
+    Each entry may also give `R`, the load (ohm; null: open circuit), and `channels`, the
+    channels to fit with the standard deviation of each one's noise in its unit (null:
+    estimated from the record), e.g. `{"V": 0.05, "w": null}`."""
     path = os.fspath(path)
     d = read_json(path)
     if not isinstance(d, dict) or not isinstance(d.get("records"), list) or not d["records"]:
@@ -314,6 +463,7 @@ def load_campaign(path, **kw) -> Campaign:
                 rho_f=rho,
                 name=r.get("name"),
                 discard=float(disc),
+                **_manifest_channels(f"{where} ({r['file']})", r),
                 **kw,
             )
         )
@@ -326,14 +476,21 @@ def save_campaign(campaign: Campaign, folder) -> str:
     entries = []
     for k, r in enumerate(campaign.records):
         fname = f"{k:02d}_{r.name}.csv"
-        cols = [r.t, r.w] + [r.extra[h] for h in r.extra]
+        own = ["w"] if r.w is not None else []
+        more = [c for c in r.channels if c not in r.extra]
+        names = own + more + list(r.extra)
+        cols = [r.t] + [r.channel(c) for c in own + more] + [r.extra[h] for h in r.extra]
         rows = ([f"{v:.10g}" for v in row] for row in zip(*cols, strict=True))
-        write_csv(os.path.join(folder, fname), ["t", "w"] + list(r.extra), rows)
+        write_csv(os.path.join(folder, fname), ["t"] + names, rows)
         e = {"file": fname, "U": r.U, "name": r.name}
         if r.rho_f is not None:
             e["rho_f"] = r.rho_f
         if r.discard:
             e["discard"] = r.discard
+        if r.R is not None:
+            e["R"] = None if np.isinf(r.R) else float(r.R)
+        if r.fit is not None or r.noise:
+            e["channels"] = {c: r.noise.get(c) for c in (r.fit or r.measured)}
         entries.append(e)
     p = os.path.join(folder, "campaign.json")
     write_json(p, {"name": campaign.name, "records": entries})

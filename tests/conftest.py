@@ -80,6 +80,12 @@ _LONG = ("test_notebooks.py", "test_diagnose.py")
 # The long proof cases, marked `slow` here (not in their files, so that the marking stays in
 # one place): `.ci/run` runs them, `pytest -m "not slow"` leaves them out.
 _SLOW = {
+    "test_channels.py": {
+        "test_voltage_only_calibrates_the_patch",
+        "test_w_only_leaves_the_patch_unidentified",
+        "test_w_and_v_separate_the_mechanics_and_the_patch",
+        "test_load_sweep_finds_the_optimum_load",
+    },
     "test_diagnose.py": "all but test_bad_input",
     "test_calibrate.py": {
         "test_noise_free_recovery_within_1_percent",

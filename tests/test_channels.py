@@ -1,0 +1,213 @@
+"""Measured channels (issue 18): observation, bad input, and calibration on V, w+V, loads."""
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+import feh_jax as fj
+from feh_jax._channels import parse_channel
+
+R_LOAD = 5e5  # ohm, near the default patch's optimum at 0.6 m/s
+
+
+@pytest.fixture(scope="module")
+def piezo():
+    return fj.default_piezo_model(R_LOAD)
+
+
+@pytest.fixture(scope="module")
+def fine(piezo, table):
+    """A finely sampled run (2 kHz) of the piezo model at 0.62 m/s."""
+    return fj.simulate(piezo, 0.62, table, t1=4.0, fs=2000.0, w0=6e-3)
+
+
+def test_tip_point_is_w(piezo, table, fine):
+    L = float(piezo.beam.L)
+    assert np.allclose(fj.observe_channel(piezo, fine, f"w@{L!r}", table), fine.w, atol=1e-13)
+    mid = np.asarray(fj.observe_channel(piezo, fine, "w@0.05", table))
+    xi = 0.05 / L
+    z = [fj.mode_shape(xi, lam) for lam in fj.cantilever_roots(piezo.n_modes)]
+    A = np.asarray(fine.y)[:, : piezo.n_modes]
+    assert np.allclose(mid, A @ np.array(z), atol=1e-13)  # the mode shapes, by NumPy
+    assert 0 < np.std(mid) < np.std(np.asarray(fine.w))
+
+
+def test_a_vi_is_the_second_derivative_of_w(piezo, table, fine):
+    a = np.asarray(fj.observe_channel(piezo, fine, "a_vi", table))
+    w, h = np.asarray(fine.w), 1.0 / 2000.0
+    fd = (w[2:] - 2 * w[1:-1] + w[:-2]) / h**2
+    # The difference quotient's error, not a_vi's: 3.2e-4 of max |a| at 2 kHz, 6e-5 at
+    # 8 kHz (measured); a wrong sign or mode would be O(1).
+    assert np.max(np.abs(a[1:-1] - fd)) < 5e-4 * np.max(np.abs(a))
+
+
+def test_v_matches_the_power_module(piezo, fine):
+    V = np.asarray(fj.observe_channel(piezo, fine, "V"))
+    pb = fj.power_balance(fine, discard=0.5)
+    t = np.asarray(fine.t)
+    assert np.allclose(V, np.asarray(fine.out["V"]))
+    # P_el of the power module is the mean of V^2/R over its whole periods.
+    assert np.mean(V[t > 2.0] ** 2) / R_LOAD == pytest.approx(pb["P_el_W"], rel=0.05)
+
+
+def test_channel_names():
+    assert parse_channel("w@0.08") == ("w@", 0.08)
+    assert parse_channel("V") == ("V", None)
+    for bad, match in [("v", "unknown channel 'v'"), ("w@x", "w@<x in m>"), ("a", "expected")]:
+        with pytest.raises(ValueError, match=match):
+            parse_channel(bad, "r.csv")
+
+
+def _v_record(t, V, **kw):
+    return fj.Record(t=t, w=None, U=0.62, channels={"V": V}, name="r", **kw)
+
+
+def test_bad_channel_input(model, piezo, table, fine, tmp_path):
+    t = np.arange(1200) / 60.0
+    V = 10 * np.sin(2 * np.pi * 3.6 * t)
+    with pytest.raises(ValueError, match="x = 0.2 m is outside the beam"):
+        fj.observe_channel(piezo, fine, "w@0.2", table)
+    with pytest.raises(ValueError, match="needs the model's electrical block"):
+        fj.observe_channel(model, fine, "V", table)
+    with pytest.raises(ValueError, match="unknown channel 'volts'"):
+        fj.observe_channel(piezo, fine, "volts", table)
+    rec = fj.Record(t=t, w=1e-4 * V, U=0.62, R=1e5, name="r")
+    with pytest.raises(ValueError, match="record 'r': a load R = 100000 ohm is given but"):
+        fj.calibrate(model, rec, table, progress=False)
+    with pytest.raises(ValueError, match="record 'r': channel V \\(voltage\\) needs"):
+        fj.calibrate(model, _v_record(t, V), table, progress=False)
+    rec = fj.Record(t=t, w=None, U=0.62, channels={"w@0.3": V * 1e-4}, name="r")
+    with pytest.raises(ValueError, match="record 'r': channel 'w@0.3': x = 0.3 m is outside"):
+        fj.calibrate(piezo, rec, table, progress=False)
+    with pytest.raises(ValueError, match="r, row 5: non-finite V"):
+        _v_record(t, np.where(np.arange(len(t)) == 3, np.nan, V))
+    with pytest.raises(ValueError, match="the load R must be > 0"):
+        _v_record(t, V, R=-3.0)
+    # CSV and manifest: the file and the column, or the record, are named.
+    p = tmp_path / "v.csv"
+    p.write_text("t,volts\n" + "".join(f"{a},{b}\n" for a, b in zip(t, V, strict=True)))
+    with pytest.raises(ValueError, match="v.csv: column volts: unknown channel 'volts'"):
+        fj.load_record(p, U=0.62)
+    p.write_text("t,V\n" + "".join(f"{a},{b}\n" for a, b in zip(t, V, strict=True)))
+    m = tmp_path / "c.json"
+    m.write_text(json.dumps({"records": [{"file": "v.csv", "U": 0.62, "channels": {"Vx": 1}}]}))
+    with pytest.raises(ValueError, match="records\\[0\\] \\(v.csv\\): channels: unknown channel"):
+        fj.load_campaign(m)
+    m.write_text(json.dumps({"records": [{"file": "v.csv", "U": 0.62, "R": "1e5"}]}))
+    with pytest.raises(ValueError, match="R must be a load > 0 in ohm, or null"):
+        fj.load_campaign(m)
+
+
+def test_campaign_of_voltages_loads_and_round_trips(tmp_path):
+    t = np.arange(1200) / 60.0
+    V = 10 * np.sin(2 * np.pi * 3.6 * t)
+    p = tmp_path / "v.csv"
+    p.write_text("t,V\n" + "".join(f"{a},{b}\n" for a, b in zip(t, V, strict=True)))
+    m = tmp_path / "c.json"
+    entry = {"file": "v.csv", "U": 0.62, "R": None, "channels": {"V": 0.2}}
+    m.write_text(json.dumps({"records": [entry, dict(entry, R=2e5)]}))
+    c = fj.load_campaign(m)
+    r0, r1 = c.records
+    assert r0.w is None and r0.measured == ("V",) and np.isinf(r0.R) and r1.R == 2e5
+    assert r0.noise == {"V": 0.2} and r0.fit == ("V",)
+    back = fj.load_campaign(fj.save_campaign(c, tmp_path / "out"))
+    assert np.allclose(back.records[1].channel("V"), V) and back.records[1].R == 2e5
+    assert np.isinf(back.records[0].R) and back.records[0].noise == {"V": 0.2}
+
+
+def test_voltage_in_millivolts_warns(piezo, table):
+    """A voltage in mV read as V: 1000x the model's amplitude, a warning naming the column."""
+    tr = fj.simulate(piezo, 0.62, table, t1=30.0, fs=50.0, w0=6e-3)
+    t, V = np.asarray(tr.t), np.asarray(tr.out["V"])
+    s = t >= 10.0
+    rec = fj.Record(t=t[s] - 10, w=None, U=0.62, channels={"V": 1e3 * V[s]}, R=R_LOAD, name="mv")
+    sim = fj.SimSettings(window=5.0)
+    with pytest.warns(fj.ChannelWarning, match="record 'mv', column V: amplitude .* is the"):
+        res = fj.calibrate(piezo, rec, table, free=("C_p",), sim=sim, max_iter=2, progress=False)
+    assert "a voltage in mV read as V" in res.message
+
+
+# ----------------------------------------------------------------- proofs (slow)
+# Hidden parameters: the patch's coupling and capacitance and gamma off the defaults.
+HIDDEN = {
+    "electrical.Gamma": 1.1,
+    "electrical.C_p": 0.92,
+    "effects.fluid_beam_velocity.gamma": 1.06,
+}
+SPEEDS = (0.58, 0.6, 0.62, 0.64)  # inside the force table, below static divergence
+
+
+def hidden_model(R, scale=HIDDEN):
+    m = fj.default_piezo_model(R)
+    for k, f in scale.items():
+        m = m.set(k, f * float(m.get(k)))
+    return m
+
+
+def channel_campaign(model, table, speeds, loads, channels, noise=0.02, T=30.0, seed=0):
+    """Records of `channels` (each with white noise of `noise` times its amplitude) at each
+    (speed, load); the first 10 s of each run are cut."""
+    rng = np.random.default_rng(seed)
+    recs = []
+    for U in speeds:
+        for R in loads:
+            m = model.set("electrical.R", np.inf if R is None else R)
+            tr = fj.simulate(m, U, table, t1=10.0 + T, fs=50.0, w0=6e-3)
+            t = np.asarray(tr.t)
+            s = t >= 10.0
+            sig = {c: np.asarray(fj.observe_channel(m, tr, c, table))[s] for c in channels}
+            sig = {
+                c: v + noise * np.std(v) * 2**0.5 * rng.standard_normal(v.size)
+                for c, v in sig.items()
+            }
+            w = sig.pop("w", None)
+            name = f"U{U:.2f}_R{R:.0e}" if R else f"U{U:.2f}_open"
+            recs.append(fj.Record(
+                t=t[s] - 10.0, w=w, U=U, channels=sig, R=np.inf if R is None else R, name=name,
+                noise={},
+            ))  # fmt: skip
+    return fj.Campaign(name="proof", records=tuple(recs))
+
+
+def _report(res, truth, t0):
+    out = {k: (v, res.uncertainty[k], v / truth[k] - 1) for k, v in res.parameters.items()}
+    a = res.adequacy
+    print(f"\n{out}\nchi2/dof = {a['chi2']:.4g}/{a['dof']}, p = {a['p_value']:.3g}, "
+          f"{time.perf_counter() - t0:.1f} s")  # fmt: skip
+
+
+def _truth(keys):
+    m = hidden_model(R_LOAD)
+    return {k: float(m.get(m.resolve(k))) for k in keys}
+
+
+def test_voltage_only_calibrates_the_patch(table):
+    """Voltage across a known load at four speeds, 2 % noise: Gamma and C_p within 3 %,
+    gamma within 5 %, and the fit explains the records."""
+    t0 = time.perf_counter()
+    camp = channel_campaign(hidden_model(R_LOAD), table, SPEEDS, [R_LOAD], ["V"])
+    free = ("gamma", "Gamma", "C_p")
+    res = fj.calibrate(fj.default_piezo_model(R_LOAD), camp, table, free=free, progress=False)
+    truth = _truth(free)
+    _report(res, truth, t0)
+    assert res.adequacy["explained"] is True, res.message
+    assert res.adequacy["channels"]["V"]["status"] == "explained"
+    for k, tol in (("Gamma", 0.03), ("C_p", 0.03), ("gamma", 0.05)):
+        assert res.parameters[k] == pytest.approx(truth[k], rel=tol), k
+    assert not res.unidentifiable
+
+
+def test_w_only_leaves_the_patch_unidentified(table):
+    """Tip records in open circuit: the patch acts only through Gamma^2 / C_p (its
+    stiffening), so Gamma and C_p are reported as not identifiable, not with a tiny sigma."""
+    t0 = time.perf_counter()
+    camp = channel_campaign(hidden_model(None), table, SPEEDS[1:3], [None], ["w"])
+    free = ("gamma", "Gamma", "C_p")
+    res = fj.calibrate(fj.default_piezo_model(None), camp, table, free=free, progress=False)
+    _report(res, _truth(free), t0)
+    assert set(res.unidentifiable) == {"Gamma", "C_p"}, res.message
+    assert np.isinf(res.uncertainty["Gamma"]) and np.isinf(res.uncertainty["C_p"])
+    assert np.isfinite(res.uncertainty["gamma"])
+    assert "not identifiable" in res.message
