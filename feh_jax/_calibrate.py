@@ -352,7 +352,7 @@ def calibrate(
     a_start = [
         d["amplitude_model_m"] for d in record_report(campaign, w_start, problem.ts, problem.mask)
     ]
-    for msg in chf.scale_warnings(campaign, a_start):  # a channel far above the model's
+    for msg in chf.scale_warnings(campaign, a_start) + chf.step_note(campaign, model, sim):
         note(msg)
     bar = Progress(max_iter, "calibrate", enabled=progress)
     if gauss_newton:

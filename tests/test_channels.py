@@ -211,3 +211,59 @@ def test_w_only_leaves_the_patch_unidentified(table):
     assert np.isinf(res.uncertainty["Gamma"]) and np.isinf(res.uncertainty["C_p"])
     assert np.isfinite(res.uncertainty["gamma"])
     assert "not identifiable" in res.message
+
+
+def test_w_and_v_separate_the_mechanics_and_the_patch(table):
+    """Tip and voltage records at three speeds: gamma, beta, Gamma and C_p each within
+    2 sigma of the hidden values, with the mechanical-electrical correlations reported."""
+    t0 = time.perf_counter()
+    hide = dict(HIDDEN, **{"effects.fluid_beam_position.beta": 0.97})
+    camp = channel_campaign(
+        hidden_model(R_LOAD, hide), table, (0.58, 0.61, 0.64), [R_LOAD], ["w", "V"]
+    )
+    free = ("gamma", "beta", "Gamma", "C_p")
+    # A step of R C_p / 16: at the default 10 ms (R C_p / 4) Gamma and C_p came out 2 %
+    # (15 sigma) off while the residuals passed the test (measured; calibrate says so).
+    sim = fj.SimSettings(dt=2.5e-3, window=5.0)
+    start = fj.default_piezo_model(R_LOAD)
+    res = fj.calibrate(start, camp, table, free=free, sim=sim, progress=False)
+    m = hidden_model(R_LOAD, hide)
+    truth = {k: float(m.get(m.resolve(k))) for k in free}
+    _report(res, truth, t0)
+    print("correlation", np.round(res.correlation["matrix"], 3).tolist())
+    assert set(res.adequacy["channels"]) == {"w", "V"}
+    for k in free:
+        assert abs(res.parameters[k] - truth[k]) < 2 * res.uncertainty[k], k
+    assert not res.unidentifiable
+
+
+def _optimum(model, table, U, loads):
+    """The load of the largest mean V^2/R (adaptive runs, the vertex of a parabola in
+    (ln R, ln P)): independent of the calibration's sweep."""
+    P = []
+    for R in loads:
+        tr = fj.simulate(model.set("electrical.R", R), U, table, t1=20.0, fs=50.0, w0=6e-3)
+        P.append(np.mean(np.asarray(tr.out["P_el"])[np.asarray(tr.t) > 10.0]))
+    c = np.polyfit(np.log(loads), np.log(P), 2)
+    return float(np.exp(-c[1] / (2 * c[0])))
+
+
+def test_load_sweep_finds_the_optimum_load(table):
+    """Voltage records at one speed and five loads: the fitted model's optimum load within
+    5 % of the hidden model's, with its sigma, next to the measured powers."""
+    t0 = time.perf_counter()
+    loads = [1e5, 2.5e5, 5e5, 1e6, 2e6]
+    camp = channel_campaign(hidden_model(R_LOAD), table, [0.62], loads, ["V"], seed=2)
+    free = ("gamma", "Gamma", "C_p")
+    res = fj.calibrate(fj.default_piezo_model(R_LOAD), camp, table, free=free, progress=False)
+    sweep = res.load_sweep
+    _report(res, _truth(free), t0)
+    true_opt = _optimum(hidden_model(R_LOAD), table, 0.62, np.geomspace(1.5e5, 5e5, 5))
+    print(
+        f"optimum {sweep['optimal_load_ohm']:.5g} +- {sweep['sigma']:.3g} ohm, true {true_opt:.5g}"
+    )
+    print("measured", sweep["measured"])
+    assert sweep["optimal_load_ohm"] == pytest.approx(true_opt, rel=0.05)
+    assert 0 < sweep["sigma"] < 0.05 * true_opt
+    assert [p["R_ohm"] for p in sweep["measured"]] == loads
+    assert len(sweep["P_model_W"]) == len(sweep["R_ohm"])
