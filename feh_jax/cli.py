@@ -153,10 +153,14 @@ def defaults(out, overwrite):
 @click.option(
     "--fixed-step", type=float, default=None, help="Use a fixed step (s) instead of adaptive."
 )
+@click.option(
+    "--channel", "channels", multiple=True, help="Also write a measured channel: w@<x in m>, a_vi."
+)
 @click.option("--out", "out", required=True, type=click.Path(dir_okay=False), help="Output CSV.")
 @_STRICT
-def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out, strict):
+def simulate(params, table, U, t1, w0, v0, fs, fixed_step, channels, out, strict):
     """Simulate one run; write t,w (s, m) and the other sampled outputs as CSV."""
+    from ._channels import channel_signal, check_channels
     from ._jsonio import write_csv
     from ._simulate import simulate as sim
     from ._validity import check_run
@@ -165,6 +169,7 @@ def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out, strict):
         if not U > 0:
             raise ValueError(f"--U must be > 0, got {U}")
         model, tb = _load(params, table)
+        check_channels(model, channels, "--channel")
         folder = outputs(out, file=True, params=params, table=table)
         adaptive = fixed_step is None
         dt = 2e-3 if fixed_step is None else fixed_step  # 0 is refused, not replaced
@@ -176,8 +181,11 @@ def simulate(params, table, U, t1, w0, v0, fs, fixed_step, out, strict):
     cols = ["w", "dw", "rotation", "alpha_r", "U_r", "F_l", "F_t", "P_f_to_VI"]
     if model.electrical is not None:
         cols += ["V", "P_el"]  # V (V), power into the load (W)
+    more = [c for c in dict.fromkeys(channels) if c not in cols]  # w@x (m), a_vi (m/s^2)
+    series = [traj.out[c] for c in cols] + [channel_signal(model, tb, traj, c) for c in more]
+    cols += more
     folder.begin()
-    data = np.stack([np.asarray(traj.t)] + [np.asarray(traj.out[c]) for c in cols], 1)
+    data = np.stack([np.asarray(traj.t)] + [np.asarray(v) for v in series], 1)
     write_csv(out, ["t"] + cols, ([f"{v:.10g}" for v in row] for row in data))
     folder.finish()
     summary = {

@@ -129,6 +129,26 @@ def test_voltage_in_millivolts_warns(piezo, table):
     assert "a voltage in mV read as V" in res.message
 
 
+def test_cli_simulate_writes_channels(tmp_path):
+    from click.testing import CliRunner
+
+    from feh_jax.cli import main
+
+    out = tmp_path / "s.csv"
+    args = ["simulate", "--t1", "2", "--fs", "50", "--out", str(out)]
+    r = CliRunner().invoke(main, args + ["--channel", "w@0.05", "--channel", "a_vi"])
+    assert r.exit_code == 0, r.output
+    head = out.read_text().splitlines()[0].split(",")
+    assert head[-2:] == ["w@0.05", "a_vi"]
+    args[-1] = str(tmp_path / "bad.csv")
+    r = CliRunner().invoke(main, args + ["--channel", "w@0.5"])
+    assert (
+        r.exit_code != 0 and "Error: --channel: channel 'w@0.5': x = 0.5 m is outside" in r.output
+    )
+    r = CliRunner().invoke(main, args + ["--channel", "V"])
+    assert r.exit_code != 0 and "channel V (voltage) needs the model's electrical block" in r.output
+
+
 # ----------------------------------------------------------------- proofs (slow)
 # Hidden parameters: the patch's coupling and capacitance and gamma off the defaults.
 HIDDEN = {
