@@ -221,16 +221,27 @@ def test_voltage_only_calibrates_the_patch(table):
 
 def test_w_only_leaves_the_patch_unidentified(table):
     """Tip records in open circuit: the patch acts only through Gamma^2 / C_p (its
-    stiffening), so Gamma and C_p are reported as not identifiable, not with a tiny sigma."""
+    stiffening), so Gamma and C_p are reported as not identifiable, not with a tiny sigma,
+    while gamma and the combination Gamma^2 / C_p are found. (Windows of 5 s: six per
+    record for the adequacy test's scatter; with three, chi2 = 68 on 6 dof at the same
+    optimum, measured. Along the null direction the optimiser cannot meet its step
+    criterion, so the fit says it did not converge.)"""
     t0 = time.perf_counter()
     camp = channel_campaign(hidden_model(None), table, SPEEDS[1:3], [None], ["w"])
     free = ("gamma", "Gamma", "C_p")
-    res = fj.calibrate(fj.default_piezo_model(None), camp, table, free=free, progress=False)
-    _report(res, _truth(free), t0)
+    sim = fj.SimSettings(window=5.0)
+    res = fj.calibrate(
+        fj.default_piezo_model(None), camp, table, free=free, sim=sim, progress=False
+    )
+    truth = _truth(free)
+    _report(res, truth, t0)
     assert set(res.unidentifiable) == {"Gamma", "C_p"}, res.message
     assert np.isinf(res.uncertainty["Gamma"]) and np.isinf(res.uncertainty["C_p"])
-    assert np.isfinite(res.uncertainty["gamma"])
     assert "not identifiable" in res.message
+    assert res.adequacy["explained"] is True, res.message
+    assert abs(res.parameters["gamma"] - truth["gamma"]) < 2 * res.uncertainty["gamma"]
+    stiff = lambda d: d["Gamma"] ** 2 / d["C_p"]  # noqa: E731
+    assert stiff(res.parameters) == pytest.approx(stiff(truth), rel=0.01)
 
 
 def test_w_and_v_separate_the_mechanics_and_the_patch(table):
