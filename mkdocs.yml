@@ -108,6 +108,7 @@ nav:
       - Discrepancy workflow: notebooks/04_discrepancy_workflow.ipynb
       - Continuation: notebooks/05_continuation.ipynb
       - Piezoelectric design: notebooks/06_piezo_design.ipynb
+      - Voltage calibration and load sweeps: notebooks/07_voltage_calibration.ipynb
   - API reference:
       - api/model.md
       - api/effects.md

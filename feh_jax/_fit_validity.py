@@ -28,6 +28,8 @@ def check_fit(model, campaign, table=None, window=20.0, fs=50.0) -> list[Validit
     out = []
     recs = getattr(campaign, "records", (campaign,))
     for r in recs:
+        if r.w is None:  # other channels only: no measured tip amplitude to start from
+            continue
         a = float(r.harmonic()["amplitude_m"])
         tr = simulate(model, r.U, table, t1=window, fs=fs, w0=a, throw=False, check=False)
         where = f"final model at record {r.name!r} (U = {r.U:.4g} m/s)"

@@ -244,6 +244,8 @@ def check_record(model, record, table=None, where=None, frequency=True) -> list[
     """
     table = table_in_order("check_record", model, record, table, args="record", old=OLD_ORDER)
     where = where or f"record {record.name!r}"
+    if record.w is None:  # other channels only (a voltage): no tip amplitude to check
+        return []
     L = float(model.beam.L)
     t, w = record.steady()
     amp = 0.5 * float(np.max(w) - np.min(w))

@@ -248,6 +248,8 @@ def calibration_figures(campaign, result, table, out_dir, discard=0.5):
     model = result.model
     paths = []
     for k, r in enumerate(campaign.records):
+        if r.w is None:  # other channels only (a voltage): no tip record to draw
+            continue
         tr = simulate(model, r.U, table, t1=45.0, fs=100.0, w0=r.harmonic()["amplitude_m"])
         p = os.path.join(out_dir, f"fig5_record{k:02d}.png")
         fig5_comparison(
