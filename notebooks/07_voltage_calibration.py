@@ -93,7 +93,7 @@ print(f"chi2 = {a['chi2']:.3g} on {a['dof']} dof, p = {a['p_value']:.3g}: {a['st
 # fit's covariance. The measured powers are $\overline{V^2}/R$ of each record, less the noise.
 
 # %%
-loads = [1e5, 5e5, 2e6] if FAST else [1e5, 2.5e5, 5e5, 1e6, 2e6]
+loads = [1e5, 2e6] if FAST else [1e5, 2.5e5, 5e5, 1e6, 2e6]
 sweep_camp = voltage_records([0.62], loads, seed=2)
 fit = fj.calibrate(
     fj.default_piezo_model(R_LOAD), sweep_camp, table, free=free, sim=sim, progress=False
