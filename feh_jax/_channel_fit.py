@@ -37,6 +37,7 @@ from ._channels import (
     check_record_load,
     parse_channel,
     scale_warning,
+    validate_channel,
 )
 from ._data import MIN_PERIODS, Campaign
 from ._fit import simulate_record
@@ -118,6 +119,7 @@ def channel_campaign(campaign: Campaign, model, notes: list) -> ChannelCampaign 
     views = []
     for r in recs:
         for c in chans:
+            validate_channel(r.t, c, r.channel(c), f"record {r.name!r}")
             v = ChannelView(
                 t=r.t, w=r.channel(c), U=r.U, name=f"{r.name}:{c}", channel=c, source=r.name,
                 rho_f=r.rho_f, discard=r.discard, noise=r.noise.get(c),

@@ -185,6 +185,9 @@ def _check_channels(rec: Record):
     for name, v in rec.channels.items():
         if name == "w":
             raise ValueError(f"{where}: w is the record's own field, not one of its channels")
+        if rec.w is not None and name not in (rec.fit or ()):  # checked if fitted
+            chans[name] = np.asarray(v, dtype=float)
+            continue
         chans[name] = validate_channel(rec.t, name, v, where)
     object.__setattr__(rec, "channels", chans)
     for name, v in chans.items():
