@@ -220,7 +220,7 @@ def step_note(campaign, model, sim) -> list:
         return []
     return [
         f"the fixed step dt = {sim.dt:g} s is coarse against the circuit's time constant "
-        f"R C_p = {tau:.3g} s; for an accurate fit pass sim=SimSettings(dt={tau / 16:.2g})"
+        f"R C_p = {tau:.3g} s; for an accurate fit pass sim=SimSettings(dt={tau / 16:.2g}) (CLI: --dt)"
     ]
 
 

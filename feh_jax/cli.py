@@ -246,16 +246,18 @@ _CALIBRATION_SUMMARY = (
     type=click.Choice(["gauss-newton", "lbfgs", "adam"]),
 )
 @click.option("--max-iter", default=100, show_default=True)
+@click.option("--dt", type=float, default=None, help="Fixed step of the fit (s; default 0.01).")
 @_RESAMPLE
 @_MAX_GAP
 @_OUT_DIR
 @_NO_FIGURES
 @_STRICT
 def calibrate(
-    campaign, params, table, free, optimizer, max_iter, resample, max_gap, out, overwrite, **kw
+    campaign, params, table, free, optimizer, max_iter, dt, resample, max_gap, out, overwrite, **kw
 ):
     """Calibrate FREE parameters on a campaign; write calibration.json and figures."""
     from ._calibrate import calibrate as run
+    from ._fit import SimSettings
     from ._fit_validity import check_fit
     from ._params import save_params
 
@@ -271,6 +273,7 @@ def calibrate(
             table=tb,
             optimizer=optimizer,
             max_iter=max_iter,
+            sim=None if dt is None else SimSettings(dt=dt),  # a load's R C_p / 16
             log=_log,
         )
     except (ValueError, RuntimeError) as e:  # a solver failure: the library's message
