@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _channel_fit as chf
 from ._calibration_report import (
     CalibrationResult,
     fit_adequacy,
@@ -51,12 +52,13 @@ from ._first_order import first_order
 from ._fit import (
     SimSettings,
     StopRule,
+    finite_cotangents,
     levenberg_marquardt,
     penalise_failures,
     resolve_free,
     simulate_records,
 )
-from ._force_table import ForceTable
+from ._force_table import ForceTable, corrected_table
 from ._loss import (
     LossSettings,
     make_target,
@@ -75,38 +77,6 @@ __all__ = ["CalibrationResult", "calibrate"]
 # A loss at or above PENALTY is a failed simulation (one failed record of R costs
 # 3 FAILED^2 / R, see feh_jax._fit) or a non-finite one.
 PENALTY = 1e4
-
-
-def _q_area(model: Harvester, table: ForceTable):
-    """Dynamic pressure times reference area on the table grid (N per unit coefficient)."""
-    return 0.5 * model.fluid.rho_f * table.U[:, None] ** 2 * model.vi.D * model.vi.span
-
-
-def _corrected_table(table, model, dC):
-    qa = _q_area(model, table)
-    # Lift corrections vanish at alpha = 0: the VI is symmetric.
-    dCL = dC[1].at[:, 0].set(0.0)
-    return ForceTable(
-        table.U, table.alpha, table.F_D + qa * dC[0], table.F_L + qa * dCL, method=table.method
-    )
-
-
-@jax.custom_vjp
-def _sanitize(x):
-    return x
-
-
-def _sanitize_fwd(x):
-    return x, None
-
-
-def _sanitize_bwd(_, g):
-    # A failed simulation's cotangents are NaN; zero them so the optimiser sees a flat,
-    # high penalty instead of poisoning its state.
-    return (jax.tree.map(lambda v: jnp.where(jnp.isfinite(v), v, 0.0), g),)
-
-
-_sanitize.defvjp(_sanitize_fwd, _sanitize_bwd)
 
 
 class _Objective(eqx.Module):
@@ -132,6 +102,9 @@ class _Objective(eqx.Module):
     forward: bool = eqx.field(static=True, default=False)
     weights: jnp.ndarray | None = None  # (R, 3) of `noise_weights`; None: all 1
     table_scale: float = eqx.field(static=True, default=0.1)
+    # Fitted channels, loads (ohm, NaN: the model's): feh_jax._channel_fit; w-only default.
+    channels: tuple = eqx.field(static=True, default=("w",))
+    loads: jnp.ndarray | None = None
 
     def scalars(self):
         return [k for k in self.free if k != "table"]
@@ -142,12 +115,14 @@ class _Objective(eqx.Module):
         model = self.model if x is None else self.chart.place(self.model, x)
         table = self.table
         if "table" in self.free:
-            table = _corrected_table(table, model, theta["table"] * self.table_scale)
+            table = corrected_table(table, model, theta["table"] * self.table_scale)
         if x is not None:
             model = self.chart.soften(model, table, x)
         return model, table
 
     def features(self, model, table):
+        if self.channels != ("w",) or self.loads is not None:
+            return chf.channel_features(self, model, table)
         traj = simulate_records(
             model, table, self.U, self.rho_f, self.w0, self.ts, self.sim, self.forward
         )
@@ -161,7 +136,7 @@ class _Objective(eqx.Module):
         frequency and amplitude residuals over their Cramer-Rao deviations (for the
         covariance), and the simulated records."""
         if not self.forward:  # reverse mode: NaN cotangents of failed lanes are zeroed
-            theta = _sanitize(theta)
+            theta = finite_cotangents(theta)
         model, table = self.physical(theta)
         feats, traj = self.features(model, table)
         t = self.targets
@@ -315,6 +290,7 @@ def calibrate(
     settings = LossSettings() if settings is None else settings
     sim = SimSettings() if sim is None else sim
     messages = []
+    campaign = chf.channel_campaign(campaign, model, messages) or campaign
     quiet = signal(campaign.records)[1]
     if quiet:  # nothing to fit: no record carries a cycle above its noise
         log(quiet)
@@ -355,6 +331,8 @@ def calibrate(
         ],
         rest_growth(*problem.physical(theta), campaign.records),
     )
+    for msg in chf.scale_warnings(campaign, a_start[0]) + chf.step_note(campaign, model, sim):
+        note(msg)
     if gauss_newton:
         fit = _fit_gauss_newton(problem, theta, targets, loss_fn, max_iter, tol, patience, bar)
     else:
@@ -386,10 +364,9 @@ def _objective(model, campaign, table, free, found, settings, sim, forward, tabl
     # sides carry the same leakage (the adequacy test compares the same windows).
     targets = [make_target(r, settings, window=sim.window) for r in campaign.records]
     ts, mask = sim.times()
-    U = jnp.asarray([r.U for r in campaign.records])
-    rho = jnp.asarray(
-        [float(model.fluid.rho_f) if r.rho_f is None else r.rho_f for r in campaign.records]
-    )
+    sources = getattr(campaign, "sources", campaign.records)  # the simulated records
+    U = jnp.asarray([r.U for r in sources])
+    rho = jnp.asarray([float(model.fluid.rho_f) if r.rho_f is None else r.rho_f for r in sources])
     scalar = [k for k in free if k != "table"]
     # Calibration measures the softening coordinate from divergence (centre=False): its
     # stopping rule's rtol |x| was set on that coordinate.
@@ -403,7 +380,7 @@ def _objective(model, campaign, table, free, found, settings, sim, forward, tabl
         table=table,
         U=U,
         rho_f=rho,
-        w0=jnp.asarray([float(t.amplitude) for t in targets]),
+        w0=jnp.asarray(chf.start_amplitudes(model, campaign, targets)),
         targets=stack_targets(targets),
         ts=ts,
         mask=mask,
@@ -414,6 +391,7 @@ def _objective(model, campaign, table, free, found, settings, sim, forward, tabl
         table_reg=tuple(table_reg),
         forward=forward,
         weights=jnp.ones((len(targets), 3)),
+        **chf.objective_fields(campaign),
     )
     return objective, theta, targets
 
@@ -578,6 +556,7 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start,
             )
         )
     inflated = np.isfinite(fit_test.inflation) and uncertainty
+    channels, sweep = chf.channel_report(campaign, problem, fit, fit_test, sim, settings, n_fit)
     return CalibrationResult(
         parameters=params,
         uncertainty=unc,
@@ -592,8 +571,9 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start,
         message="; ".join([message] + messages),
         params=model_to_dict(model_fit),
         table=table_dict(table_fit) if "table" in problem.free else None,
-        adequacy=fit_test.to_dict() | {"verdict": fit_test.verdict},
+        adequacy=fit_test.to_dict() | {"verdict": fit_test.verdict} | channels,
         uncertainty_inflation=fit_test.inflation if inflated else 1.0,
         unidentifiable=unident,
         fit_status="failed" if fit_test.failed else "fitted",
+        load_sweep=sweep,
     )

@@ -340,3 +340,22 @@ def levenberg_marquardt(evaluate, theta, E, max_iter: int, rule: StopRule, on_it
             on_iter(it, chi)
     stop = ["max_iter" if s == "running" else s for s in stop]
     return LMResult(theta, chi, r, J, tuple(aux), r_start, history, stop, it)
+
+
+@jax.custom_vjp
+def finite_cotangents(x):
+    """The identity whose gradient zeroes non-finite cotangents: a failed simulation's
+    cotangents are NaN, and zeroing them lets the optimiser see a flat, high penalty instead
+    of poisoning its state."""
+    return x
+
+
+def _finite_fwd(x):
+    return x, None
+
+
+def _finite_bwd(_, g):
+    return (jax.tree.map(lambda v: jnp.where(jnp.isfinite(v), v, 0.0), g),)
+
+
+finite_cotangents.defvjp(_finite_fwd, _finite_bwd)

@@ -246,3 +246,15 @@ class ForceTable(eqx.Module):
             for j in range(len(A))
         )
         write_csv(path, _COLUMNS, rows)  # atomically
+
+
+def corrected_table(table: ForceTable, model, dC) -> ForceTable:
+    """The table plus coefficient corrections `dC` (2, nU, nα) (drag, lift; dimensionless),
+    scaled by the dynamic pressure times the VI's reference area, ½ρ_f U² D·span (N per unit
+    coefficient, Eq. 6); `model` gives ρ_f (kg/m³), D and span (m)."""
+    qa = 0.5 * model.fluid.rho_f * table.U[:, None] ** 2 * model.vi.D * model.vi.span
+    # Lift corrections vanish at alpha = 0: the VI is symmetric.
+    dCL = dC[1].at[:, 0].set(0.0)
+    return ForceTable(
+        table.U, table.alpha, table.F_D + qa * dC[0], table.F_L + qa * dCL, method=table.method
+    )

@@ -284,6 +284,8 @@ def calibration_figures(campaign, result, table, out_dir, discard=0.5):
     L, w_limit = float(model.beam.L), deflection_limit(model)
     paths = []
     for k, r in enumerate(campaign.records):
+        if r.w is None:  # other channels only (a voltage): no tip record to draw
+            continue
         w0 = r.harmonic()["amplitude_m"]
         tr = simulate(model, r.U, table, t1=45.0, fs=100.0, w0=w0, throw=False)
         status = run_status(tr.w, L, w_limit, solver_ok=int(tr.result) == 0)
