@@ -68,6 +68,7 @@ from ._loss import (
 from ._model import Harvester
 from ._params import model_to_dict
 from ._progress import Progress
+from ._sigma import SIGMA_METHOD, noise_ratio, step_halving
 from ._verdict import signal
 
 __all__ = ["CalibrationResult", "calibrate"]
@@ -457,6 +458,7 @@ class _Fit:
     converged: bool
     Jfr: np.ndarray
     w_fit: np.ndarray
+    fr: np.ndarray | None = None
 
 
 def _fit_gauss_newton(problem, theta, targets, loss_fn, max_iter, tol, patience, bar) -> _Fit:
@@ -487,6 +489,7 @@ def _fit_gauss_newton(problem, theta, targets, loss_fn, max_iter, tol, patience,
         converged=lm.converged(),
         Jfr=lm.aux[0][0],
         w_fit=lm.aux[1][0],
+        fr=lm.aux[2][0],
     )
 
 
@@ -509,7 +512,7 @@ def _fit_first_order(
     )
     fwd = dataclasses.replace(problem, forward=True)
     flat, unravel = ravel_pytree(run.theta)
-    J, r_, _, w_fit = _eval(fwd, flat, unravel)
+    J, r_, fr, w_fit = _eval(fwd, flat, unravel)
     Jfr = np.asarray(J)[len(r_) :]
     return _Fit(
         problem,
@@ -522,6 +525,7 @@ def _fit_first_order(
         run.converged,
         Jfr,
         w_fit,
+        np.asarray(fr),
     )
 
 
@@ -545,15 +549,17 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start,
     if not fit.converged:
         message += "; the parameters are not a converged fit"
     unc, corr = {k: float("nan") for k in scalar}, {"names": scalar, "matrix": None}
-    unident = []
+    unident, extra = [], {}
     if uncertainty and scalar:
         # Covariance in the optimiser's coordinates, mapped to the physical parameters.
         idx = unravel(jnp.arange(flat_fit.shape[0], dtype=float))
         cols = [int(idx[k]) for k in scalar]
         D = np.asarray(_physical_jac(problem, flat_fit, unravel))[:, cols]
         typical = [c.typical(params[k]) for c, k in zip(problem.chart.info, scalar, strict=True)]
-        unc, corr, unident, said = parameter_uncertainty(
-            np.asarray(fit.Jfr)[:, cols], D, scalar, params, typical, fit_test
+        e = None if fit.fr is None else step_halving(problem, theta, fit.fr)
+        rho = noise_ratio(campaign.records, problem.targets, settings, sim.window)
+        unc, corr, unident, said, extra = parameter_uncertainty(
+            np.asarray(fit.Jfr)[:, cols], D, scalar, params, typical, fit_test, e, rho
         )
         messages.extend(said)
     if not fit_test.explained:
@@ -584,4 +590,6 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start,
         uncertainty_inflation=fit_test.inflation if inflated else 1.0,
         unidentifiable=unident,
         fit_status="failed" if fit_test.failed else "fitted",
+        sigma_method=SIGMA_METHOD if uncertainty and scalar else "",
+        **extra,
     )

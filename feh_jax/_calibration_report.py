@@ -21,6 +21,7 @@ from ._force_table import ForceTable
 from ._jsonio import write_json
 from ._model import Harvester
 from ._params import model_from_dict, model_to_dict
+from ._sigma import combined_sigma
 from ._spectra import dominant_harmonic
 from ._verdict import judge
 
@@ -37,7 +38,8 @@ __all__ = [
 class CalibrationResult:
     """What [`calibrate`][] found. Saves to and loads from JSON.
 
-    **Fields:** `parameters` {name: value} (SI); `uncertainty` {name: std};
+    **Fields:** `parameters` {name: value} (SI); `uncertainty` {name: std}, by the rule named in
+    `sigma_method` (`feh_jax._sigma`);
     `correlation` (names, matrix); `loss_initial`, `loss_final`; `history` (loss per
     iteration); `records` (per record: `U`, `frequency_measured_Hz`, `frequency_model_Hz`,
     `amplitude_measured_m`, `amplitude_model_m`, and the relative errors); `wall_time_s`;
@@ -48,9 +50,11 @@ class CalibrationResult:
     test of [`feh_jax._verdict.judge`][], the one that diagnose shares: `chi2`, `dof`,
     `p_value`, `explained`, `status`, `features`, `unexplained`, `verdict`);
     `uncertainty_inflation` (the factor $\\sqrt{\\max(1, \\chi^2/\\nu)}$ already applied to
-    `uncertainty`); `unidentifiable` (parameters the data do not determine, from a
-    degenerate Jacobian: their uncertainty is infinite); `warnings`
-    (validity warnings, written by the CLI).
+    `uncertainty`); `numerical_error` {name: the shift of the parameter when the
+    simulation's step is halved, included in `uncertainty`}; `sigma_inflation` {name: the
+    reported `uncertainty` over the Gauss-Newton one, at least 1}; `unidentifiable` (parameters
+    the data do not determine, from a degenerate Jacobian: their uncertainty is infinite);
+    `warnings` (validity warnings, written by the CLI).
     """
 
     parameters: dict
@@ -71,6 +75,9 @@ class CalibrationResult:
     unidentifiable: list = dataclasses.field(default_factory=list)
     warnings: list = dataclasses.field(default_factory=list)
     fit_status: str = "fitted"
+    sigma_method: str = ""
+    numerical_error: dict = dataclasses.field(default_factory=dict)
+    sigma_inflation: dict = dataclasses.field(default_factory=dict)
 
     @property
     def model(self) -> Harvester:
@@ -142,33 +149,46 @@ def record_report(campaign, w_fit, ts, mask) -> list:
     return records
 
 
-def parameter_uncertainty(Jfr, D, names, values, typical, fit_test):
-    """The uncertainty of the scalar parameters `names` at their fitted `values`.
+def parameter_uncertainty(Jfr, D, names, values, typical, fit_test, e=None, rho=None):
+    """The uncertainty of the scalar parameters `names` at their fitted `values`, by the
+    rule of `feh_jax._sigma` ([`combined_sigma`][feh_jax._sigma.combined_sigma]).
 
     **Arguments:** `Jfr` (n, p) the Jacobian of the covariance rows in their coordinates;
     `D` (p, p) the chart's Jacobian; `typical` per name the scale below which a deviation
-    counts as zero; `fit_test` the [`Adequacy`][] of the fit, or None.
+    counts as zero; `fit_test` the [`Adequacy`][] of the fit, or None; `e` (n,) the change
+    of the covariance rows when the simulation's step is halved (None: not measured);
+    `rho` (n,) each row's noise over its whitening deviation (None: 1).
 
     **Returns:** `(uncertainty {name: std}, correlation {names, matrix}, unidentifiable
-    [names], messages)`: an unidentifiable parameter's uncertainty is inf.
+    [names], messages, extra)`, `extra` = {`numerical_error`: {name: step-halving
+    shift}, `sigma_inflation`: {name: reported over Gauss-Newton std}}: an unidentifiable
+    parameter's uncertainty is inf.
     """
     unc, corr = {k: float("nan") for k in names}, {"names": names, "matrix": None}
+    extra = {"numerical_error": {}, "sigma_inflation": {}}
     Jt = np.where(np.isfinite(Jfr), Jfr, 0.0)
     try:
-        cov, std = gauss_newton_cov(Jt, D)
+        _, std_gn = gauss_newton_cov(Jt, D)
+        # Never below what the data support: inflated by sqrt(reduced chi2), and never
+        # below the step-halving shift of the simulation.
+        infl = 1.0 if fit_test is None else fit_test.inflation
+        cov, std, dx = combined_sigma(Jt, D, infl, e, rho)
         with np.errstate(invalid="ignore", divide="ignore"):
             corr["matrix"] = (cov / np.outer(std, std)).tolist()
         scale = [max(abs(values[k]), t) for k, t in zip(names, typical, strict=True)]
         unident = [k for k in unidentifiable(Jt, D, names) if k in names] + [
-            k for k, s, sc in zip(names, std, scale, strict=True) if s < 1e-10 * sc
+            k for k, s, sc in zip(names, std_gn, scale, strict=True) if s < 1e-10 * sc
         ]
         unident = list(dict.fromkeys(unident))
-        # Never below what the data support: inflated by sqrt(reduced chi2).
-        if fit_test is not None and np.isfinite(fit_test.inflation):
-            std = std * fit_test.inflation
         unc = {
             k: (float("inf") if k in unident else float(s)) for k, s in zip(names, std, strict=True)
         }
+        if e is not None:
+            extra["numerical_error"] = {k: float(v) for k, v in zip(names, dx, strict=True)}
+        with np.errstate(invalid="ignore", divide="ignore"):
+            extra["sigma_inflation"] = {
+                k: float(s / g) for k, s, g in zip(names, std, std_gn, strict=True)
+            }
     except np.linalg.LinAlgError:
         unident = list(names)
         unc = {k: float("inf") for k in names}
@@ -178,7 +198,7 @@ def parameter_uncertainty(Jfr, D, names, values, typical, fit_test):
             f"not identifiable from these data (degenerate Jacobian): {', '.join(unident)}; "
             "their uncertainty is reported as infinite"
         )
-    return unc, corr, unident, messages
+    return unc, corr, unident, messages, extra
 
 
 def table_dict(table: ForceTable) -> dict:

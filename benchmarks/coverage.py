@@ -1,0 +1,174 @@
+"""Coverage of the reported 2-sigma intervals (issue 20, item 5).
+
+For each case, `--seeds` synthetic campaigns of one hidden truth (the same model, the same
+speeds; only the noise realisation differs, seed 0, 1, ...) are calibrated from the normal
+start (the default model's values, or the effect's coefficient at a fixed wrong start), and
+the truth is counted inside when |estimate - truth| <= 2 sigma. Both the reported sigma
+(`uncertainty`) and the Gauss-Newton sigma before any inflation are counted. Every campaign
+of a case has the same shapes, so the compiled programs are reused across seeds.
+
+    python benchmarks/coverage.py [--seeds 50] [--cases gamma_beta,lift_offset,...]
+
+Writes `benchmarks/coverage.json`: per case the coverage of each parameter, the number of
+seeds, the median reduced chi2 of the adequacy test, the median inflation and the time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+import feh_jax as fj
+from feh_jax._jsonio import write_json
+
+GAMMA, BETA = 0.0626, 3.11
+
+
+class CoulombFriction(fj.AbstractEffect):
+    """A user's effect: dry friction at the tip, $-F_c\\tanh(\\dot w_L/v_0)$ (N), smoothed
+    over $v_0$ = 1 cm/s. No metadata: the library's defaults (signed, no bounds)."""
+
+    name = "coulomb_friction"
+    coefficients = ("F_c",)
+    F_c: float = 0.0
+
+    def force(self, ctx):
+        return -self.F_c * jnp.tanh(ctx.dw_tip / 1e-2) * ctx.modal.z_tip
+
+
+def _start_gb(model, g, b):
+    return eqx.tree_at(lambda h: (h.effects[1].gamma, h.effects[2].beta), model, (g, b))
+
+
+def cases(model):
+    """`{name: (truth_model, start_model, free, U, truth {name: value})}`."""
+    return {
+        # The paper's calibration: gamma and beta from a start 30 % / 10 % off.
+        "gamma_beta": (
+            model,
+            _start_gb(model, 1.3 * GAMMA, 0.9 * BETA),
+            ("gamma", "beta"),
+            (0.59, 0.63),
+            {"gamma": GAMMA, "beta": BETA},
+        ),
+        "cubic_stiffness": (
+            model.with_effect(fj.CubicStiffness(k3=2e6)),
+            model.with_effect(fj.CubicStiffness(k3=1e6)),
+            ("k3",),
+            (0.57, 0.60, 0.63),
+            {"k3": 2e6},
+        ),
+        "lift_offset": (
+            model.with_effect(fj.LiftOffset(F_0=2e-3)),
+            model.with_effect(fj.LiftOffset(F_0=1e-3)),
+            ("F_0",),
+            (0.57, 0.60, 0.63),
+            {"F_0": 2e-3},
+        ),
+        # The user's case of issue 20: F_c = 2e-3 N hidden, 3 speeds, 0.2 mm noise.
+        "user_friction": (
+            model.with_effect(CoulombFriction(F_c=2e-3)),
+            model.with_effect(CoulombFriction(F_c=1e-3)),
+            ("F_c",),
+            (0.57, 0.60, 0.63),
+            {"F_c": 2e-3},
+        ),
+    }
+
+
+def one(case, table, seed, T, noise):
+    """One campaign of `case`, calibrated: per parameter the estimate, the reported sigma,
+    the Gauss-Newton sigma before any inflation, and the old rule (Gauss-Newton times the
+    adequacy's sqrt(chi2/dof), before the step-halving term of `feh_jax._sigma`)."""
+    truth, start, free, U, _ = case
+    camp = fj.synthetic_campaign(truth, table, U, T=T, fs=60.0, noise=noise, seed=seed)
+    res = fj.calibrate(start, camp, table=table, free=free, progress=False, max_iter=30)
+    infl = res.uncertainty_inflation
+    out = {}
+    for k in free:
+        sig = res.uncertainty[k]
+        gn = sig / res.sigma_inflation[k]  # before any inflation
+        out[k] = {
+            "estimate": res.parameters[k],
+            "sigma": sig,
+            "gauss_newton": gn,
+            "old_rule": gn * infl,  # the rule before issue 20: sqrt(chi2/dof) only
+            "shift": res.numerical_error.get(k, 0.0),
+        }
+    chi = res.adequacy.get("chi2", float("nan"))
+    dof = res.adequacy.get("dof", 0)
+    return out, {
+        "reduced_chi2": chi / dof if dof else float("nan"),
+        "inflation": infl,
+        "converged": res.converged,
+    }
+
+
+def coverage(rows, truth):
+    """Per parameter: the fraction of campaigns with |estimate - truth| <= 2 sigma, for the
+    reported sigma, the Gauss-Newton one and the old rule; and the median |z|."""
+    per = {}
+    for k, v in truth.items():
+        err = np.array([r[k]["estimate"] for r in rows]) - v
+        col = lambda key, k=k: np.array([r[k][key] for r in rows])
+        per[k] = {
+            "coverage_2sigma": float(np.mean(np.abs(err) <= 2 * col("sigma"))),
+            "coverage_2sigma_old_rule": float(np.mean(np.abs(err) <= 2 * col("old_rule"))),
+            "coverage_2sigma_gauss_newton": float(np.mean(np.abs(err) <= 2 * col("gauss_newton"))),
+            "median_abs_z": float(np.median(np.abs(err) / col("sigma"))),
+            "median_error": float(np.median(err)),
+            "median_sigma": float(np.median(col("sigma"))),
+            "median_shift": float(np.median(np.abs(col("shift")))),
+        }
+    return per
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=50)
+    ap.add_argument("--cases", default="gamma_beta,cubic_stiffness,lift_offset,user_friction")
+    ap.add_argument("--T", type=float, default=20.0)
+    ap.add_argument("--noise", type=float, default=2e-4)
+    ap.add_argument("--out", default="benchmarks/coverage.json")
+    a = ap.parse_args()
+    from tqdm import tqdm
+
+    model, table = fj.default_model(), fj.default_table()
+    allc = cases(model)
+    report = {}
+    for name in a.cases.split(","):
+        case = allc[name]
+        t0 = time.perf_counter()
+        rows, stats, times = [], [], []
+        for seed in tqdm(range(a.seeds), desc=name):
+            ts = time.perf_counter()
+            r, s = one(case, table, seed, a.T, a.noise)
+            times.append(time.perf_counter() - ts)
+            rows.append(r)
+            stats.append(s)
+        per = coverage(rows, case[4])
+        report[name] = {
+            "seeds": a.seeds,
+            "speeds": list(case[3]),
+            "T_s": a.T,
+            "noise_m": a.noise,
+            "parameters": per,
+            "median_reduced_chi2": statistics.median(s["reduced_chi2"] for s in stats),
+            "median_inflation": statistics.median(s["inflation"] for s in stats),
+            "converged": sum(s["converged"] for s in stats),
+            "median_campaign_s": statistics.median(times),
+            "total_s": time.perf_counter() - t0,
+            "campaigns": rows,
+        }
+        print(name, json.dumps({**report[name], "campaigns": "..."}, indent=1), flush=True)
+        write_json(a.out, report)  # after each case: a long run keeps what it measured
+
+
+if __name__ == "__main__":
+    main()
