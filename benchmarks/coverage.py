@@ -1,16 +1,22 @@
 """Coverage of the reported 2-sigma intervals (issue 20, item 5).
 
 For each case, `--seeds` synthetic campaigns of one hidden truth (the same model, the same
-speeds; only the noise realisation differs, seed 0, 1, ...) are calibrated from the normal
-start (the default model's values, or the effect's coefficient at a fixed wrong start), and
-the truth is counted inside when |estimate - truth| <= 2 sigma. Both the reported sigma
-(`uncertainty`) and the Gauss-Newton sigma before any inflation are counted. Every campaign
-of a case has the same shapes, so the compiled programs are reused across seeds.
+speeds, 20-s records at 60 frames/s; only the noise realisation differs, seed 0, 1, ...)
+are calibrated from one fixed start, the same for every seed and not tuned to the truth
+(gamma, beta 30 % and 10 % off; an effect's coefficient at half its true value), with at
+most 30 Levenberg-Marquardt iterations. The truth is inside when |estimate - truth| <= 2
+sigma. Besides the reported sigma (`uncertainty`, the rule of `feh_jax._sigma`), the same
+campaigns give the coverage of the Gauss-Newton sigma alone, of the rule before issue 20
+(Gauss-Newton times the adequacy's sqrt(max(1, chi2/dof))) and of the reported one without
+its step-halving term (`statistical`); the estimates do not depend on the rule. `calibrate`
+takes one campaign at a time (no vmap over seeds), but every campaign of a case has the
+same shapes, so its compiled programs are reused from the second seed on.
 
     python benchmarks/coverage.py [--seeds 50] [--cases gamma_beta,lift_offset,...]
 
 Writes `benchmarks/coverage.json`: per case the coverage of each parameter, the number of
-seeds, the median reduced chi2 of the adequacy test, the median inflation and the time.
+seeds, the median reduced chi2 of the adequacy test, the median Birge inflation, the
+number of converged fits, the median time per campaign, and every campaign's numbers.
 """
 
 from __future__ import annotations
@@ -92,14 +98,15 @@ def one(case, table, seed, T, noise):
     infl = res.uncertainty_inflation
     out = {}
     for k in free:
-        sig = res.uncertainty[k]
+        sig, shift = res.uncertainty[k], res.numerical_error.get(k, 0.0)
         gn = sig / res.sigma_inflation[k]  # before any inflation
         out[k] = {
             "estimate": res.parameters[k],
             "sigma": sig,
             "gauss_newton": gn,
             "old_rule": gn * infl,  # the rule before issue 20: sqrt(chi2/dof) only
-            "shift": res.numerical_error.get(k, 0.0),
+            "shift": shift,
+            "statistical": float(np.sqrt(max(sig**2 - shift**2, 0.0))),  # without the shift
         }
     chi = res.adequacy.get("chi2", float("nan"))
     dof = res.adequacy.get("dof", 0)
@@ -121,6 +128,7 @@ def coverage(rows, truth):
             "coverage_2sigma": float(np.mean(np.abs(err) <= 2 * col("sigma"))),
             "coverage_2sigma_old_rule": float(np.mean(np.abs(err) <= 2 * col("old_rule"))),
             "coverage_2sigma_gauss_newton": float(np.mean(np.abs(err) <= 2 * col("gauss_newton"))),
+            "coverage_2sigma_statistical": float(np.mean(np.abs(err) <= 2 * col("statistical"))),
             "median_abs_z": float(np.median(np.abs(err) / col("sigma"))),
             "median_error": float(np.median(err)),
             "median_sigma": float(np.median(col("sigma"))),

@@ -165,7 +165,7 @@ def parameter_uncertainty(Jfr, D, names, values, typical, fit_test, e=None, rho=
     parameter's uncertainty is inf.
     """
     unc, corr = {k: float("nan") for k in names}, {"names": names, "matrix": None}
-    extra = {"numerical_error": {}, "sigma_inflation": {}}
+    extra, big = {"numerical_error": {}, "sigma_inflation": {}}, []
     Jt = np.where(np.isfinite(Jfr), Jfr, 0.0)
     try:
         _, std_gn = gauss_newton_cov(Jt, D)
@@ -185,6 +185,11 @@ def parameter_uncertainty(Jfr, D, names, values, typical, fit_test, e=None, rho=
         }
         if e is not None:
             extra["numerical_error"] = {k: float(v) for k, v in zip(names, dx, strict=True)}
+            big = [
+                f"{k} by {d:.3g}"
+                for k, d, g in zip(names, dx, std_gn, strict=True)
+                if k not in unident and abs(d) > g
+            ]
         with np.errstate(invalid="ignore", divide="ignore"):
             extra["sigma_inflation"] = {
                 k: float(s / g) for k, s, g in zip(names, std, std_gn, strict=True)
@@ -193,6 +198,12 @@ def parameter_uncertainty(Jfr, D, names, values, typical, fit_test, e=None, rho=
         unident = list(names)
         unc = {k: float("inf") for k in names}
     messages = []
+    if big:
+        messages.append(
+            "halving the simulation's step moves " + ", ".join(big) + " (more than the "
+            "Gauss-Newton sigma): included in the uncertainty; a smaller SimSettings.dt "
+            "reduces it"
+        )
     if unident:
         messages.append(
             f"not identifiable from these data (degenerate Jacobian): {', '.join(unident)}; "

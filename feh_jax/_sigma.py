@@ -1,24 +1,37 @@
 """The reported uncertainty of a calibration: the statistical part and the simulation's own
 error, combined by one rule.
 
-**Statistical part.** The Gauss-Newton covariance $C = (J^TJ)^{-1}$ of the whitened
-frequency and amplitude residuals ([`gauss_newton_cov`][feh_jax._fit.gauss_newton_cov]),
-inflated by the Birge ratio $s^2 = \\max(1, \\chi^2/\\nu)$ of the adequacy test when the
-fit is worse than the scatter.
+**Statistical part.** Two estimates of the same error, of which the larger is kept, per
+parameter: the Gauss-Newton covariance $C = (J^TJ)^{-1}$ of the whitened frequency and
+amplitude residuals ([`gauss_newton_cov`][feh_jax._fit.gauss_newton_cov]), inflated by the
+Birge ratio $s^2 = \\max(1, \\chi^2/\\nu)$ of the adequacy test when the fit is worse
+than the scatter; and the sandwich covariance
+$C_\\rho = C J^T\\mathrm{diag}(\\rho^2) J C$, the covariance of the same weighted
+least-squares fit when row $i$'s noise is $\\rho_i \\ge 1$ times the deviation it was
+whitened by. The whitening deviations are the Cramer-Rao bound or the scatter of the
+mean over a record's windows, whichever is larger; over two windows that scatter is a
+one-degree-of-freedom estimate, below a tenth of its true value with probability 8 %.
+$\\rho$ compares them with the deviation that the record's white noise gives the target
+feature, to first order ([`white_noise_sd`][feh_jax._sigma.white_noise_sd]): deterministic,
+never small by chance. So $\\sigma_{stat} = \\max(s\\,\\sigma_C, \\sigma_{C_\\rho})$
+(the correlations are those of $C_\\rho$): the Birge ratio and the white-noise model are two
+estimates of one noise, and their product would count it twice.
 
 **Numerical part.** A fit compares the records with a fixed-step simulation (Tsit5 of
 `SimSettings.dt`). Where the step does not resolve the dynamics (a sharp nonlinearity such
 as dry friction), the simulated features carry an error that does not average out with more
 data: it biases the fit, and the bias can be many statistical deviations (issue 20: dry
-friction of 2e-3 N at dt = 10 ms came back 0.4 % low, 5 to 40 sigma). It is measured by step
+friction of 2e-3 N at dt = 10 ms came back 0.4 % low, 2 to 22 Gauss-Newton sigma over
+20 seeds). It is measured by step
 halving: the whitened residuals $e = r_{dt/2}(\\hat x) - r_{dt}(\\hat x)$ of the same
 parameters simulated at half the step (for a 5th-order method, the error of $dt/2$ is
 1/32 of that of $dt$, so $e$ is the error of $dt$ to 3 %). The optimum of the finer
 simulation lies at $\\hat x + \\delta$, $\\delta = -(J^TJ)^{+}J^Te$ (one Gauss-Newton step),
 and $\\delta$ is added to the covariance as a systematic error:
 
-$$\\Sigma = s^2\\,D C D^T + (D\\delta)(D\\delta)^T,$$
+$$\\Sigma = \\Sigma_{stat} + (D\\delta)(D\\delta)^T,$$
 
+$\\Sigma_{stat}$ the statistical part mapped to the physical values by their Jacobian $D$;
 so every reported $\\sigma$ is at least the Gauss-Newton one, and at least the shift that
 halving the step would give. The estimate itself is left as fitted.
 """
@@ -33,7 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._compile import exported
-from ._fit import SimSettings, gauss_newton_cov
+from ._fit import SimSettings
 from ._loss import spectral_features
 from ._spectra import noise_variance, windows
 
@@ -47,8 +60,9 @@ __all__ = [
 ]
 
 SIGMA_METHOD = (
-    "Gauss-Newton covariance x max(1, chi2/dof) of the adequacy test, plus the squared "
-    "step-halving shift of the parameters (the fixed-step simulation's error)"
+    "max(Gauss-Newton sigma x sqrt(max(1, chi2/dof)) of the adequacy test, sandwich sigma "
+    "with the white-noise deviation of each feature), plus the step-halving shift of the "
+    "parameters (the fixed-step simulation's error) in quadrature"
 )
 
 
@@ -70,21 +84,21 @@ def combined_sigma(J, D, inflation=1.0, e=None, rho=None):
     non-finite one is taken as 1: the caller reports such an uncertainty as meaningless);
     `e` (n,) the change of the whitened residuals when the step is halved (None: no
     numerical part); `rho` (n,) the ratio, at least 1, of each row's noise to the deviation
-    it was whitened by (None: all 1), giving the sandwich covariance
-    $(J^TJ)^{-1}J^T\\mathrm{diag}(\\rho^2)J(J^TJ)^{-1}$."""
-    if rho is None:
-        cov, _ = gauss_newton_cov(J, D)
-    else:
-        Jc = np.where(np.isfinite(J), np.asarray(J, float), 0.0)
-        H = np.linalg.pinv(Jc.T @ Jc)
-        rho = np.maximum(np.where(np.isfinite(rho), np.asarray(rho, float), 1.0), 1.0)
-        C = H @ (Jc.T * rho**2) @ Jc @ H
-        cov = np.asarray(D) @ C @ np.asarray(D).T
-    s = float(inflation) if np.isfinite(inflation) else 1.0
-    cov = max(s, 1.0) ** 2 * cov
+    it was whitened by (None: all 1), for the sandwich covariance."""
+    J = np.where(np.isfinite(J), np.asarray(J, float), 0.0)
     D = np.asarray(D, float)
+    H = np.linalg.pinv(J.T @ J)
+    rho = np.ones(J.shape[0]) if rho is None else np.asarray(rho, float)
+    rho = np.maximum(np.where(np.isfinite(rho), rho, 1.0), 1.0)
+    sand = D @ (H @ (J.T * rho**2) @ J @ H) @ D.T
+    s = max(float(inflation), 1.0) if np.isfinite(inflation) else 1.0
+    sd_sand = np.sqrt(np.maximum(np.diag(sand), 0.0))
+    sd = np.maximum(s * np.sqrt(np.maximum(np.diag(D @ H @ D.T), 0.0)), sd_sand)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = np.nan_to_num(sand / np.outer(sd_sand, sd_sand))
+    np.fill_diagonal(corr, 1.0)
     shift = np.zeros(D.shape[0]) if e is None else D @ numerical_shift(J, e)
-    cov = cov + np.outer(shift, shift)
+    cov = corr * np.outer(sd, sd) + np.outer(shift, shift)
     return cov, np.sqrt(np.maximum(np.diag(cov), 0.0)), shift
 
 

@@ -162,7 +162,7 @@ def test_right_model_is_explained_and_recovered(model, table):
     assert res.uncertainty_inflation < 2.0
     assert max(r["frequency_error"] for r in res.records) < 3e-5
     for k, truth in (("gamma", GAMMA), ("beta", BETA)):
-        sigma = res.uncertainty[k] / res.uncertainty_inflation
+        sigma = res.uncertainty[k] / res.sigma_inflation[k]  # the Gauss-Newton sigma
         assert abs(res.parameters[k] - truth) < 3 * sigma, (k, res.parameters[k], sigma)
 
 

@@ -49,9 +49,12 @@ def test_step_halving_shift_is_added_in_quadrature():
 
 def test_sandwich_never_below_gauss_newton():
     """Rows noisier than they were whitened by (rho > 1) widen sigma; rho = 3 everywhere
-    triples it, and rho < 1 is taken as 1 (never below the Gauss-Newton sigma)."""
+    triples it, and rho < 1 is taken as 1 (never below the Gauss-Newton sigma). The Birge
+    ratio and the sandwich are two estimates of one noise: the larger is kept, not both."""
     _, gn = gauss_newton_cov(J, D)
     assert combined_sigma(J, D, rho=np.full(4, 3.0))[1] == pytest.approx(3 * gn)
+    assert combined_sigma(J, D, 2.0, rho=np.full(4, 3.0))[1] == pytest.approx(3 * gn)
+    assert combined_sigma(J, D, 4.0, rho=np.full(4, 3.0))[1] == pytest.approx(4 * gn)
     assert combined_sigma(J, D, rho=np.full(4, 0.2))[1] == pytest.approx(gn)
     one = combined_sigma(J, D, rho=np.array([1.0, 1.0, 1.0, 4.0]))[1]
     assert np.all(one > gn)
