@@ -68,7 +68,7 @@ from ._loss import (
 from ._model import Harvester
 from ._params import model_to_dict
 from ._progress import Progress
-from ._sigma import SIGMA_METHOD, noise_ratio, step_halving
+from ._sigma import SIGMA_METHOD, noise_ratio, numerical_shift, step_halving
 from ._verdict import signal
 
 __all__ = ["CalibrationResult", "calibrate"]
@@ -458,7 +458,7 @@ class _Fit:
     converged: bool
     Jfr: np.ndarray
     w_fit: np.ndarray
-    fr: np.ndarray | None = None
+    rj: tuple | None = None  # the fit's own (residuals, Jacobian) there
 
 
 def _fit_gauss_newton(problem, theta, targets, loss_fn, max_iter, tol, patience, bar) -> _Fit:
@@ -489,7 +489,7 @@ def _fit_gauss_newton(problem, theta, targets, loss_fn, max_iter, tol, patience,
         converged=lm.converged(),
         Jfr=lm.aux[0][0],
         w_fit=lm.aux[1][0],
-        fr=lm.aux[2][0],
+        rj=(lm.r[0], lm.J[0]),
     )
 
 
@@ -512,7 +512,7 @@ def _fit_first_order(
     )
     fwd = dataclasses.replace(problem, forward=True)
     flat, unravel = ravel_pytree(run.theta)
-    J, r_, fr, w_fit = _eval(fwd, flat, unravel)
+    J, r_, _, w_fit = _eval(fwd, flat, unravel)
     Jfr = np.asarray(J)[len(r_) :]
     return _Fit(
         problem,
@@ -525,7 +525,7 @@ def _fit_first_order(
         run.converged,
         Jfr,
         w_fit,
-        np.asarray(fr),
+        (np.asarray(r_), np.asarray(J)[: len(r_)]),
     )
 
 
@@ -556,10 +556,11 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start,
         cols = [int(idx[k]) for k in scalar]
         D = np.asarray(_physical_jac(problem, flat_fit, unravel))[:, cols]
         typical = [c.typical(params[k]) for c, k in zip(problem.chart.info, scalar, strict=True)]
-        e = None if fit.fr is None else step_halving(problem, theta, fit.fr)
+        e = None if fit.rj is None else step_halving(problem, theta, fit.rj[0])
+        delta = None if e is None else numerical_shift(np.asarray(fit.rj[1])[:, cols], e)
         rho = noise_ratio(campaign.records, problem.targets, settings, sim.window)
         unc, corr, unident, said, extra = parameter_uncertainty(
-            np.asarray(fit.Jfr)[:, cols], D, scalar, params, typical, fit_test, e, rho
+            np.asarray(fit.Jfr)[:, cols], D, scalar, params, typical, fit_test, delta, rho
         )
         messages.extend(said)
     if not fit_test.explained:

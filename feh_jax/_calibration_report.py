@@ -149,14 +149,14 @@ def record_report(campaign, w_fit, ts, mask) -> list:
     return records
 
 
-def parameter_uncertainty(Jfr, D, names, values, typical, fit_test, e=None, rho=None):
+def parameter_uncertainty(Jfr, D, names, values, typical, fit_test, delta=None, rho=None):
     """The uncertainty of the scalar parameters `names` at their fitted `values`, by the
     rule of `feh_jax._sigma` ([`combined_sigma`][feh_jax._sigma.combined_sigma]).
 
     **Arguments:** `Jfr` (n, p) the Jacobian of the covariance rows in their coordinates;
     `D` (p, p) the chart's Jacobian; `typical` per name the scale below which a deviation
-    counts as zero; `fit_test` the [`Adequacy`][] of the fit, or None; `e` (n,) the change
-    of the covariance rows when the simulation's step is halved (None: not measured);
+    counts as zero; `fit_test` the [`Adequacy`][] of the fit, or None; `delta` (p,) the
+    shift of the coordinates when the simulation's step is halved (None: not measured);
     `rho` (n,) each row's noise over its whitening deviation (None: 1).
 
     **Returns:** `(uncertainty {name: std}, correlation {names, matrix}, unidentifiable
@@ -172,7 +172,7 @@ def parameter_uncertainty(Jfr, D, names, values, typical, fit_test, e=None, rho=
         # Never below what the data support: inflated by sqrt(reduced chi2), and never
         # below the step-halving shift of the simulation.
         infl = 1.0 if fit_test is None else fit_test.inflation
-        cov, std, dx = combined_sigma(Jt, D, infl, e, rho)
+        cov, std, dx = combined_sigma(Jt, D, infl, delta, rho)
         with np.errstate(invalid="ignore", divide="ignore"):
             corr["matrix"] = (cov / np.outer(std, std)).tolist()
         scale = [max(abs(values[k]), t) for k, t in zip(names, typical, strict=True)]
@@ -183,7 +183,7 @@ def parameter_uncertainty(Jfr, D, names, values, typical, fit_test, e=None, rho=
         unc = {
             k: (float("inf") if k in unident else float(s)) for k, s in zip(names, std, strict=True)
         }
-        if e is not None:
+        if delta is not None:
             extra["numerical_error"] = {k: float(v) for k, v in zip(names, dx, strict=True)}
             big = [
                 f"{k} by {d:.3g}"

@@ -74,7 +74,7 @@ def numerical_shift(J, e) -> np.ndarray:
     return -np.linalg.pinv(J.T @ J) @ (J.T @ e)
 
 
-def combined_sigma(J, D, inflation=1.0, e=None, rho=None):
+def combined_sigma(J, D, inflation=1.0, delta=None, rho=None):
     """`(cov, std, shift)`: the reported covariance of the physical values (module
     docstring), their standard deviations, and the step-halving shift $D\\delta$ (q,), in
     the physical units.
@@ -82,8 +82,8 @@ def combined_sigma(J, D, inflation=1.0, e=None, rho=None):
     **Arguments:** `J` (n, p) the Jacobian of the whitened residuals in the free
     coordinates; `D` (q, p) that of the physical values; `inflation` $s \\ge 1$ (a
     non-finite one is taken as 1: the caller reports such an uncertainty as meaningless);
-    `e` (n,) the change of the whitened residuals when the step is halved (None: no
-    numerical part); `rho` (n,) the ratio, at least 1, of each row's noise to the deviation
+    `delta` (p,) the step-halving shift of the free coordinates
+    ([`numerical_shift`][feh_jax._sigma.numerical_shift]; None: no numerical part); `rho` (n,) the ratio, at least 1, of each row's noise to the deviation
     it was whitened by (None: all 1), for the sandwich covariance."""
     J = np.where(np.isfinite(J), np.asarray(J, float), 0.0)
     D = np.asarray(D, float)
@@ -97,7 +97,7 @@ def combined_sigma(J, D, inflation=1.0, e=None, rho=None):
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = np.nan_to_num(sand / np.outer(sd_sand, sd_sand))
     np.fill_diagonal(corr, 1.0)
-    shift = np.zeros(D.shape[0]) if e is None else D @ numerical_shift(J, e)
+    shift = np.zeros(D.shape[0]) if delta is None else D @ np.asarray(delta, float)
     cov = corr * np.outer(sd, sd) + np.outer(shift, shift)
     return cov, np.sqrt(np.maximum(np.diag(cov), 0.0)), shift
 
@@ -150,19 +150,20 @@ def noise_ratio(records, targets, settings, window) -> np.ndarray:
 
 @exported
 @eqx.filter_jit
-def _rows(prob, theta):
-    return prob.outputs(theta)[1]
+def _residuals(prob, theta):
+    return prob.outputs(theta)[0]
 
 
-def step_halving(problem, theta, fr):
-    """$e$ (n,): the change of a calibration objective's covariance rows `fr` at `theta`
-    when its simulation's step is halved (module docstring); None where the finer
-    simulation fails. `problem` is the objective of `feh_jax._calibrate` (its `outputs`
-    give the rows second, its `sim` the [`SimSettings`][])."""
+def step_halving(problem, theta, r):
+    """$e$ (n,): the change of a calibration objective's weighted residuals `r` at `theta`
+    (those it minimises, the offset and any regulariser included) when its simulation's
+    step is halved (module docstring); None where the finer simulation fails. `problem` is
+    the objective of `feh_jax._calibrate` (its `outputs` give the residuals first, its
+    `sim` the [`SimSettings`][])."""
     sim = problem.sim
     fine = dataclasses.replace(
         problem,
         sim=SimSettings(dt=sim.dt / 2, transient=sim.transient, window=sim.window, fs=sim.fs),
     )
-    e = np.asarray(_rows(fine, theta)) - np.asarray(fr)
+    e = np.asarray(_residuals(fine, theta)) - np.asarray(r)
     return e if np.all(np.isfinite(e)) else None

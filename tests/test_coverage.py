@@ -42,7 +42,7 @@ def test_step_halving_shift_is_added_in_quadrature():
     refit = np.linalg.lstsq(J, -e, rcond=None)[0]  # the optimum of r + e, from r = 0
     assert delta == pytest.approx(refit)
     cov_gn, _ = gauss_newton_cov(J, D)
-    cov, std, shift = combined_sigma(J, D, 1.5, e)
+    cov, std, shift = combined_sigma(J, D, 1.5, delta)
     assert shift == pytest.approx(D @ delta)
     assert cov == pytest.approx(2.25 * cov_gn + np.outer(shift, shift))
     assert np.all(std >= 1.5 * np.sqrt(np.diag(cov_gn)))
