@@ -21,13 +21,14 @@ estimates of one noise, and their product would count it twice.
 `SimSettings.dt`). Where the step does not resolve the dynamics (a sharp nonlinearity such
 as dry friction), the simulated features carry an error that does not average out with more
 data: it biases the fit, and the bias can be many statistical deviations (issue 20: dry
-friction of 2e-3 N at dt = 10 ms came back 0.4 % low, 2 to 22 Gauss-Newton sigma over
-20 seeds). It is measured by step
-halving: the whitened residuals $e = r_{dt/2}(\\hat x) - r_{dt}(\\hat x)$ of the same
-parameters simulated at half the step (for a 5th-order method, the error of $dt/2$ is
-1/32 of that of $dt$, so $e$ is the error of $dt$ to 3 %). The optimum of the finer
-simulation lies at $\\hat x + \\delta$, $\\delta = -(J^TJ)^{+}J^Te$ (one Gauss-Newton step),
-and $\\delta$ is added to the covariance as a systematic error:
+friction of 2e-3 N at dt = 10 ms came back 0.4 % low from noise-free records; with 0.2 mm
+of noise, 2 to 22 Gauss-Newton sigma from the truth over 20 seeds). It is measured by step
+halving: the change $e = r_{dt/2}(\\hat x) - r_{dt}(\\hat x)$ of the weighted residuals that
+the fit minimises (offsets included) when the same parameters are simulated at half the
+step (for a 5th-order method, the error of $dt/2$ is 1/32 of that of $dt$). The optimum of
+the finer simulation lies at $\\hat x + \\delta$, $\\delta = -(J_r^TJ_r)^{+}J_r^Te$ (one
+Gauss-Newton step, $J_r$ the Jacobian of those residuals), and $\\delta$ is added to the
+covariance as a systematic error:
 
 $$\\Sigma = \\Sigma_{stat} + (D\\delta)(D\\delta)^T,$$
 
