@@ -45,7 +45,9 @@ def run_status(w, L, w_limit=None, solver_ok=True) -> str:
 
 def row_status(w, L, w_limit=None, mask=None) -> list:
     """[`run_status`][feh_jax._bounded.run_status] of each row of `w` (R, n), over the
-    samples of `mask` (n,) > 0 (None: all)."""
+    samples of `mask` (n,) > 0 (None: all); `L` (m) one length for all rows, or one per row
+    (None: a row that is not a displacement, such as a voltage, has no length bound)."""
     w = np.atleast_2d(np.asarray(w, float))
     sel = np.ones(w.shape[1], bool) if mask is None else np.asarray(mask) > 0
-    return [run_status(row[sel], L, w_limit) for row in w]
+    Ls = list(L) if isinstance(L, list | tuple) else [L] * len(w)
+    return [run_status(row[sel], Lk, w_limit) for row, Lk in zip(w, Ls, strict=True)]

@@ -70,6 +70,7 @@ from ._loss import (
 from ._model import Harvester
 from ._params import model_to_dict
 from ._progress import Progress
+from ._sigma import SIGMA_METHOD, noise_ratio, numerical_shift, step_halving
 from ._verdict import rest_growth, signal
 
 __all__ = ["CalibrationResult", "calibrate"]
@@ -446,6 +447,7 @@ class _Fit:
     converged: bool
     Jfr: np.ndarray
     w_fit: np.ndarray
+    rj: tuple | None = None  # the fit's own (residuals, Jacobian) there
 
 
 def _fit_gauss_newton(problem, theta, targets, loss_fn, max_iter, tol, patience, bar) -> _Fit:
@@ -476,6 +478,7 @@ def _fit_gauss_newton(problem, theta, targets, loss_fn, max_iter, tol, patience,
         converged=lm.converged(),
         Jfr=lm.aux[0][0],
         w_fit=lm.aux[1][0],
+        rj=(lm.r[0], lm.J[0]),
     )
 
 
@@ -511,6 +514,7 @@ def _fit_first_order(
         run.converged,
         Jfr,
         w_fit,
+        (np.asarray(r_), np.asarray(J)[: len(r_)]),
     )
 
 
@@ -521,7 +525,11 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start,
     flat_fit, unravel = ravel_pytree(theta)
     scalar = problem.scalars()
     w_fit = np.asarray(fit.w_fit)
-    L = float(model_fit.beam.L)
+    # Only a displacement channel is bounded by the beam's length (a voltage is not a tip).
+    L = [
+        float(model_fit.beam.L) if getattr(r, "channel", "w").startswith("w") else None
+        for r in campaign.records
+    ]
     records = record_report(campaign, w_fit, problem.ts, problem.mask, L)
     params = {k: float(model_fit.get(found[k])) for k in scalar}
     n_fit = int(flat_fit.shape[0])
@@ -535,15 +543,18 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start,
     if not fit.converged:
         message += "; the parameters are not a converged fit"
     unc, corr = {k: float("nan") for k in scalar}, {"names": scalar, "matrix": None}
-    unident = []
+    unident, extra = [], {}
     if uncertainty and scalar:
         # Covariance in the optimiser's coordinates, mapped to the physical parameters.
         idx = unravel(jnp.arange(flat_fit.shape[0], dtype=float))
         cols = [int(idx[k]) for k in scalar]
         D = np.asarray(_physical_jac(problem, flat_fit, unravel))[:, cols]
         typical = [c.typical(params[k]) for c, k in zip(problem.chart.info, scalar, strict=True)]
-        unc, corr, unident, said = parameter_uncertainty(
-            np.asarray(fit.Jfr)[:, cols], D, scalar, params, typical, fit_test
+        e = None if fit.rj is None else step_halving(problem, theta, fit.rj[0])
+        delta = None if e is None else numerical_shift(np.asarray(fit.rj[1])[:, cols], e)
+        rho = noise_ratio(campaign.records, problem.targets, settings, sim.window)
+        unc, corr, unident, said, extra = parameter_uncertainty(
+            np.asarray(fit.Jfr)[:, cols], D, scalar, params, typical, fit_test, delta, rho
         )
         messages.extend(said)
     if not fit_test.explained:
@@ -576,4 +587,6 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start,
         unidentifiable=unident,
         fit_status="failed" if fit_test.failed else "fitted",
         load_sweep=sweep,
+        sigma_method=SIGMA_METHOD if uncertainty and scalar else "",
+        **extra,
     )
