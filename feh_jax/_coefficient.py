@@ -15,6 +15,9 @@ import math
 __all__ = ["Coefficient", "coefficient_info"]
 
 _TRANSFORMS = ("signed", "log", "softening")
+# What a coefficient started from the residual spectral lines is: a line's frequency (Hz,
+# the same at every U) or a Strouhal number (f D / U, a frequency scaling with U).
+_LINES = (None, "Hz", "strouhal")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,6 +42,14 @@ class Coefficient:
       catches a wrong unit or a typed exponent (E = 1e300 Pa, L = 1e-30 m) before a solver
       spends minutes on it.
     - `unit`: the SI unit, for messages.
+    - `lines`: `None`, or what the coefficient is when it sets a frequency: `"Hz"`, a
+      line's frequency $f$ itself (the same at every U: a pump, a shaker), or
+      `"strouhal"`, $f D/U$ (a line that scales with U, as vortex shedding's `St`). Such a
+      coefficient has a narrow basin (a forcing a fraction of a percent off its line beats
+      against it), so [`feh_jax.diagnose`][] starts it from the residual spectral lines of
+      the records (each line read as the forcing itself or a combination tone
+      $|f \\pm k f_0|$ with the limit cycle) and holds it while the effect's other
+      coefficients fit first.
     """
 
     transform: str = "signed"
@@ -48,12 +59,15 @@ class Coefficient:
     positive: bool = False
     limits: tuple = (-math.inf, math.inf)
     unit: str = ""
+    lines: str | None = None
 
     def __post_init__(self):
         if self.transform not in _TRANSFORMS:
             raise ValueError(f"transform must be one of {_TRANSFORMS}, got {self.transform!r}")
         if self.sign not in (-1, 0, 1):
             raise ValueError(f"sign must be -1, 0 or +1, got {self.sign!r}")
+        if self.lines not in _LINES:
+            raise ValueError(f"lines must be one of {_LINES}, got {self.lines!r}")
 
     def typical(self, start: float) -> float:
         """The scale of the signed coordinate for a fit that starts at `start` (SI)."""

@@ -248,7 +248,12 @@ class VortexShedding(AbstractEffect):
     meta: ClassVar[dict] = {
         "F_v": Coefficient(scale=1e-3, bounds=(-1.0, 1.0), limits=_FORCE, unit="N"),
         "St": Coefficient(
-            transform="log", sign=1, bounds=(0.05, 1.0), positive=True, limits=(1e-3, 10.0)
+            transform="log",
+            sign=1,
+            bounds=(0.05, 1.0),
+            positive=True,
+            limits=(1e-3, 10.0),
+            lines="strouhal",
         ),
     }
     signature: ClassVar[str] = "an extra spectral line at St U / D"

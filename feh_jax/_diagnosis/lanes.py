@@ -141,28 +141,33 @@ class LaneSolver:
         self.max_iter, self.bar = max_iter, bar
         self.iterations = 0
 
-    def batch(self, sets):
+    def batch(self, sets, fixed=None):
         """`(E, active)`: per lane, the (P, p_max) selection of its free coordinates and
-        the (P,) mask of them."""
+        the (P,) mask of them and of its `fixed` paths (present at their values, not moved)."""
         paths = self.residuals.paths
+        fixed = fixed or [()] * len(sets)
         E = np.zeros((len(sets), len(paths), self.p_max))
         act = np.zeros((len(sets), len(paths)), bool)
         for k, fr in enumerate(sets):
             for j, p in enumerate(fr):
                 E[k, paths.index(p), j] = 1.0
-            act[k] = [p in fr for p in paths]
+            act[k] = [p in fr or p in fixed[k] for p in paths]
         return jnp.asarray(E), jnp.asarray(act)
 
     def active(self, free):
         return self.batch([free])[1][0]
 
-    def solve(self, lanes) -> list:
-        """Fit `lanes`, a sequence of `(free paths, start theta)`; **returns** a `Fit` each."""
-        fits = []
+    def solve(self, lanes, fixed=None) -> list:
+        """Fit `lanes`, a sequence of `(free paths, start theta)`, each with the paths of
+        `fixed` (per lane; None: none) present at their start values but not fitted;
+        **returns** a `Fit` each."""
+        fits, fixed = [], list(fixed or [()] * len(lanes))
         for c0 in range(0, len(lanes), self.k):
             chunk = list(lanes[c0 : c0 + self.k])
             pad = self.k - len(chunk)
-            E, act = self.batch([fr for fr, _ in chunk] + [()] * pad)
+            E, act = self.batch(
+                [fr for fr, _ in chunk] + [()] * pad, fixed[c0 : c0 + self.k] + [()] * pad
+            )
             th0 = np.stack([th for _, th in chunk] + [chunk[0][1]] * pad)
             base = self.iterations
             res = levenberg_marquardt(

@@ -12,6 +12,7 @@ import dataclasses
 import numpy as np
 
 from .._coordinates import Chart, chart
+from .line_starts import line_starts
 from .measure import Data
 from .settings import Setup
 
@@ -25,13 +26,15 @@ class Proposal:
     `starts` {candidate: [{path: value}, ...]} the starts tried per candidate ({} means the
     chart's start values); `shedding` the lines' support of the shedding starts;
     `candidates` (vortex_shedding dropped without any extra line); `hold` {candidate:
-    paths} held in a first fit (see `feh_jax._diagnosis.rounds`)."""
+    paths} held in a first fit (see `feh_jax._diagnosis.rounds`), `fix` {candidate: paths}
+    those of them present at their start values there (a frequency from a line)."""
 
     chart: Chart
     starts: dict
     shedding: list
     candidates: tuple
     hold: dict = dataclasses.field(default_factory=dict)
+    fix: dict = dataclasses.field(default_factory=dict)
 
     def theta(self, theta, over) -> np.ndarray:
         """`theta` with the coordinates of the values `over` {path: value}."""
@@ -74,7 +77,45 @@ def propose(setup: Setup, data: Data, log) -> Proposal:
     # chi2 rises 60-fold 0.2 % away (measured on the hidden-shedding proof case), so a joint
     # first step with F_v still off can leave it. St is held while F_v fits first.
     hold = {"vortex_shedding": ("effects.vortex_shedding.St",)} if shedding_support else {}
-    return Proposal(ch, starts, shedding_support, tuple(candidates), hold)
+    # The same for any other coefficient that declares itself a frequency: its starts are
+    # the lines' values, and it is held there while the effect's other coefficients fit.
+    fix = {}
+    for c in candidates:
+        if c == "vortex_shedding":
+            continue
+        tried, held = _line_starts(full, c, data, log)
+        if tried:
+            starts[c], hold[c], fix[c] = tried, held, held
+    return Proposal(ch, starts, shedding_support, tuple(candidates), hold, fix)
+
+
+def _line_starts(full, name, data, log) -> tuple:
+    """`(starts, held)`: per start, {path: value} for the coefficients of effect `name`,
+    those that declare `Coefficient.lines` from the records' extra lines ([] when it has
+    none), and the paths of those (held in a first fit)."""
+    effect = full.effect(name)
+    kinds = {k: effect.info(k).lines for k in effect.coefficients if effect.info(k).lines}
+    if not kinds:
+        return [], ()
+    D = float(full.vi.D)
+    per = {k: line_starts(kind, data.found, data.U, data.f0, D) for k, kind in kinds.items()}
+    n = min(len(v) for v in per.values())
+    if n == 0:
+        log(f"{name}: no extra spectral line for {sorted(kinds)}; starts from the given values")
+        return [], ()
+    log(
+        f"{name}: starts from the extra lines, "
+        + "; ".join(f"{k} = " + ", ".join(f"{x:.5g}" for x in v[:n]) for k, v in per.items())
+    )
+    # A line's power is quadratic in its force: a coefficient beside the frequency that
+    # starts at zero has no gradient there. It starts at its declared typical scale.
+    rest = {
+        f"effects.{name}.{k}": effect.info(k).typical(0.0) * (effect.info(k).sign or 1)
+        for k in effect.coefficients
+        if k not in kinds and float(getattr(effect, k)) == 0.0 and effect.info(k).scale
+    }
+    held = tuple(f"effects.{name}.{k}" for k in kinds)
+    return [rest | {f"effects.{name}.{k}": v[i] for k, v in per.items()} for i in range(n)], held
 
 
 def shedding_starts(full, found, U, f0, tol_Hz=0.08, k_max=4, n_starts=2):

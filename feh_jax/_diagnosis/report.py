@@ -37,7 +37,8 @@ class Diagnosis:
     goodness-of-fit test of the final model against the records' scatter: `chi2`, `dof`,
     `p_value`, `explained`, `unexplained` with z-scores, see [`feh_jax.adequacy`][]). A
     round's `best_not_named` holds a best candidate refused as insignificant or implausible,
-    with its numbers.
+    with its numbers. `skipped`: the candidates passed that the model already carries
+    (not tried).
     """
 
     steps: list
@@ -54,6 +55,7 @@ class Diagnosis:
     starts: dict = dataclasses.field(default_factory=dict)
     adequacy: dict = dataclasses.field(default_factory=dict)
     removed: list = dataclasses.field(default_factory=list)
+    skipped: list = dataclasses.field(default_factory=list)
     spectra: dict = dataclasses.field(default_factory=dict, repr=False)
 
     @property
@@ -129,6 +131,7 @@ def report(
             if v != [{}]
         },
         spectra=_spectra(ctx, first, final),
+        skipped=list(setup.skipped),
     )
 
 
@@ -148,6 +151,7 @@ def no_signal(setup: Setup, reason: str, t_start: float) -> Diagnosis:
         lines=[],
         wall_time_s=time.perf_counter() - t_start,
         adequacy={"explained": False, "status": "no signal", "verdict": reason},
+        skipped=list(setup.skipped),
     )
 
 

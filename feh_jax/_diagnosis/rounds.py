@@ -74,7 +74,10 @@ def fit_round(ctx: Context, start: RoundStart) -> RoundFits:
             [
                 (tuple(p for p in lanes[i][0] if p not in proposal.hold[owner[i]]), lanes[i][1])
                 for i in held
-            ]
+            ],
+            # A coefficient declared a frequency stays at its line while held (the
+            # shedding St, held since before, is absent: its first fit is unchanged).
+            [proposal.fix.get(owner[i], ()) for i in held],
         )
         for i, f in zip(held, pre, strict=True):
             lanes[i] = (lanes[i][0], f.theta.copy())

@@ -74,6 +74,7 @@ class Setup:
     cand_paths: frozenset
     settings: DiagnoseSettings
     lset: LossSettings
+    skipped: tuple = ()
 
     def keys(self, name) -> tuple:
         """The params.json paths of the coefficients of effect `name`."""
@@ -100,7 +101,7 @@ def check_arguments(model, campaign, table, free, candidates, settings, loss_set
     if free is None:
         free = [f"effects.{e.name}.{k}" for e in model.effects for k in e.coefficients]
     free = resolve_free(model, list(free))
-    cand_effects = _candidate_effects(set(model.effect_names), candidates)
+    cand_effects, skipped = _candidate_effects(set(model.effect_names), candidates)
     unknown = set(settings.features or ()) - set(FEATURES) - {"lines"}
     if unknown:
         raise ValueError(f"unknown features {sorted(unknown)}; known: {list(FEATURES) + ['lines']}")
@@ -124,15 +125,19 @@ def check_arguments(model, campaign, table, free, candidates, settings, loss_set
         cand_paths=frozenset(p for e in cand_effects for p in keys(e)),
         settings=settings,
         lset=lset,
+        skipped=tuple(skipped),
     )
 
 
 def _candidate_effects(own, candidates):
-    """The candidate effect instances: library names (a default instance, zero
-    coefficients) and/or effect instances (a user's subclass; its values are the starts)."""
+    """`(effects, skipped)`: the candidate effect instances, library names (a default
+    instance, zero coefficients) and/or effect instances (a user's subclass; its values are
+    the starts), and the names of those skipped as already in the model, so that
+    `[*CANDIDATES, MyEffect()]` composes with any model. Only candidates that all are in
+    the model are refused: nothing would be tried."""
     if candidates is None:
         candidates = [c for c in CANDIDATES if c not in own]
-    out = []
+    out, skipped = [], []
     for c in candidates:
         if isinstance(c, str):
             if c not in CANDIDATES:
@@ -147,9 +152,14 @@ def _candidate_effects(own, candidates):
             )
         if not c.coefficients:
             raise ValueError(f"candidate {c.name!r} has no coefficients to fit")
-        if c.name in own:
-            raise ValueError(f"candidate {c.name!r} is already in the model")
-        if c.name in [e.name for e in out]:
+        if c.name in [e.name for e in out] or c.name in skipped:
             raise ValueError(f"candidate {c.name!r} is given twice")
+        if c.name in own:
+            skipped.append(c.name)
+            continue
         out.append(c)
-    return out
+    if skipped and not out:
+        raise ValueError(
+            f"candidate(s) {skipped} are already in the model: no candidate left to try"
+        )
+    return out, skipped
