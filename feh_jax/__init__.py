@@ -55,6 +55,7 @@ from ._design import transient_steady_state as transient_steady_state
 from ._diagnose import CANDIDATES as CANDIDATES
 from ._diagnose import DiagnoseSettings as DiagnoseSettings
 from ._diagnose import Diagnosis as Diagnosis
+from ._diagnose import DiscoverSettings as DiscoverSettings
 from ._diagnose import diagnose as diagnose
 from ._effects import EFFECTS as EFFECTS
 from ._effects import AbstractEffect as AbstractEffect

@@ -59,12 +59,14 @@ from ._diagnosis.propose import propose
 from ._diagnosis.report import Diagnosis, no_signal, report
 from ._diagnosis.rounds import RoundStart, fit_round
 from ._diagnosis.settings import CANDIDATES, DiagnoseSettings, check_arguments
+from ._discovery.stage import DiscoverSettings, attach
+from ._discovery.stage import discover as discover_stage
 from ._force_table import ForceTable
 from ._loss import LossSettings
 from ._model import Harvester
 from ._verdict import signal
 
-__all__ = ["DiagnoseSettings", "Diagnosis", "diagnose", "CANDIDATES"]
+__all__ = ["DiagnoseSettings", "DiscoverSettings", "Diagnosis", "diagnose", "CANDIDATES"]
 
 
 def diagnose(
@@ -78,6 +80,7 @@ def diagnose(
     loss_settings: LossSettings | None = None,
     progress: bool = True,
     log=None,
+    discover: bool | DiscoverSettings = False,
 ) -> Diagnosis:
     """Find the effects that `model` lacks to explain `campaign` (see the module docstring).
 
@@ -96,6 +99,9 @@ def diagnose(
     - `settings`: [`DiagnoseSettings`][]; `loss_settings`: the [`LossSettings`][] of the
       frequency feature.
     - `progress`: show a progress bar on stderr; `log`: a callable for messages.
+    - `discover`: when the final model leaves the records unexplained, learn the missing
+      tip force and propose its closed form (`True` or a [`DiscoverSettings`][]; see
+      `feh_jax._discovery`): the `discover` stage after the checks.
 
     **Returns:** a [`Diagnosis`][].
 
@@ -119,4 +125,9 @@ def diagnose(
     located = locate(data, rounds[0].current, ctx.compare)
     checked = check(ctx, rounds, log)  # swap in the strong alternatives, drop the unneeded
     ctx.solver.close()
-    return report(ctx, rounds, located, checked, t_start)
+    out = report(ctx, rounds, located, checked, t_start)
+    if discover and out.adequacy.get("status") == "not explained":
+        settings = discover if isinstance(discover, DiscoverSettings) else DiscoverSettings()
+        out = attach(out, discover_stage(ctx, checked.final, settings, log, progress))
+        out.wall_time_s = time.perf_counter() - t_start
+    return out

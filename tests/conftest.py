@@ -81,7 +81,11 @@ _LONG = ("test_notebooks.py", "test_diagnose.py")
 # one place): `.ci/run` runs them, `pytest -m "not slow"` leaves them out.
 _SLOW = {
     "test_diagnose.py": "all but test_bad_input",
-    "test_discover.py": {"test_user_candidate_composes_and_its_frequency_starts_from_the_line"},
+    "test_discover.py": {
+        "test_user_candidate_composes_and_its_frequency_starts_from_the_line",
+        "test_discovers_a_fixed_frequency_shake",
+        "test_null_case_discovers_nothing",
+    },
     "test_calibrate.py": {
         "test_noise_free_recovery_within_1_percent",
         "test_divergent_start_recovers_never_nan",

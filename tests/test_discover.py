@@ -2,10 +2,13 @@
 and a frequency coefficient starts from the residual spectral lines; reduced proofs of the
 discovery stage on generated campaigns (three speeds, 20-s records)."""
 
+import importlib.util
+import json
 from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 import pytest
 
 import feh_jax as fj
@@ -54,3 +57,57 @@ def test_user_candidate_composes_and_its_frequency_starts_from_the_line(model, t
     assert d.adequacy["explained"], d.adequacy
     with pytest.raises(ValueError, match="no candidate left"):
         fj.diagnose(model, camp, table, candidates=["fluid_beam_velocity"], progress=False)
+
+
+def _r2_with_phase(t, hidden, A, f):
+    """R^2 of A sin(2 pi f t + phi) against `hidden`, the phase phi a nuisance (a record's
+    time origin is arbitrary): phi by least squares."""
+    s, c = np.sin(2 * np.pi * f * t), np.cos(2 * np.pi * f * t)
+    a, b = np.linalg.lstsq(np.stack([s, c], 1), hidden, rcond=None)[0]
+    phi = np.arctan2(b, a)
+    model = A * np.sin(2 * np.pi * f * t + phi) * np.sign(a * np.cos(phi) + b * np.sin(phi))
+    return 1 - np.sum((hidden - model) ** 2) / np.sum((hidden - hidden.mean()) ** 2)
+
+
+def test_discovers_a_fixed_frequency_shake(model, table, tmp_path):
+    """A pump's shake, 4 mN at 5 Hz, that no candidate explains (reduced: the candidates
+    the shake would be mistaken for are cut to lift_offset, three speeds, 20-s records):
+    the learned force closes the gap, the sparse regression proposes a line term, and the
+    refitted term is kept, the data explained, with its frequency within 1 % and its
+    amplitude within 20 %; diagnosis.json and discovered_effects.py hold it."""
+    truth = model.with_effect(Shake(F_s=4e-3, f_s=5.0))
+    camp = fj.synthetic_campaign(truth, table, U3, T=20.0, fs=60.0, noise=2e-4, seed=3)
+    d = fj.diagnose(model, camp, table, candidates=["lift_offset"], settings=FAST,
+                    progress=False, discover=True)  # fmt: skip
+    print(d.verdict)
+    assert d.named_effects == []
+    assert len(d.discovered) == 1, d.discovery
+    (term,) = d.discovered
+    c = term["coefficients"]
+    assert abs(c["f"] / 5.0 - 1) < 0.01 and abs(abs(c["A"]) / 4e-3 - 1) < 0.2
+    assert term["delta_chi2"] > 100 and set(term["sigma"]) == {"A", "f"}
+    assert d.adequacy["explained"], d.adequacy
+    # The discovered force along a true trajectory (one compared window of each record).
+    t = np.arange(0.0, FAST.window, 1 / 60.0)
+    r2 = _r2_with_phase(t, 4e-3 * np.sin(2 * np.pi * 5.0 * (t + 3.7)), c["A"], c["f"])
+    assert r2 >= 0.9, r2
+    # The expression is NumPy in t; the file's class is importable and in params.json.
+    t0 = np.linspace(0, 1, 5)
+    ns = {k: getattr(np, k) for k in ("sin", "cos", "tanh", "exp", "abs", "sign", "sqrt", "pi")}
+    vals = eval(term["expression"], ns | {"t": t0, "w": 0 * t0, "dw": 0 * t0, "U": 0.6})  # noqa: S307
+    assert np.allclose(vals, c["A"] * np.sin(2 * np.pi * c["f"] * t0))
+    d.save(tmp_path / "diagnosis.json")
+    back = json.loads((tmp_path / "diagnosis.json").read_text())
+    assert back["discovered"][0]["expression"] == term["expression"]
+    assert term["effect"] in back["params"]["effects"]
+    spec = importlib.util.spec_from_file_location("disc", tmp_path / "discovered_effects.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert issubclass(getattr(mod, "Discovered" + term["effect"].split("_")[1]), fj.AbstractEffect)
+
+
+def test_null_case_discovers_nothing(model, table):
+    camp = fj.synthetic_campaign(model, table, U3, T=20.0, fs=60.0, noise=2e-4, seed=6)
+    d = fj.diagnose(model, camp, table, candidates=["lift_offset"], settings=FAST,
+                    progress=False, discover=True)  # fmt: skip
+    assert d.adequacy["explained"] and d.discovered == []

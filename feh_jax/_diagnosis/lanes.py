@@ -55,6 +55,8 @@ class CampaignResiduals(eqx.Module):
     mask: jnp.ndarray
     settings: LossSettings = eqx.field(static=True)
     sim: SimSettings = eqx.field(static=True)
+    # Forward-mode AD through the solver (the batched Jacobians); False for a gradient.
+    forward: bool = eqx.field(static=True, default=True)
 
     @property
     def paths(self) -> tuple:
@@ -70,7 +72,7 @@ class CampaignResiduals(eqx.Module):
         NaN window."""
         model = self.chart.to_model(self.model, theta, self.table, active)
         tr = simulate_records(
-            model, self.table, self.U, self.rho_f, self.w0, self.ts, self.sim, forward=True
+            model, self.table, self.U, self.rho_f, self.w0, self.ts, self.sim, self.forward
         )
         sig = functools.partial(signature, self.ts, settings=self.settings, mask=self.mask)
         s = jax.vmap(sig)(tr.w, self.lines, self.a_ref)

@@ -38,7 +38,11 @@ class Diagnosis:
     `p_value`, `explained`, `unexplained` with z-scores, see [`feh_jax.adequacy`][]). A
     round's `best_not_named` holds a best candidate refused as insignificant or implausible,
     with its numbers. `skipped`: the candidates passed that the model already carries
-    (not tried).
+    (not tried). With `discover=True` on data the library leaves unexplained: `discovery`
+    (the learned force's gap and the sparse regression's proposal) and `discovered` (per
+    kept term: `effect`, `expression`, `coefficients`, `sigma`, `delta_chi2`); `params` and
+    `adequacy` are then the final model's, discovered terms included, and `save` writes
+    their classes beside the JSON file (`discovered_effects.py`).
     """
 
     steps: list
@@ -56,20 +60,30 @@ class Diagnosis:
     adequacy: dict = dataclasses.field(default_factory=dict)
     removed: list = dataclasses.field(default_factory=list)
     skipped: list = dataclasses.field(default_factory=list)
+    discovery: dict = dataclasses.field(default_factory=dict)
+    discovered: list = dataclasses.field(default_factory=list)
     spectra: dict = dataclasses.field(default_factory=dict, repr=False)
+    discovered_source: str = dataclasses.field(default="", repr=False)
+    discovery_samples: dict = dataclasses.field(default_factory=dict, repr=False)
 
     @property
     def model(self) -> Harvester:
         return model_from_dict(self.params, source="diagnosis")
 
     def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        d.pop("spectra")
+        d = dataclasses.asdict(dataclasses.replace(self, spectra={}, discovery_samples={}))
+        for k in ("spectra", "discovered_source", "discovery_samples"):
+            d.pop(k)
         return d
 
     def save(self, path) -> None:
-        """Write `diagnosis.json` (strict JSON: an infinite z-score is written as null)."""
+        """Write `diagnosis.json` (strict JSON: an infinite z-score is written as null) and,
+        when terms were discovered, `discovered_effects.py` beside it."""
         write_json(path, self.to_dict())
+        if self.discovered_source:
+            from pathlib import Path
+
+            (Path(path).parent / "discovered_effects.py").write_text(self.discovered_source)
 
 
 def report(

@@ -1,0 +1,308 @@
+"""The `discover` stage of a diagnosis, after the rounds and checks: learn the missing tip
+force, propose its closed form, refit it through the ODE, and keep what is significant.
+
+1. **Residual lines**: the tracked extra lines that the final model misses (their feature
+   more than `n_sigma` of the scatter off), read as forcings at a fixed frequency
+   (`feh_jax._diagnosis.line_starts`), each started with the amplitude of the linear forced
+   response that gives the line.
+2. **Learned force** ([`feh_jax._discovery.learned`][]), trained through the ODE with the
+   final fit's parameters fixed; its adequacy is an upper bound on what a closed form does.
+3. **Sparse regression** ([`feh_jax._discovery.sparse`][]) of the learned force sampled along
+   the fitted trajectories.
+4. **Refit** of the chosen terms (each an effect, [`feh_jax._discovery.closed_form`][])
+   through the ODE together with the final fit's free parameters, in one batched solve with
+   each term left out in turn. A term is kept when its amplitude is more than `n_sigma`
+   Gauss-Newton deviations from zero and leaving it out raises chi^2 by more than the BIC's
+   `threshold` plus its price $k\\ln n$; the kept terms are refitted alone when some are
+   dropped, and the final model is judged by the one adequacy test.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._adequacy import line_pattern
+from .._coordinates import chart
+from .._diagnosis.lanes import LaneSolver
+from .._diagnosis.line_starts import line_starts
+from .._fit import gauss_newton_cov, simulate_records
+from .._progress import Progress
+from .._verdict import judge
+from .closed_form import HEADER, class_source, effect_classes, expression
+from .learned import init_learned, train
+from .sparse import library, regress, terms
+
+__all__ = ["DiscoverSettings", "Discovery", "discover"]
+
+# The coefficient of a term whose distance from zero makes it significant.
+_AMPLITUDE = {"line": "A", "tanh": "F_c", "poly": "c"}
+
+
+@dataclasses.dataclass(frozen=True)
+class DiscoverSettings:
+    """How the discovery stage learns and regresses: `steps` Adam steps at rate `lr` and
+    network penalty `lam` (module `feh_jax._discovery.learned`); `width`, `depth` of the
+    network; `threshold` of the sparse regression (a fraction of the learned force's RMS);
+    `max_terms` terms refitted at most (the largest first); `max_iter` of the refit."""
+
+    steps: int = 150
+    lr: float = 2e-3
+    lam: float = 1.0
+    width: int = 16
+    depth: int = 2
+    threshold: float = 0.05
+    max_terms: int = 3
+    max_iter: int = 30
+
+
+@dataclasses.dataclass
+class Discovery:
+    """What the stage found: `status`; `learned` (the learned force's chi2 and adequacy,
+    and the residual lines it started from); `proposed` (the sparse regression's terms,
+    with the R^2 of the closed form against the learned force); `discovered` (the kept
+    terms: `expression`, `coefficients`, `sigma`, `delta_chi2`); `source` (the text of
+    discovered_effects.py); `fit`, `adequacy`, `model` of the final model (None when
+    nothing is kept); `samples` (the learned and closed-form forces along the fitted
+    trajectories, for the figures)."""
+
+    status: str
+    learned: dict = dataclasses.field(default_factory=dict)
+    proposed: list = dataclasses.field(default_factory=list)
+    discovered: list = dataclasses.field(default_factory=list)
+    source: str = ""
+    fit: object = None
+    adequacy: object = None
+    model: object = None
+    samples: dict = dataclasses.field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return {"status": self.status, "learned": self.learned, "proposed": self.proposed}
+
+
+def residual_lines(ctx, final) -> tuple:
+    """`(f, A)`: the fixed-frequency lines (Hz) that the final fit misses, and the tip force
+    (N) that gives each through the linear forced response."""
+    data, n_sigma = ctx.data, ctx.setup.settings.n_sigma
+    r = np.asarray(final.r).reshape(data.weight.shape)[:, 5:]
+    missed = [
+        [
+            ln
+            for j, ln in enumerate(data.found[i])
+            if data.valid[i, 5 + j] and abs(r[i, j]) > n_sigma
+        ]
+        for i in range(len(data.U))
+    ]
+    if not any(missed):
+        return [], []
+    D = float(ctx.setup.full.vi.D)
+    need = max(1, (len(data.U) + 1) // 2)  # a line of the rig is seen in most records
+    modal = ctx.setup.full.modal()
+    z1, zeta = float(modal.z_tip[0]), float(modal.zeta)
+    out_f, out_a = [], []
+    for f in line_starts("Hz", missed, data.U, data.f0, D, n_starts=2):
+        amps = [
+            ln["amplitude_m"]
+            * zeta
+            * abs((2 * np.pi * data.f0[i]) ** 2 - (2 * np.pi * f) ** 2)
+            / z1**2
+            for i, ls in enumerate(missed)
+            for ln in ls
+            if abs(ln["frequency_Hz"] - f) < 0.08
+        ]
+        if len(amps) >= need:
+            out_f.append(f)
+            out_a.append(float(np.median(amps)))
+    return out_f, out_a
+
+
+def discover(ctx, final, settings: DiscoverSettings, log, progress=True) -> Discovery:
+    """The stage (module docstring) from the diagnosis context `ctx` and its `final` fit."""
+    setup, data = ctx.setup, ctx.data
+    f_lines, a_lines = residual_lines(ctx, final)
+    log("discover: residual lines " + (", ".join(f"{f:.4g} Hz" for f in f_lines) or "none"))
+    lf = init_learned(setup.full, data.U, data.f0, data.a_ref, f_lines, a_lines,
+                      settings.width, settings.depth)  # fmt: skip
+    res = dataclasses.replace(ctx.residuals, model=setup.full.with_effect(lf), forward=False)
+    E, act = ctx.solver.batch([final.free])
+    theta, active = jnp.asarray(final.theta), act[0]
+    E = E[0][:, : len(final.free)]
+    lf, theta, hist = train(res, theta, active, E, lf, _grid(data), steps=settings.steps,
+                            lr=settings.lr, lam=settings.lam, progress=progress)  # fmt: skip
+    res = dataclasses.replace(res, model=setup.full.with_effect(lf))
+    w_learned = np.asarray(res.residuals(theta, active)[1])
+    ts, mask = ctx.compare[:2]
+    adq = _judge(ctx, w_learned, len(final.free))
+    learned = {"lines_Hz": [float(f) for f in np.asarray(lf.frequencies)],
+               "line_amplitudes_N": [float(a) for a in np.asarray(lf.amplitudes)],
+               "chi2_start": hist[0], "chi2": min(hist), "adequacy": adq.to_dict()}  # fmt: skip
+    log(
+        f"discover: the learned force takes chi2 from {hist[0]:.4g} to {min(hist):.4g}; lines "
+        + ", ".join(f"{f:.5g} Hz ({a:.3g} N)" for f, a in zip(learned["lines_Hz"],
+                                                            learned["line_amplitudes_N"], strict=True))
+    )  # fmt: skip
+    smp = _sample(res, theta, active, lf, np.asarray(lf.frequencies))
+    proposed = terms(smp["coef"], smp["names"], smp["groups"], smp["lines"], len(data.U),
+                     smp["rms"])[: settings.max_terms]  # fmt: skip
+    out = Discovery("nothing discovered", learned, [], samples=smp)
+    out.proposed = [{"expression": t.expression, "start": t.coefficients} for t in proposed]
+    if not proposed:
+        log("discover: the sparse regression keeps no term")
+        return out
+    log("discover: proposed " + "; ".join(t.expression for t in proposed))
+    values = np.asarray(res.values(theta, active))  # the trained fit's parameters
+    return _refit(ctx, final, values, proposed, settings, out, log, progress)
+
+
+def _grid(data):
+    """States (w m, dw m/s, U m/s) on which the network's output is penalised."""
+    a, f = float(np.mean(data.a_ref)), float(np.mean(data.f0))
+    g = np.linspace(-1.3, 1.3, 7)
+    W, V, U = np.meshgrid(g * a, g * 2 * np.pi * f * a, data.U, indexing="ij")
+    return np.stack([W.ravel(), V.ravel(), U.ravel()], axis=1)
+
+
+def _sample(res, theta, active, lf, lines) -> dict:
+    """The learned force along the fitted trajectories (compared window), its regression."""
+    model = res.chart.to_model(res.model, theta, res.table, active)
+    tr = simulate_records(model, res.table, res.U, res.rho_f, res.w0, res.ts, res.sim)
+    modal = model.modal()
+    N = model.n_modes
+    keep = np.asarray(res.mask) > 0
+    w = np.asarray(tr.w)[:, keep]
+    dw = np.asarray(tr.y[..., N : 2 * N] @ modal.z_tip)[:, keep]
+    R = w.shape[0]
+    t = np.broadcast_to(np.asarray(res.ts)[keep], w.shape)
+    U = np.broadcast_to(np.asarray(res.U)[:, None], w.shape)
+    rec = np.broadcast_to(np.arange(R)[:, None], w.shape)
+    flat = [np.ravel(x) for x in (w, dw, U, t, rec)]
+    F = np.asarray(jax.vmap(lf.tip_force)(*(jnp.asarray(x) for x in flat[:4])))
+    X, names, groups = library(*flat, lines, R)
+    coef = regress(X, F)
+    closed = X @ coef
+    r2 = 1 - float(np.sum((F - closed) ** 2) / max(np.sum((F - F.mean()) ** 2), 1e-300))
+    return {"w": flat[0], "dw": flat[1], "U": flat[2], "t": flat[3], "rec": flat[4],
+            "learned": F, "closed": closed, "r2": r2, "coef": coef, "names": names,
+            "groups": groups, "lines": lines, "rms": np.sqrt(np.mean(X**2, axis=0))}  # fmt: skip
+
+
+def _judge(ctx, w, n_free):
+    data, setup = ctx.data, ctx.setup
+    ts, mask, lset = ctx.compare
+    return judge(data.records, w, ts, mask, lset, setup.settings.window, n_free,
+                 setup.settings.max_lines, lambda found: line_pattern(found, data.U))  # fmt: skip
+
+
+def _refit(ctx, final, values, proposed, settings, out: Discovery, log, progress) -> Discovery:
+    """Refit the `proposed` terms through the ODE (module docstring, step 4), from the
+    parameter `values` (P,) of the trained fit."""
+    setup, data = ctx.setup, ctx.data
+    source = HEADER + "".join(class_source(t, i + 1) for i, t in enumerate(proposed))
+    classes = effect_classes(source)
+    effects = [classes[f"discovered_{i + 1}"](**t.coefficients) for i, t in enumerate(proposed)]
+    full = setup.full
+    for e in effects:
+        full = full.with_effect(e)
+    keys = [tuple(f"effects.{e.name}.{k}" for k in e.coefficients) for e in effects]
+    new = [p for k in keys for p in k]
+    paths = tuple(setup.paths) + tuple(new)
+    v0 = np.concatenate([values, [t.coefficients[k] for t in proposed for k in t.coefficients]])
+    ch = chart(full, paths, setup.table, float(np.max(data.U)), values=v0,
+               off=set(setup.cand_paths) | set(new), log=log)  # fmt: skip
+    res = dataclasses.replace(ctx.residuals, model=full, chart=ch)
+    all_free = tuple(final.free) + tuple(new)
+    lanes = [(all_free, np.zeros(len(paths)))] + [
+        (tuple(p for p in all_free if p not in k), np.zeros(len(paths))) for k in keys
+    ]
+    bar = Progress(settings.max_iter * 2, "discover: refitting", enabled=progress)
+    solver = LaneSolver(res, len(lanes), len(all_free), settings.max_iter, bar)
+    fits = solver.solve(lanes)
+    kept = _kept(ctx, fits, proposed, keys, paths, setup.settings, log)
+    if not kept:
+        solver.close()
+        out.status = "nothing discovered: no proposed term is significant"
+        return out
+    best = fits[0]
+    if len(kept) < len(proposed):
+        drop = {p for j, k in enumerate(keys) if j not in kept for p in k}
+        best = solver.solve([(tuple(p for p in all_free if p not in drop), np.zeros(len(paths)))])[
+            0
+        ]
+    solver.close()
+    std = gauss_newton_cov(best.J, best.D, best.chi2, data.n_res - best.J.shape[1])[1]
+    val = dict(zip(paths, best.values, strict=True))
+    sig = dict(zip(paths, std, strict=True))
+    source, model = HEADER, full
+    for j, t in enumerate(proposed):
+        e = effects[j]
+        if j not in kept:
+            model = model.without_effect(e.name)
+            continue
+        coef = {k: float(val[f"effects.{e.name}.{k}"]) for k in t.coefficients}
+        source += class_source(t, j + 1, coef)
+        out.discovered.append({"effect": e.name, "expression": expression(t, coef),
+                               "coefficients": coef,
+                               "sigma": {k: float(sig[f"effects.{e.name}.{k}"]) for k in coef},
+                               "delta_chi2": kept[j]})  # fmt: skip
+    effect_classes(source)  # the classes as written, fitted values their defaults
+    for p, v in val.items():
+        if p in model.parameter_paths():
+            model = model.set(p, float(v))
+    out.status = "discovered"
+    out.source, out.fit, out.model = source, best, model
+    out.adequacy = _judge(ctx, best.w, len(best.free))
+    log("discover: kept " + "; ".join(d["expression"] for d in out.discovered))
+    return out
+
+
+def _kept(ctx, fits, proposed, keys, paths, settings, log) -> dict:
+    """{term index: delta chi2} of the terms kept: significant amplitude, and a chi^2 rise
+    without them above the threshold plus their BIC price."""
+    full = fits[0]
+    std = gauss_newton_cov(full.J, full.D, full.chi2, ctx.data.n_res - full.J.shape[1])[1]
+    kept = {}
+    for j, t in enumerate(proposed):
+        amp = f"effects.discovered_{j + 1}.{_AMPLITUDE[t.kind]}"
+        i = paths.index(amp)
+        z = abs(full.values[i]) / max(std[i], 1e-300)
+        dchi = fits[j + 1].chi2 - full.chi2
+        price = settings.threshold + len(keys[j]) * np.log(ctx.data.n_res)
+        ok = z > settings.n_sigma and dchi > price
+        log(f"discover: {t.expression}: z = {z:.3g}, delta chi2 = {dchi:.4g}"
+            + ("" if ok else " (dropped)"))  # fmt: skip
+        if ok:
+            kept[j] = float(dchi)
+    return kept
+
+
+def attach(diagnosis, found: Discovery):
+    """`diagnosis` with the stage's findings: `discovery`, `discovered`, and, when a term
+    is kept, the final model's `params` and `adequacy` and a sentence in the verdict."""
+    from .._params import model_to_dict
+
+    diagnosis.discovery = found.to_dict()
+    diagnosis.discovered = found.discovered
+    diagnosis.discovery_samples = found.samples
+    learned = found.learned.get("adequacy", {})
+    if learned:
+        diagnosis.verdict += (
+            f" Discovery: a learned tip force takes chi2 from {found.learned['chi2_start']:.4g} to "
+            f"{found.learned['chi2']:.4g} ({learned.get('status', '')})"
+        )
+    if not found.discovered:
+        diagnosis.verdict += f"; {found.status}." if learned else ""
+        return diagnosis
+    diagnosis.discovered_source = found.source
+    diagnosis.params = model_to_dict(found.model)
+    diagnosis.adequacy = found.adequacy.to_dict() | {"verdict": found.adequacy.verdict}
+    diagnosis.verdict += (
+        "; discovered "
+        + "; ".join(
+            f"{d['expression']} (delta chi2 {d['delta_chi2']:.4g})" for d in found.discovered
+        )
+        + f"; the final model: {found.adequacy.verdict}."
+    )
+    return diagnosis
