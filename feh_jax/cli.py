@@ -378,6 +378,12 @@ def sweep(params, table, U, t1, method, out, overwrite, no_figures, strict):
     help="Comma list of signature features in chi2 (log_frequency, log_amplitude, offset, "
     "h2, h3, lines), or 'auto': the harmonics only when a record carries them above its noise.",
 )
+@click.option(
+    "--discover",
+    is_flag=True,
+    help="When the library leaves the data unexplained, learn the missing tip force and "
+    "propose its closed form (diagnosis.json 'discovered', discovered_effects.py).",
+)
 @_RESAMPLE
 @_MAX_GAP
 @_OUT_DIR
@@ -392,6 +398,7 @@ def diagnose(campaign, params, table, free, candidates, out, overwrite, **settin
 
     resample, max_gap = settings.pop("resample"), settings.pop("max_gap")
     no_figures, strict = settings.pop("no_figures"), settings.pop("strict")
+    discover = settings.pop("discover")
     features = settings.pop("features").strip()
     settings["features"] = None if features == "auto" else tuple(_split(features))
     try:
@@ -406,6 +413,7 @@ def diagnose(campaign, params, table, free, candidates, out, overwrite, **settin
             candidates=_split(candidates),
             settings=DiagnoseSettings(**settings),
             log=_log,
+            discover=discover,
         )
     except (ValueError, RuntimeError) as e:  # a solver failure: the library's message
         _fail(e)
@@ -415,11 +423,14 @@ def diagnose(campaign, params, table, free, candidates, out, overwrite, **settin
     fit = check_fit(d.model, camp, tb, window=settings["window"] + settings["transient"])
     msgs = list(dict.fromkeys(early + [str(i) for i in fit]))
     _save(os.path.join(out, "diagnosis.json"), d, msgs)
+    d.save_effects(out)
     save_params(d.model, os.path.join(out, "params.json"))
     if not no_figures:
         from . import plots
 
         plots.diagnosis_figures(d, out)
+        if d.discovery_samples:
+            plots.discovery_figure(d, os.path.join(out, "discovery.png"))
     folder.finish()
     _warnings(msgs, strict, out, printed=early)
     summary = {

@@ -513,3 +513,37 @@ def bifurcation_diagram(branch, path=None, ax=None, xlabel=None):
         return ax
     fig.tight_layout()
     return _save(fig, path)
+
+
+def discovery_figure(diag, path=None):
+    """The discovery stage of a [`Diagnosis`][] (`diagnose(..., discover=True)`): the
+    learned tip force against the chosen closed form along the fitted trajectory of each
+    record (N against t, s), and the gap (chi^2) of the library's model, the learned force
+    and the final model with the discovered terms. `path` None: for the screen."""
+    smp, disc = diag.discovery_samples, diag.discovery
+    if not smp:
+        return None
+    fig, axs = _subplots(path, 1, 2, figsize=(12, 3.6), width_ratios=(3, 1))
+    rec = np.asarray(smp["rec"])
+    for r in np.unique(rec)[:3]:
+        on = rec == r
+        t = np.asarray(smp["t"])[on]
+        line = axs[0].plot(t, 1e3 * np.asarray(smp["learned"])[on], lw=1,
+                           label=f"learned, U = {float(np.asarray(smp['U'])[on][0]):.3g} m/s")  # fmt: skip
+        axs[0].plot(t, 1e3 * np.asarray(smp["closed"])[on], "--", lw=1, color=line[0].get_color())
+    axs[0].set_xlabel("t (s)")
+    axs[0].set_ylabel("tip force (mN)")
+    axs[0].set_title(f"learned force (solid) and closed form (dashed), R^2 = {smp['r2']:.3f}",
+                     fontsize=9)  # fmt: skip
+    axs[0].legend(fontsize=7)
+    lib = disc.get("library_adequacy", {}).get("chi2", np.nan)
+    bars = {"library": lib, "learned": disc.get("learned", {}).get("chi2", np.nan)}
+    if diag.discovered:
+        bars["discovered"] = diag.adequacy.get("chi2", np.nan)
+    axs[1].bar(
+        list(bars), list(bars.values()), color=["tab:red", "tab:gray", "tab:blue"][: len(bars)]
+    )
+    axs[1].axhline(float(diag.adequacy.get("dof", 0) or 0), color="k", lw=0.8, ls=":")
+    axs[1].set_yscale("log")
+    axs[1].set_title("chi^2 (dotted: dof)", fontsize=9)
+    return _save(fig, path) if path is not None else fig

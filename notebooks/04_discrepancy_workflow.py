@@ -180,3 +180,25 @@ for c in PumpVibration.coefficients:
 assert not d_lib.adequacy["explained"]
 assert d_user.named_effects == ["pump_vibration"] and d_user.adequacy["explained"]
 assert abs(step["coefficients_final"]["f_p"] / 5.0 - 1) < 0.01
+
+# %% [markdown]
+# ## 7. Nobody wrote the effect: discovery
+# Without the user's class, `discover=True` takes over where the library stops. It adds a
+# learned tip force F(w, dw, U, t) to the library's best model, a small network plus a
+# Fourier term at each spectral line that no modelled motion explains (its phase free per
+# record: a record's time origin is arbitrary), and trains it through the ODE on the same
+# features. Then it samples the learned force along the fitted trajectories, regresses it
+# sparsely on a library of closed forms (polynomials, |dw| dw, tanh(dw/v), U-scalings,
+# sin/cos at the lines), refits the chosen terms through the ODE and keeps a term only when
+# it is significant and lowers chi^2. Each kept term is a NumPy expression in
+# `diagnosis.json` and an `AbstractEffect` class in `discovered_effects.py`.
+
+# %%
+found = fj.diagnose(paper, flume, table, settings=lines, candidates=lib, progress=False,
+                    discover=fj.DiscoverSettings(steps=80) if FAST else True)
+print(found.verdict)
+for term in found.discovered:
+    print(term["expression"], " sigma:", {k: f"{v:.2g}" for k, v in term["sigma"].items()})
+fig = plots.discovery_figure(found)
+plt.show()
+assert found.discovery["library_adequacy"]["status"] == "not explained"

@@ -10,8 +10,10 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from click.testing import CliRunner
 
 import feh_jax as fj
+from feh_jax.cli import main
 
 U3 = (0.55, 0.59, 0.63)
 FAST = fj.DiagnoseSettings(transient=2.0, window=6.0, max_effects=2)
@@ -71,24 +73,31 @@ def _r2_with_phase(t, hidden, A, f):
 
 def test_discovers_a_fixed_frequency_shake(model, table, tmp_path):
     """A pump's shake, 4 mN at 5 Hz, that no candidate explains (reduced: the candidates
-    the shake would be mistaken for are cut to lift_offset, three speeds, 20-s records):
-    the learned force closes the gap, the sparse regression proposes a line term, and the
-    refitted term is kept, the data explained, with its frequency within 1 % and its
-    amplitude within 20 %; diagnosis.json and discovered_effects.py hold it."""
+    the shake would be mistaken for are cut to lift_offset, three speeds, 20-s records),
+    through `feh-jax diagnose --discover`: the learned force closes the gap, the sparse
+    regression proposes a line term, and the refitted term is kept, the data explained,
+    with its frequency within 1 % and its amplitude within 20 %; diagnosis.json,
+    discovered_effects.py, params.json and the figure hold it."""
     truth = model.with_effect(Shake(F_s=4e-3, f_s=5.0))
     camp = fj.synthetic_campaign(truth, table, U3, T=20.0, fs=60.0, noise=2e-4, seed=3)
-    d = fj.diagnose(model, camp, table, candidates=["lift_offset"], settings=FAST,
-                    progress=False, discover=True)  # fmt: skip
-    print(d.verdict)
-    assert d.named_effects == []
-    assert len(d.discovered) == 1, d.discovery
-    (term,) = d.discovered
+    manifest = fj.save_campaign(camp, tmp_path / "camp")
+    out = tmp_path / "diag"
+    args = ["diagnose", str(manifest), "--out", str(out), "--window", "6", "--transient", "2"]
+    args += ["--max-effects", "2", "--candidates", "lift_offset", "--discover"]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 0, r.output
+    d = json.loads((out / "diagnosis.json").read_text())
+    print(d["verdict"])
+    assert d["named_effects"] == []
+    assert d["discovery"]["library_adequacy"]["status"] == "not explained"
+    assert len(d["discovered"]) == 1, d["discovery"]
+    (term,) = d["discovered"]
     c = term["coefficients"]
     assert abs(c["f"] / 5.0 - 1) < 0.01 and abs(abs(c["A"]) / 4e-3 - 1) < 0.2
     assert term["delta_chi2"] > 100 and set(term["sigma"]) == {"A", "f"}
-    assert d.adequacy["explained"], d.adequacy
+    assert d["adequacy"]["explained"], d["adequacy"]
     # The discovered force along a true trajectory (one compared window of each record).
-    t = np.arange(0.0, FAST.window, 1 / 60.0)
+    t = np.arange(0.0, 6.0, 1 / 60.0)
     r2 = _r2_with_phase(t, 4e-3 * np.sin(2 * np.pi * 5.0 * (t + 3.7)), c["A"], c["f"])
     assert r2 >= 0.9, r2
     # The expression is NumPy in t; the file's class is importable and in params.json.
@@ -96,14 +105,12 @@ def test_discovers_a_fixed_frequency_shake(model, table, tmp_path):
     ns = {k: getattr(np, k) for k in ("sin", "cos", "tanh", "exp", "abs", "sign", "sqrt", "pi")}
     vals = eval(term["expression"], ns | {"t": t0, "w": 0 * t0, "dw": 0 * t0, "U": 0.6})  # noqa: S307
     assert np.allclose(vals, c["A"] * np.sin(2 * np.pi * c["f"] * t0))
-    d.save(tmp_path / "diagnosis.json")
-    back = json.loads((tmp_path / "diagnosis.json").read_text())
-    assert back["discovered"][0]["expression"] == term["expression"]
-    assert term["effect"] in back["params"]["effects"]
-    spec = importlib.util.spec_from_file_location("disc", tmp_path / "discovered_effects.py")
+    assert term["effect"] in json.loads((out / "params.json").read_text())["effects"]
+    spec = importlib.util.spec_from_file_location("disc", out / "discovered_effects.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     assert issubclass(getattr(mod, "Discovered" + term["effect"].split("_")[1]), fj.AbstractEffect)
+    assert (out / "discovery.png").stat().st_size > 0
 
 
 def test_null_case_discovers_nothing(model, table):

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 
 import numpy as np
@@ -80,10 +81,13 @@ class Diagnosis:
         """Write `diagnosis.json` (strict JSON: an infinite z-score is written as null) and,
         when terms were discovered, `discovered_effects.py` beside it."""
         write_json(path, self.to_dict())
-        if self.discovered_source:
-            from pathlib import Path
+        self.save_effects(os.path.dirname(os.fspath(path)) or ".")
 
-            (Path(path).parent / "discovered_effects.py").write_text(self.discovered_source)
+    def save_effects(self, folder) -> None:
+        """Write `discovered_effects.py` into `folder` when terms were discovered."""
+        if self.discovered_source:
+            with open(os.path.join(folder, "discovered_effects.py"), "w") as f:
+                f.write(self.discovered_source)
 
 
 def report(

@@ -283,7 +283,7 @@ def attach(diagnosis, found: Discovery):
     is kept, the final model's `params` and `adequacy` and a sentence in the verdict."""
     from .._params import model_to_dict
 
-    diagnosis.discovery = found.to_dict()
+    diagnosis.discovery = found.to_dict() | {"library_adequacy": dict(diagnosis.adequacy)}
     diagnosis.discovered = found.discovered
     diagnosis.discovery_samples = found.samples
     learned = found.learned.get("adequacy", {})

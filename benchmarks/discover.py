@@ -1,0 +1,81 @@
+"""Benchmarks of the discovery stage (issue 21): generated campaigns whose missing effect
+is not in the library, diagnosed with `discover=True`.
+
+Cases: `shake5`, a fixed-frequency tip force 4 mN sin(2 pi 5 Hz t) on the default model,
+five speeds, 45-s records at 60 frames/s, every library candidate, the default settings
+(the issue's timing case, < 15 min on the 2-core machine); `shake3`, the reduced test case
+(three speeds, 20-s records, lift_offset the only candidate, 6-s windows); `null3` the
+default model's own data. Per case: the expression found, chi2/dof before and after,
+the frequency and amplitude errors, and the wall time.
+
+    python benchmarks/discover.py shake5 [--out benchmarks/discover.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+import time
+
+import feh_jax as fj
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
+from test_discover import Shake  # noqa: E402  (the user effect of the tests)
+
+U3 = (0.55, 0.59, 0.63)
+U5 = (0.55, 0.57, 0.59, 0.61, 0.63)
+FAST = fj.DiagnoseSettings(transient=2.0, window=6.0, max_effects=2)
+
+
+def case(name, model, table):
+    shake = model.with_effect(Shake(F_s=4e-3, f_s=5.0))
+    if name == "shake5":
+        camp = fj.synthetic_campaign(shake, table, U5, T=45.0, fs=60.0, noise=2e-4, seed=21)
+        return camp, {}, {"A": 4e-3, "f": 5.0}
+    if name == "shake3":
+        camp = fj.synthetic_campaign(shake, table, U3, T=20.0, fs=60.0, noise=2e-4, seed=3)
+        return camp, {"candidates": ["lift_offset"], "settings": FAST}, {"A": 4e-3, "f": 5.0}
+    if name == "null3":
+        camp = fj.synthetic_campaign(model, table, U3, T=20.0, fs=60.0, noise=2e-4, seed=6)
+        return camp, {"candidates": ["lift_offset"], "settings": FAST}, {}
+    raise SystemExit(f"unknown case {name!r}")
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("case")
+    ap.add_argument("--out", default="benchmarks/discover.json")
+    args = ap.parse_args()
+    model, table = fj.default_model(), fj.default_table()
+    camp, kw, truth = case(args.case, model, table)
+    t0 = time.perf_counter()
+    d = fj.diagnose(model, camp, table, discover=True, progress=True, log=print, **kw)
+    wall = time.perf_counter() - t0
+    out = {
+        "named_effects": d.named_effects,
+        "library_adequacy": {
+            k: d.discovery.get("library_adequacy", d.adequacy).get(k)
+            for k in ("chi2", "dof", "p_value", "status")
+        },
+        "learned": {k: v for k, v in d.discovery.get("learned", {}).items() if k != "adequacy"},
+        "proposed": d.discovery.get("proposed"),
+        "discovered": d.discovered,
+        "adequacy": {k: d.adequacy.get(k) for k in ("chi2", "dof", "p_value", "status")},
+        "wall_time_s": wall,
+    }
+    for term in d.discovered:
+        c = term["coefficients"]
+        if "f" in c and truth:
+            out["frequency_error"] = c["f"] / truth["f"] - 1
+            out["amplitude_error"] = abs(c["A"]) / truth["A"] - 1
+    path = pathlib.Path(args.out)
+    allres = json.loads(path.read_text()) if path.exists() else {}
+    allres[args.case] = out
+    path.write_text(json.dumps(allres, indent=1, default=float) + "\n")
+    print(json.dumps(out, indent=1, default=float))
+
+
+if __name__ == "__main__":
+    main()
