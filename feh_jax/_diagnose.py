@@ -128,6 +128,8 @@ def diagnose(
     out = report(ctx, rounds, located, checked, t_start)
     if discover and out.adequacy.get("status") == "not explained":
         settings = discover if isinstance(discover, DiscoverSettings) else DiscoverSettings()
-        out = attach(out, discover_stage(ctx, checked.final, settings, log, progress))
+        # From the calibrated starting model: an effect named only to absorb part of the
+        # missing force (vortex shedding for a shake) would hold the learned force's place.
+        out = attach(out, discover_stage(ctx, rounds[0].current, settings, log, progress))
         out.wall_time_s = time.perf_counter() - t_start
     return out

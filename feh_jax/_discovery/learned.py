@@ -1,7 +1,7 @@
 r"""The learned tip force of the discovery stage and its training through the ODE.
 
-$$F_\theta(w, \dot w, U, t) = F_s\,\mathrm{MLP}_\theta(w/a, \dot w/(2\pi f_0 a), U/U_{max})
-  + \sum_l A_l \sin(2\pi f_l t + \varphi_{r,l}),$$
+$$F_\theta(w, \dot w, U, t) = F_s\,\mathrm{MLP}_\theta(w/a, \dot w/(2\pi f_0 a), U/U_{max},
+  \tanh(\dot w/v_r)) + \sum_l A_l \sin(2\pi f_l t + \varphi_{r,l}),$$
 
 a small network (equinox MLP, its last layer started at zero: the force starts absent) plus
 one Fourier term per residual spectral line that no modelled motion explains, each with a
@@ -9,6 +9,9 @@ shared amplitude $A_l$ (N) and frequency $f_l$ (Hz, started at the line) and a p
 $\varphi_{r,l}$ per record $r$: a record's time origin is arbitrary, so the phase is a
 nuisance. $a$ (m) and $f_0$ (Hz) are the records' mean amplitude and fundamental, $F_s$
 (N) the force that moves the tip by $a$ quasi-statically, $\zeta\omega_0^2 a/z_1(L)^2$.
+The fourth input, $\tanh(\dot w/v_r)$ with $v_r$ = 3 mm/s, lets a small network form the
+step of dry friction, a hundredth of the velocity range wide, that its smooth units cannot
+form in a few hundred steps.
 
 **Training** (optax Adam, reverse mode through the fixed-step solve) minimises
 $$\chi^2(\theta) + \lambda\,n\,\overline{(F_{MLP}/F_s)^2},$$
@@ -38,6 +41,7 @@ __all__ = ["LearnedForce", "init_learned", "train"]
 # basin is a fraction of a percent wide (`feh_jax._diagnosis.propose`), so an optimiser step
 # of order 0.01 must move it by 1e-5, not by a percent.
 _F_STEP = 1e-3
+_V_REF = 3e-3  # m/s: the smoothing of the network's friction input
 
 
 class LearnedForce(AbstractEffect):
@@ -56,7 +60,8 @@ class LearnedForce(AbstractEffect):
 
     def network(self, w, dw, U):
         """The network's part of the force (N)."""
-        return self.F_s * self.mlp(jnp.stack([w, dw, U]) / self.scale_in)[0]
+        x = jnp.stack([w, dw, U]) / self.scale_in
+        return self.F_s * self.mlp(jnp.append(x, jnp.tanh(dw / _V_REF)))[0]
 
     def lines(self, U, t):
         """The Fourier part (N), with the phases of the record at speed `U` (m/s)."""
@@ -88,7 +93,7 @@ def init_learned(model, U, f0, a_ref, line_f, line_amp, width=16, depth=2, seed=
     z1, zeta = float(modal.z_tip[0]), float(modal.zeta)
     a, f = float(np.mean(a_ref)), float(np.mean(f0))
     F_s = zeta * (2 * np.pi * f) ** 2 * a / z1**2
-    mlp = eqx.nn.MLP(3, 1, width, depth, activation=jnp.tanh, key=jax.random.PRNGKey(seed))
+    mlp = eqx.nn.MLP(4, 1, width, depth, activation=jnp.tanh, key=jax.random.PRNGKey(seed))
     last = mlp.layers[-1]
     mlp = eqx.tree_at(lambda m: (m.layers[-1].weight, m.layers[-1].bias), mlp,
                       (jnp.zeros_like(last.weight), jnp.zeros_like(last.bias)))  # fmt: skip

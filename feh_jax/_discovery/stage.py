@@ -1,7 +1,14 @@
 """The `discover` stage of a diagnosis, after the rounds and checks: learn the missing tip
 force, propose its closed form, refit it through the ODE, and keep what is significant.
 
-1. **Residual lines**: the tracked extra lines that the final model misses (their feature
+The stage starts from the calibrated starting model (round 0's), not from the library's
+final one: on data the library does not explain, an effect named only to absorb part of
+the missing force (vortex shedding and added mass for a 5-Hz shake, measured on the
+five-speed benchmark: the learned force then stopped at chi2 3530 with the line at a
+fifth of its force) would hold the learned force's place. The final model is the starting
+model with the kept terms; the library's names stay in the report.
+
+1. **Residual lines**: the tracked extra lines that the starting model misses (their feature
    more than `n_sigma` of the scatter off), read as forcings at a fixed frequency
    (`feh_jax._diagnosis.line_starts`), each started with the amplitude of the linear forced
    response that gives the line.
@@ -232,6 +239,10 @@ def _refit(ctx, final, values, proposed, settings, out: Discovery, log, progress
             0
         ]
     solver.close()
+    if best.chi2 > final.chi2 - setup.settings.threshold:  # no better than without them
+        log(f"discover: the refit's chi2 {best.chi2:.4g} does not improve on {final.chi2:.4g}")
+        out.status = "nothing discovered: the refitted terms do not improve the fit"
+        return out
     std = gauss_newton_cov(best.J, best.D, best.chi2, data.n_res - best.J.shape[1])[1]
     val = dict(zip(paths, best.values, strict=True))
     sig = dict(zip(paths, std, strict=True))
@@ -251,6 +262,9 @@ def _refit(ctx, final, values, proposed, settings, out: Discovery, log, progress
     for p, v in val.items():
         if p in model.parameter_paths():
             model = model.set(p, float(v))
+    for c in setup.candidates:  # the candidates not in the final fit are absent
+        if not set(setup.keys(c)) & set(best.free):
+            model = model.without_effect(c)
     out.status = "discovered"
     out.source, out.fit, out.model = source, best, model
     out.adequacy = _judge(ctx, best.w, len(best.free))
