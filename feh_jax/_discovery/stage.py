@@ -41,7 +41,7 @@ from .._progress import Progress
 from .._verdict import judge
 from .closed_form import HEADER, class_source, effect_classes, expression
 from .learned import init_learned, train
-from .sparse import library, regress, terms
+from .sparse import Term, library, regress, terms
 
 __all__ = ["DiscoverSettings", "Discovery", "discover"]
 
@@ -131,11 +131,12 @@ def discover(ctx, final, settings: DiscoverSettings, log, progress=True) -> Disc
     setup, data = ctx.setup, ctx.data
     f_lines, a_lines = residual_lines(ctx, final)
     log("discover: residual lines " + (", ".join(f"{f:.4g} Hz" for f in f_lines) or "none"))
+    theta, f_lines, a_lines = _line_prefit(ctx, final, f_lines, a_lines, settings, log, progress)
     lf = init_learned(setup.full, data.U, data.f0, data.a_ref, f_lines, a_lines,
                       settings.width, settings.depth)  # fmt: skip
     res = dataclasses.replace(ctx.residuals, model=setup.full.with_effect(lf), forward=False)
     E, act = ctx.solver.batch([final.free])
-    theta, active = jnp.asarray(final.theta), act[0]
+    theta, active = jnp.asarray(theta), act[0]
     E = E[0][:, : len(final.free)]
     lf, theta, hist = train(res, theta, active, E, lf, _grid(data), steps=settings.steps,
                             lr=settings.lr, lam=settings.lam, progress=progress)  # fmt: skip
@@ -207,19 +208,7 @@ def _refit(ctx, final, values, proposed, settings, out: Discovery, log, progress
     """Refit the `proposed` terms through the ODE (module docstring, step 4), from the
     parameter `values` (P,) of the trained fit."""
     setup, data = ctx.setup, ctx.data
-    source = HEADER + "".join(class_source(t, i + 1) for i, t in enumerate(proposed))
-    classes = effect_classes(source)
-    effects = [classes[f"discovered_{i + 1}"](**t.coefficients) for i, t in enumerate(proposed)]
-    full = setup.full
-    for e in effects:
-        full = full.with_effect(e)
-    keys = [tuple(f"effects.{e.name}.{k}" for k in e.coefficients) for e in effects]
-    new = [p for k in keys for p in k]
-    paths = tuple(setup.paths) + tuple(new)
-    v0 = np.concatenate([values, [t.coefficients[k] for t in proposed for k in t.coefficients]])
-    ch = chart(full, paths, setup.table, float(np.max(data.U)), values=v0,
-               off=set(setup.cand_paths) | set(new), log=log)  # fmt: skip
-    res = dataclasses.replace(ctx.residuals, model=full, chart=ch)
+    res, effects, full, keys, new, paths = _with_terms(ctx, values, proposed, log)
     all_free = tuple(final.free) + tuple(new)
     lanes = [(all_free, np.zeros(len(paths)))] + [
         (tuple(p for p in all_free if p not in k), np.zeros(len(paths))) for k in keys
@@ -270,6 +259,54 @@ def _refit(ctx, final, values, proposed, settings, out: Discovery, log, progress
     out.adequacy = _judge(ctx, best.w, len(best.free))
     log("discover: kept " + "; ".join(d["expression"] for d in out.discovered))
     return out
+
+
+def _with_terms(ctx, values, proposed, log):
+    """The campaign's residuals with the `proposed` terms as effects (their starts), the
+    columns `values` (P,) the starts of the diagnosis's own."""
+    setup, data = ctx.setup, ctx.data
+    source = HEADER + "".join(class_source(t, i + 1) for i, t in enumerate(proposed))
+    classes = effect_classes(source)
+    effects = [classes[f"discovered_{i + 1}"](**t.coefficients) for i, t in enumerate(proposed)]
+    full = setup.full
+    for e in effects:
+        full = full.with_effect(e)
+    keys = [tuple(f"effects.{e.name}.{k}" for k in e.coefficients) for e in effects]
+    new = [p for k in keys for p in k]
+    paths = tuple(setup.paths) + tuple(new)
+    v0 = np.concatenate([values, [t.coefficients[k] for t in proposed for k in t.coefficients]])
+    ch = chart(full, paths, setup.table, float(np.max(data.U)), values=v0,
+               off=set(setup.cand_paths) | set(new), log=log)  # fmt: skip
+    res = dataclasses.replace(ctx.residuals, model=full, chart=ch)
+    return res, effects, full, keys, new, paths
+
+
+def _line_prefit(ctx, base, f_lines, a_lines, settings, log, progress):
+    """Least squares (Levenberg-Marquardt) of the Fourier part alone with the base fit's
+    free parameters, before the network: a line's force and the limit cycle's parameters
+    are stiff for a first-order optimiser (Adam oscillated between chi2 3e5 and 3e4 on the
+    five-speed shake). The frequencies are held in a first solve. **Returns:** `(theta,
+    f, A)`: the base chart's coordinates and the lines' frequencies (Hz) and forces (N)."""
+    if not f_lines:
+        return base.theta, f_lines, a_lines
+    lines = [Term("line", "A * sin(2 * pi * f * t)", {"A": a, "f": f}, ())
+             for f, a in zip(f_lines, a_lines, strict=True)]  # fmt: skip
+    res, _, _, keys, new, paths = _with_terms(ctx, base.values, lines, log)
+    amps = tuple(k[0] for k in keys)
+    free = tuple(base.free) + amps
+    bar = Progress(settings.max_iter * 2, "discover: fitting the lines", enabled=progress)
+    solver = LaneSolver(res, 1, len(free) + len(keys), settings.max_iter, bar)
+    th = solver.solve([(free, np.zeros(len(paths)))], [tuple(k[1] for k in keys)])[0].theta
+    fit = solver.solve([(tuple(base.free) + tuple(new), th)])[0]
+    solver.close()
+    log(f"discover: the lines alone take chi2 from {base.chi2:.4g} to {fit.chi2:.4g}")
+    val = dict(zip(paths, fit.values, strict=True))
+    theta = np.asarray(base.theta).copy()
+    x = ctx.residuals.chart.to_coordinates(fit.values[: len(ctx.setup.paths)])
+    for p in base.free:
+        i = ctx.setup.paths.index(p)
+        theta[i] = x[i]
+    return theta, [val[k[1]] for k in keys], [val[k[0]] for k in keys]
 
 
 def _kept(ctx, fits, proposed, keys, paths, settings, log) -> dict:
