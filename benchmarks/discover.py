@@ -4,7 +4,9 @@ is not in the library, diagnosed with `discover=True`.
 Cases: `shake5`, a fixed-frequency tip force 4 mN sin(2 pi 5 Hz t) on the default model,
 five speeds, 45-s records at 60 frames/s, every library candidate, the default settings
 (the issue's timing case, < 15 min on the 2-core machine); `shake3`, the reduced test case
-(three speeds, 20-s records, lift_offset the only candidate, 6-s windows); `null3` the
+(three speeds, 20-s records, lift_offset the only candidate, 6-s windows); `friction3`
+dry friction -F_c tanh(dw / 3 mm/s) in the reduced setting (F_c = 2 mN, or
+`friction3:F_c`); `null3` the
 default model's own data. Per case: the expression found, chi2/dof before and after,
 the frequency and amplitude errors, and the wall time.
 
@@ -18,11 +20,28 @@ import json
 import pathlib
 import sys
 import time
+from typing import ClassVar
+
+import equinox as eqx
+import jax.numpy as jnp
 
 import feh_jax as fj
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
 from test_discover import Shake  # noqa: E402  (the user effect of the tests)
+
+
+class Friction(fj.AbstractEffect):
+    """Dry friction at the tip, -F_c tanh(dw / v_s) (N, m/s)."""
+
+    name: ClassVar[str] = "bench_friction"
+    coefficients: ClassVar[tuple] = ("F_c", "v_s")
+    F_c: float = eqx.field(converter=float, default=0.0)
+    v_s: float = eqx.field(converter=float, default=3e-3)
+
+    def force(self, ctx):
+        return -self.F_c * jnp.tanh(ctx.dw_tip / self.v_s) * ctx.modal.z_tip
+
 
 U3 = (0.55, 0.59, 0.63)
 U5 = (0.55, 0.57, 0.59, 0.61, 0.63)
@@ -37,6 +56,11 @@ def case(name, model, table):
     if name == "shake3":
         camp = fj.synthetic_campaign(shake, table, U3, T=20.0, fs=60.0, noise=2e-4, seed=3)
         return camp, {"candidates": ["lift_offset"], "settings": FAST}, {"A": 4e-3, "f": 5.0}
+    if name.startswith("friction3"):  # friction3 or friction3:F_c
+        F_c = float(name.split(":")[1]) if ":" in name else 2e-3
+        truth = model.with_effect(Friction(F_c=F_c, v_s=3e-3))
+        camp = fj.synthetic_campaign(truth, table, U3, T=20.0, fs=60.0, noise=2e-4, seed=4)
+        return camp, {"candidates": ["lift_offset"], "settings": FAST}, {}
     if name == "null3":
         camp = fj.synthetic_campaign(model, table, U3, T=20.0, fs=60.0, noise=2e-4, seed=6)
         return camp, {"candidates": ["lift_offset"], "settings": FAST}, {}
