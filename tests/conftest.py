@@ -85,6 +85,7 @@ _SLOW = {
         "test_user_candidate_composes_and_its_frequency_starts_from_the_line",
         "test_discovers_a_fixed_frequency_shake",
         "test_null_case_discovers_nothing",
+        "test_in_library_case_discovers_nothing",
     },
     "test_calibrate.py": {
         "test_noise_free_recovery_within_1_percent",

@@ -118,3 +118,14 @@ def test_null_case_discovers_nothing(model, table):
     d = fj.diagnose(model, camp, table, candidates=["lift_offset"], settings=FAST,
                     progress=False, discover=True)  # fmt: skip
     assert d.adequacy["explained"] and d.discovered == []
+
+
+def test_in_library_case_discovers_nothing(model, table):
+    """Cubic stiffness, in the library (reduced: two candidates): named, explained, and
+    the discovery adds nothing."""
+    truth = model.with_effect(fj.CubicStiffness(k3=1.5e6))
+    camp = fj.synthetic_campaign(truth, table, U3, T=20.0, fs=60.0, noise=3e-4, seed=2)
+    d = fj.diagnose(model, camp, table, candidates=["cubic_stiffness", "lift_offset"],
+                    settings=FAST, progress=False, discover=True)  # fmt: skip
+    assert d.named_effects == ["cubic_stiffness"]
+    assert d.adequacy["explained"] and d.discovered == []
