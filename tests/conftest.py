@@ -87,6 +87,12 @@ _SLOW = {
         "test_load_sweep_finds_the_optimum_load",
     },
     "test_diagnose.py": "all but test_bad_input",
+    "test_discover.py": {
+        "test_user_candidate_composes_and_its_frequency_starts_from_the_line",
+        "test_discovers_a_fixed_frequency_shake",
+        "test_null_case_discovers_nothing",
+        "test_in_library_case_discovers_nothing",
+    },
     "test_calibrate.py": {
         "test_noise_free_recovery_within_1_percent",
         "test_divergent_start_recovers_never_nan",

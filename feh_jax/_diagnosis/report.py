@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 
 import numpy as np
@@ -38,7 +39,14 @@ class Diagnosis:
     goodness-of-fit test of the final model against the records' scatter: `chi2`, `dof`,
     `p_value`, `explained`, `unexplained` with z-scores, see [`feh_jax.adequacy`][]). A
     round's `best_not_named` holds a best candidate refused as insignificant or implausible,
-    with its numbers.
+    with its numbers. `skipped`: the candidates passed that the model already carries
+    (not tried). With `discover=True` on data the library leaves unexplained: `discovery`
+    (the learned force's gap and the sparse regression's proposal) and `discovered` (per
+    kept term: `effect`, `expression`, `coefficients`, `sigma`, `delta_chi2`); `params` and
+    `adequacy` are then the final model's (the calibrated start plus the discovered terms;
+    `named_effects` is then empty and the library's picks are in `discovery["library_named"]`),
+    and `save` writes
+    their classes beside the JSON file (`discovered_effects.py`).
     """
 
     steps: list
@@ -55,20 +63,34 @@ class Diagnosis:
     starts: dict = dataclasses.field(default_factory=dict)
     adequacy: dict = dataclasses.field(default_factory=dict)
     removed: list = dataclasses.field(default_factory=list)
+    skipped: list = dataclasses.field(default_factory=list)
+    discovery: dict = dataclasses.field(default_factory=dict)
+    discovered: list = dataclasses.field(default_factory=list)
     spectra: dict = dataclasses.field(default_factory=dict, repr=False)
+    discovered_source: str = dataclasses.field(default="", repr=False)
+    discovery_samples: dict = dataclasses.field(default_factory=dict, repr=False)
 
     @property
     def model(self) -> Harvester:
         return model_from_dict(self.params, source="diagnosis")
 
     def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        d.pop("spectra")
+        d = dataclasses.asdict(dataclasses.replace(self, spectra={}, discovery_samples={}))
+        for k in ("spectra", "discovered_source", "discovery_samples"):
+            d.pop(k)
         return d
 
     def save(self, path) -> None:
-        """Write `diagnosis.json` (strict JSON: an infinite z-score is written as null)."""
+        """Write `diagnosis.json` (strict JSON: an infinite z-score is written as null) and,
+        when terms were discovered, `discovered_effects.py` beside it."""
         write_json(path, self.to_dict())
+        self.save_effects(os.path.dirname(os.fspath(path)) or ".")
+
+    def save_effects(self, folder) -> None:
+        """Write `discovered_effects.py` into `folder` when terms were discovered."""
+        if self.discovered_source:
+            with open(os.path.join(folder, "discovered_effects.py"), "w") as f:
+                f.write(self.discovered_source)
 
 
 def report(
@@ -133,6 +155,7 @@ def report(
             if v != [{}]
         },
         spectra=_spectra(ctx, first, final),
+        skipped=list(setup.skipped),
     )
 
 
@@ -152,6 +175,7 @@ def no_signal(setup: Setup, reason: str, t_start: float) -> Diagnosis:
         lines=[],
         wall_time_s=time.perf_counter() - t_start,
         adequacy={"explained": False, "status": "no signal", "verdict": reason},
+        skipped=list(setup.skipped),
     )
 
 

@@ -1,0 +1,132 @@
+"""Discovery beyond the library (issue 21): a user's candidates compose with the library's,
+and a frequency coefficient starts from the residual spectral lines; reduced proofs of the
+discovery stage on generated campaigns (three speeds, 20-s records)."""
+
+import importlib.util
+import json
+from typing import ClassVar
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+import feh_jax as fj
+from feh_jax.cli import main
+
+U3 = (0.55, 0.59, 0.63)
+FAST = fj.DiagnoseSettings(transient=2.0, window=6.0, max_effects=2)
+
+
+class Shake(fj.AbstractEffect):
+    """A user's fixed-frequency tip force F_s sin(2 pi f_s t) (N, Hz): a pump's vibration."""
+
+    name: ClassVar[str] = "test_shake"
+    coefficients: ClassVar[tuple] = ("F_s", "f_s")
+    meta: ClassVar[dict] = {
+        "F_s": fj.Coefficient(scale=1e-3, unit="N"),
+        "f_s": fj.Coefficient(transform="log", sign=1, positive=True, unit="Hz", lines="Hz"),
+    }
+    F_s: float = eqx.field(converter=float, default=0.0)
+    f_s: float = eqx.field(converter=float, default=5.0)
+
+    def force(self, ctx):
+        return self.F_s * jnp.sin(2 * jnp.pi * self.f_s * ctx.t) * ctx.modal.z_tip
+
+
+def test_coefficient_lines_is_checked():
+    with pytest.raises(ValueError, match="lines must be one of"):
+        fj.Coefficient(lines="rad/s")
+    assert fj.VortexShedding.info("St").lines == "strouhal"
+
+
+def test_user_candidate_composes_and_its_frequency_starts_from_the_line(model, table):
+    """`[*fj.CANDIDATES, MyEffect(...)]` on the default model: the candidates it carries are
+    skipped and listed; the user's shake, started 2 % off (4.9 Hz for 5.0 Hz), starts from
+    the line instead, is named alone, and its frequency is recovered within 0.5 %."""
+    truth = model.with_effect(Shake(F_s=4e-3, f_s=5.0))
+    camp = fj.synthetic_campaign(truth, table, U3, T=20.0, fs=60.0, noise=2e-4, seed=3)
+    cands = [*fj.CANDIDATES, Shake(f_s=4.9)]
+    d = fj.diagnose(model, camp, table, candidates=cands, settings=FAST, progress=False)
+    print(d.verdict)
+    assert set(d.skipped) == {"fluid_beam_velocity", "fluid_beam_position"}
+    assert any(abs(s["effects.test_shake.f_s"] / 5.0 - 1) < 0.005 for s in d.starts["test_shake"])
+    assert d.named_effects == ["test_shake"]
+    c = d.steps[0]["coefficients_final"]
+    assert abs(c["f_s"] / 5.0 - 1) < 0.005
+    assert abs(abs(c["F_s"]) / 4e-3 - 1) < 0.2
+    assert d.adequacy["explained"], d.adequacy
+    with pytest.raises(ValueError, match="no candidate left"):
+        fj.diagnose(model, camp, table, candidates=["fluid_beam_velocity"], progress=False)
+
+
+def _r2_with_phase(t, hidden, A, f):
+    """R^2 of A sin(2 pi f t + phi) against `hidden`, the phase phi a nuisance (a record's
+    time origin is arbitrary): phi by least squares."""
+    s, c = np.sin(2 * np.pi * f * t), np.cos(2 * np.pi * f * t)
+    a, b = np.linalg.lstsq(np.stack([s, c], 1), hidden, rcond=None)[0]
+    phi = np.arctan2(b, a)
+    model = A * np.sin(2 * np.pi * f * t + phi) * np.sign(a * np.cos(phi) + b * np.sin(phi))
+    return 1 - np.sum((hidden - model) ** 2) / np.sum((hidden - hidden.mean()) ** 2)
+
+
+def test_discovers_a_fixed_frequency_shake(model, table, tmp_path):
+    """A pump's shake, 4 mN at 5 Hz, that no candidate explains (reduced: the candidates
+    the shake would be mistaken for are cut to lift_offset, three speeds, 20-s records),
+    through `feh-jax diagnose --discover`: the learned force closes the gap, the sparse
+    regression proposes a line term, and the refitted term is kept, the data explained,
+    with its frequency within 1 % and its amplitude within 20 %; diagnosis.json,
+    discovered_effects.py, params.json and the figure hold it."""
+    truth = model.with_effect(Shake(F_s=4e-3, f_s=5.0))
+    camp = fj.synthetic_campaign(truth, table, U3, T=20.0, fs=60.0, noise=2e-4, seed=3)
+    manifest = fj.save_campaign(camp, tmp_path / "camp")
+    out = tmp_path / "diag"
+    args = ["diagnose", str(manifest), "--out", str(out), "--window", "6", "--transient", "2"]
+    args += ["--max-effects", "2", "--candidates", "lift_offset", "--discover"]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 0, r.output
+    d = json.loads((out / "diagnosis.json").read_text())
+    print(d["verdict"])
+    # The final model is the start plus the discovered term; the library's picks apart.
+    assert d["named_effects"] == [] and isinstance(d["discovery"]["library_named"], list)
+    assert d["discovery"]["library_adequacy"]["status"] == "not explained"
+    assert len(d["discovered"]) == 1, d["discovery"]
+    (term,) = d["discovered"]
+    c = term["coefficients"]
+    assert abs(c["f"] / 5.0 - 1) < 0.01 and abs(abs(c["A"]) / 4e-3 - 1) < 0.2
+    assert term["delta_chi2"] > 100 and set(term["sigma"]) == {"A", "f"}
+    assert d["adequacy"]["explained"], d["adequacy"]
+    # The discovered force along a true trajectory (one compared window of each record).
+    t = np.arange(0.0, 6.0, 1 / 60.0)
+    r2 = _r2_with_phase(t, 4e-3 * np.sin(2 * np.pi * 5.0 * (t + 3.7)), c["A"], c["f"])
+    assert r2 >= 0.9, r2
+    # The expression is NumPy in t; the file's class is importable and in params.json.
+    t0 = np.linspace(0, 1, 5)
+    ns = {k: getattr(np, k) for k in ("sin", "cos", "tanh", "exp", "abs", "sign", "sqrt", "pi")}
+    vals = eval(term["expression"], ns | {"t": t0, "w": 0 * t0, "dw": 0 * t0, "U": 0.6})  # noqa: S307
+    assert np.allclose(vals, c["A"] * np.sin(2 * np.pi * c["f"] * t0))
+    assert term["effect"] in json.loads((out / "params.json").read_text())["effects"]
+    spec = importlib.util.spec_from_file_location("disc", out / "discovered_effects.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert issubclass(getattr(mod, "Discovered" + term["effect"].split("_")[1]), fj.AbstractEffect)
+    assert (out / "discovery.png").stat().st_size > 0
+
+
+def test_null_case_discovers_nothing(model, table):
+    camp = fj.synthetic_campaign(model, table, U3, T=20.0, fs=60.0, noise=2e-4, seed=6)
+    d = fj.diagnose(model, camp, table, candidates=["lift_offset"], settings=FAST,
+                    progress=False, discover=True)  # fmt: skip
+    assert d.adequacy["explained"] and d.discovered == []
+
+
+def test_in_library_case_discovers_nothing(model, table):
+    """Cubic stiffness, in the library (reduced: two candidates): named, explained, and
+    the discovery adds nothing."""
+    truth = model.with_effect(fj.CubicStiffness(k3=1.5e6))
+    camp = fj.synthetic_campaign(truth, table, U3, T=20.0, fs=60.0, noise=3e-4, seed=2)
+    d = fj.diagnose(model, camp, table, candidates=["cubic_stiffness", "lift_offset"],
+                    settings=FAST, progress=False, discover=True)  # fmt: skip
+    assert d.named_effects == ["cubic_stiffness"]
+    assert d.adequacy["explained"] and d.discovered == []
