@@ -526,8 +526,9 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start,
     scalar = problem.scalars()
     w_fit = np.asarray(fit.w_fit)
     # Only a displacement channel is bounded by the beam's length (a voltage is not a tip).
+    L_beam = float(model_fit.beam.L)
     L = [
-        float(model_fit.beam.L) if getattr(r, "channel", "w").startswith("w") else None
+        None if isinstance(r, chf.ChannelView) and not r.channel.startswith("w") else L_beam
         for r in campaign.records
     ]
     records = record_report(campaign, w_fit, problem.ts, problem.mask, L)
