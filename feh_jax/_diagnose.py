@@ -118,7 +118,7 @@ def diagnose(
     while start is not None:
         rounds.append(judge(ctx, fit_round(ctx, start), log))
         start = start.after(rounds[-1].named, setup.settings.max_effects)
-    located = locate(data, rounds[0].current, ctx.compare, float(setup.model.beam.L))
+    located = locate(data, rounds[0].current, ctx.compare, ctx.L)
     checked = check(ctx, rounds, log)  # swap in the strong alternatives, drop the unneeded
     out = report(ctx, rounds, located, checked, t_start)
     ctx.solver.close()  # after the report: the bar's summary counts all of the call's time

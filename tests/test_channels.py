@@ -300,3 +300,50 @@ def test_load_sweep_finds_the_optimum_load(table):
     assert 0 < sweep["sigma"] < 0.05 * true_opt
     assert [p["R_ohm"] for p in sweep["measured"]] == loads
     assert len(sweep["P_model_W"]) == len(sweep["R_ohm"])
+
+
+# ------------------------------------------------------------ diagnose on every channel
+DIAG_SPEEDS = (0.58, 0.61, 0.64)  # inside the force table
+DIAG = fj.DiagnoseSettings(transient=2.0, window=6.0, max_effects=1)
+
+
+def test_diagnose_on_voltage_names_a_hidden_cubic_stiffness(table):
+    """A voltage-only campaign (three speeds, 2 % noise, known load) of a model with a
+    hidden cubic stiffness: diagnose names it from V alone, k3 within 5 %, and the final
+    model explains the V features (calibrate's per-channel adequacy)."""
+    t0 = time.perf_counter()
+    truth = fj.default_piezo_model(R_LOAD).with_effect(fj.CubicStiffness(k3=3e6))
+    camp = channel_campaign(truth, table, DIAG_SPEEDS, [R_LOAD], ["V"], T=20.0)
+    d = fj.diagnose(
+        fj.default_piezo_model(R_LOAD), camp, table, settings=DIAG, progress=False,
+        candidates=("cubic_stiffness", "quadratic_damping"),
+    )  # fmt: skip
+    print(d.verdict, d.adequacy["channels"], f"{time.perf_counter() - t0:.1f} s")
+    assert d.named_effects == ["cubic_stiffness"]
+    assert d.steps[0]["coefficients_final"]["k3"] == pytest.approx(3e6, rel=0.05)
+    assert d.adequacy["explained"] and d.adequacy["channels"]["V"]["status"] == "explained"
+    assert [r["U"] for r in d.disagreement["per_record"]] == list(DIAG_SPEEDS)
+
+
+def test_cli_diagnose_on_w_and_v_of_the_model_names_nothing(tmp_path, table):
+    """`feh-jax diagnose` on a saved w+V campaign of the model itself: nothing named, both
+    channels judged in diagnosis.json, and the figures drawn."""
+    from click.testing import CliRunner
+
+    from feh_jax.cli import main
+
+    piezo = fj.default_piezo_model(R_LOAD)
+    camp = channel_campaign(piezo, table, DIAG_SPEEDS[1:], [R_LOAD], ["w", "V"], T=14.0)
+    manifest = fj.save_campaign(camp, tmp_path / "camp")
+    fj.save_params(piezo, tmp_path / "params.json")
+    out = tmp_path / "diag"
+    args = ["diagnose", str(manifest), "--params", str(tmp_path / "params.json")]
+    args += ["--out", str(out), "--window", "6", "--transient", "2", "--max-effects", "1"]
+    r = CliRunner().invoke(main, args + ["--candidates", "cubic_stiffness"])
+    assert r.exit_code == 0, r.output
+    d = json.loads((out / "diagnosis.json").read_text())
+    assert d["named_effects"] == [] and d["adequacy"]["explained"], d["verdict"]
+    assert set(d["adequacy"]["channels"]) == {"w", "V"}
+    assert all(c["status"] == "explained" for c in d["adequacy"]["channels"].values())
+    for f in ("disagreement.png", "spectra.png", "gap.png"):
+        assert (out / f).stat().st_size > 0

@@ -4,11 +4,13 @@ campaign, their solver, and the arithmetic of coefficients, uncertainties and th
 from __future__ import annotations
 
 import dataclasses
+from types import SimpleNamespace
 
 import jax.numpy as jnp
 import numpy as np
 
 from .._bounded import BAD, row_status
+from .._channel_fit import ChannelCampaign, objective_fields, start_amplitudes
 from .._fit import SimSettings, gauss_newton_cov
 from .._progress import Progress
 from .lanes import CampaignResiduals, LaneSolver, predict
@@ -54,10 +56,19 @@ class Context:
         [`LossSettings`][] by which a model's windows are turned into features."""
         return np.asarray(self.residuals.ts), self.residuals.mask, self.setup.lset
 
+    @property
+    def L(self) -> float | None:
+        """The beam's length (m), past which a tip run has left the bounded regime
+        (`feh_jax._bounded`); None for a channel campaign, whose rows are not all tip
+        displacements (only failures count there)."""
+        if isinstance(self.setup.campaign, ChannelCampaign):
+            return None
+        return float(self.setup.model.beam.L)
+
     def gap(self, fit) -> dict:
         """The gap of `fit`; a record whose run failed or left the bounded regime has no
         errors (`feh_jax._bounded`)."""
-        bad = [s in BAD for s in row_status(fit.w, float(self.setup.model.beam.L))]
+        bad = [s in BAD for s in row_status(fit.w, self.L)]
         return gap(self.data, fit.chi2, fit.r, bad)
 
     def discriminate(self, names, fits, log) -> dict:
@@ -72,17 +83,18 @@ def build_context(setup: Setup, data: Data, proposal: Proposal, progress) -> Con
     `progress` a bool, or the [`Progress`][feh_jax._progress.Progress] bar to use."""
     settings = setup.settings
     fs = settings.fs or float(max(50.0, data.fs_rec.max()))
-    dt = settings.dt or float(min(1e-2, 1.0 / (12.0 * data.f0.max())))
+    dt = settings.dt or float(min(1e-2, 1.0 / (12.0 * data.f0.max()), _circuit_step(setup)))
     sim = SimSettings(dt=dt, transient=settings.transient, window=settings.window, fs=fs)
     ts, mask = sim.times()
-    rho = [float(setup.model.fluid.rho_f) if r.rho_f is None else r.rho_f for r in data.records]
+    sources = getattr(setup.campaign, "sources", data.records)  # the simulated records
+    rho = [float(setup.model.fluid.rho_f) if r.rho_f is None else r.rho_f for r in sources]
     residuals = CampaignResiduals(
         model=setup.full,
         table=setup.table,
         chart=proposal.chart,
-        U=jnp.asarray(data.U),
+        U=jnp.asarray([r.U for r in sources]),
         rho_f=jnp.asarray(rho),
-        w0=jnp.asarray(data.a_ref),
+        w0=jnp.asarray(_start_amplitudes(setup, data)),
         a_ref=jnp.asarray(data.a_ref),
         lines=jnp.asarray(data.lines),
         target=jnp.asarray(data.target),
@@ -91,6 +103,7 @@ def build_context(setup: Setup, data: Data, proposal: Proposal, progress) -> Con
         mask=jnp.asarray(mask),
         settings=setup.lset,
         sim=sim,
+        **objective_fields(setup.campaign),
     )
     # A fixed batch (every candidate's every start, and the current model) and a fixed width
     # of the free block: one compiled graph serves every round and check.
@@ -100,6 +113,27 @@ def build_context(setup: Setup, data: Data, proposal: Proposal, progress) -> Con
     bar = progress if isinstance(progress, Progress) else diagnose_bar(settings, progress)
     solver = LaneSolver(residuals, k, p_max, settings.max_iter, bar)
     return Context(setup, data, proposal, residuals, solver)
+
+
+def _circuit_step(setup) -> float:
+    """A sixteenth of the circuit's shortest time constant $R C_p$ (s) over the loads of a
+    channel campaign (as calibrate's note, `feh_jax._channel_fit.step_note`); inf without
+    one. At 10 ms = R C_p / 4 a V-only campaign of the model itself was not explained
+    (frequency off by 10 sigma; measured)."""
+    campaign, el = setup.campaign, setup.model.electrical
+    if not isinstance(campaign, ChannelCampaign) or campaign.loads is None:
+        return float("inf")
+    R = np.where(np.isnan(campaign.loads), float(el.R), campaign.loads)
+    return float(np.min(R)) * float(el.C_p) / 16
+
+
+def _start_amplitudes(setup, data):
+    """(R,) start tip amplitudes (m): the records' own, or through the first mode from the
+    first fitted channel of a channel campaign (`feh_jax._channel_fit.start_amplitudes`)."""
+    if not isinstance(setup.campaign, ChannelCampaign):
+        return data.a_ref
+    targets = [SimpleNamespace(amplitude=a, f0=f) for a, f in zip(data.a_ref, data.f0, strict=True)]
+    return start_amplitudes(setup.model, setup.campaign, targets)
 
 
 def diagnose_bar(settings, enabled: bool, t0=None, first=None) -> Progress:
@@ -116,15 +150,17 @@ def _discriminate(residuals, names, thetas, actives, data, log):
     # and between the measured ones; none above the highest (divergence may lie there).
     grid = np.unique(np.round(np.concatenate([np.linspace(0.75, 1.0, 4) * U.min(), U]), 4))
     Rg, a = len(grid), float(np.mean(data.a_ref))
+    C = len(residuals.channels)  # the views per speed (1: a tip record)
     at_grid = dataclasses.replace(
         residuals,
         U=jnp.asarray(grid),
         rho_f=jnp.full(Rg, float(residuals.rho_f[0])),
-        w0=jnp.full(Rg, a),
-        a_ref=jnp.full(Rg, a),
-        lines=jnp.repeat(residuals.lines[:1], Rg, axis=0),
-        target=jnp.zeros((Rg, residuals.target.shape[1])),
-        weight=jnp.ones((Rg, residuals.target.shape[1])),
+        w0=jnp.full(Rg, float(np.mean(residuals.w0))),
+        a_ref=jnp.full(Rg * C, a),
+        lines=jnp.repeat(residuals.lines[:1], Rg * C, axis=0),
+        target=jnp.zeros((Rg * C, residuals.target.shape[1])),
+        weight=jnp.ones((Rg * C, residuals.target.shape[1])),
+        loads=None if residuals.loads is None else jnp.full(Rg, residuals.loads[0]),
     )
     preds = np.stack(
         [
@@ -135,6 +171,8 @@ def _discriminate(residuals, names, thetas, actives, data, log):
     s_pooled = np.sqrt(np.mean(data.sigma**2, axis=0))
     # Per partner and speed, the better separated of frequency and amplitude, in sigma.
     sep = np.max(np.abs(preds[0][:, :2] - preds[1:][:, :, :2]) / s_pooled[:2], axis=2)
+    sep = sep.reshape(len(names) - 1, Rg, C).max(axis=2)  # the best separated view
+    preds = preds[:, ::C]  # each speed's first view
     partners = {}
     for n, nm in enumerate(names[1:]):
         j = int(np.argmax(sep[n]))

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._channel_fit import Signals, simulate_channels
 from .._coordinates import Chart
 from .._fit import SimSettings, StopRule, levenberg_marquardt, penalise_failures, simulate_records
 from .._force_table import ForceTable
@@ -55,6 +56,10 @@ class CampaignResiduals(eqx.Module):
     mask: jnp.ndarray
     settings: LossSettings = eqx.field(static=True)
     sim: SimSettings = eqx.field(static=True)
+    # Fitted channels and loads (ohm, NaN: the model's) of a channel campaign: the rows of
+    # `a_ref`, `lines`, `target`, `weight` are then its views (record-major, `_channel_fit`).
+    channels: tuple = eqx.field(static=True, default=("w",))
+    loads: jnp.ndarray | None = None
 
     @property
     def paths(self) -> tuple:
@@ -69,9 +74,17 @@ class CampaignResiduals(eqx.Module):
         whose simulation failed has the failure residual on its compared features and a
         NaN window."""
         model = self.chart.to_model(self.model, theta, self.table, active)
-        tr = simulate_records(
-            model, self.table, self.U, self.rho_f, self.w0, self.ts, self.sim, forward=True
-        )
+        if self.channels == ("w",) and self.loads is None:
+            tr = simulate_records(
+                model, self.table, self.U, self.rho_f, self.w0, self.ts, self.sim, forward=True
+            )
+        else:  # each record's channels, one view each (the calibration's transform)
+            result, sig = simulate_channels(
+                model, self.table, self.U, self.rho_f, self.loads, self.w0, self.ts, self.sim,
+                self.channels, forward=True,
+            )  # fmt: skip
+            C = len(self.channels)
+            tr = Signals(w=sig.reshape(-1, sig.shape[-1]), result=jnp.repeat(result, C))
         sig = functools.partial(signature, self.ts, settings=self.settings, mask=self.mask)
         s = jax.vmap(sig)(tr.w, self.lines, self.a_ref)
         r, ok = penalise_failures((s - self.target) * self.weight, tr.result, self.weight > 0)
@@ -109,7 +122,7 @@ def _values(residuals, theta, E, active):
 def predict(residuals, theta, active):
     """The (R, F) whitened residuals of one lane at `theta`."""
     r, _ = residuals.residuals(theta, active)
-    return r.reshape(residuals.U.shape[0], -1)
+    return r.reshape(residuals.target.shape[0], -1)
 
 
 @dataclasses.dataclass(frozen=True)

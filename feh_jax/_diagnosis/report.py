@@ -14,6 +14,7 @@ from .._jsonio import write_json
 from .._model import Harvester
 from .._params import model_from_dict, model_to_dict
 from .._verdict import judge, rest_growth, signal
+from .channels import channel_adequacy
 from .checks import Checked
 from .context import Context
 from .judge import Round
@@ -104,14 +105,14 @@ def report(
     fit = judge(
         data.records, final.w, *ctx.compare[:2], setup.lset, setup.settings.window,
         len(final.free), setup.settings.max_lines, lambda found: line_pattern(found, data.U),
-        float(setup.model.beam.L),
+        ctx.L,
     )  # fmt: skip
     if unit:
         fit = dataclasses.replace(fit, explained=False, reason=unit)
     verdict = _verdict(named, step_dicts, round_dicts, gap_initial, gap_final, setup.settings, fit)
     proposal = ctx.proposal
     return Diagnosis(
-        adequacy=fit.to_dict() | {"verdict": fit.verdict},
+        adequacy=fit.to_dict() | {"verdict": fit.verdict} | channel_adequacy(ctx, final),
         steps=step_dicts,
         named_effects=named,
         gap_initial=gap_initial,
@@ -178,7 +179,7 @@ def _fitted_model(ctx: Context, final: Fit, named) -> Harvester:
 def _spectra(ctx: Context, first: Fit, final: Fit) -> dict:
     """The compared windows of the records and of the initial and final models (plots)."""
     ts, mask = (np.asarray(a) for a in (ctx.residuals.ts, ctx.residuals.mask))
-    L = float(ctx.setup.model.beam.L)
+    L = ctx.L
     return {
         # A run that failed or left the bounded regime is not drawn (`feh_jax._bounded`).
         "status": {k: row_status(f.w, L) for k, f in (("initial", first), ("final", final))},

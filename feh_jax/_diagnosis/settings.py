@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from .._channel_fit import channel_campaign
 from .._data import Campaign, as_campaign
 from .._defaults import table_or_default
 from .._effects import EFFECTS, AbstractEffect
@@ -66,7 +67,7 @@ class Setup:
 
     model: Harvester
     full: Harvester
-    campaign: Campaign
+    campaign: Campaign  # a ChannelCampaign (views) when records fit other channels than w
     table: ForceTable
     free: tuple
     candidates: tuple
@@ -97,6 +98,9 @@ def check_arguments(model, campaign, table, free, candidates, settings, loss_set
     settings = DiagnoseSettings() if settings is None else settings
     lset = LossSettings() if loss_settings is None else loss_settings
     campaign = as_campaign("diagnose", campaign)
+    # Records of other channels than w alone: one view per fitted channel (`_channel_fit`).
+    notes: list = []
+    campaign = channel_campaign(campaign, model, notes) or campaign
     if free is None:
         free = [f"effects.{e.name}.{k}" for e in model.effects for k in e.coefficients]
     free = resolve_free(model, list(free))
