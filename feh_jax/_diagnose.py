@@ -105,6 +105,8 @@ def diagnose(
     t_start = time.perf_counter()
     log = log or (lambda s: None)
     setup = check_arguments(model, campaign, table, free, candidates, settings, loss_settings)
+    for note in setup.notes:
+        log(note)
     quiet = signal(setup.campaign.records)[1]
     if quiet:  # nothing to diagnose: no record carries a cycle above its noise
         log(quiet)

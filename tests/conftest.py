@@ -85,6 +85,8 @@ _SLOW = {
         "test_w_only_leaves_the_patch_unidentified",
         "test_w_and_v_separate_the_mechanics_and_the_patch",
         "test_load_sweep_finds_the_optimum_load",
+        "test_diagnose_on_voltage_names_a_hidden_cubic_stiffness",
+        "test_cli_diagnose_on_w_and_v_of_the_model_names_nothing",
     },
     "test_diagnose.py": "all but test_bad_input",
     "test_calibrate.py": {

@@ -313,12 +313,13 @@ def test_diagnose_on_voltage_names_a_hidden_cubic_stiffness(table):
     model explains the V features (calibrate's per-channel adequacy)."""
     t0 = time.perf_counter()
     truth = fj.default_piezo_model(R_LOAD).with_effect(fj.CubicStiffness(k3=3e6))
-    camp = channel_campaign(truth, table, DIAG_SPEEDS, [R_LOAD], ["V"], T=20.0)
+    camp = channel_campaign(truth, table, DIAG_SPEEDS, [R_LOAD], ["V"], T=14.0)
     d = fj.diagnose(
         fj.default_piezo_model(R_LOAD), camp, table, settings=DIAG, progress=False,
         candidates=("cubic_stiffness", "quadratic_damping"),
     )  # fmt: skip
-    print(d.verdict, d.adequacy["channels"], f"{time.perf_counter() - t0:.1f} s")
+    k3 = d.steps[0]["coefficients_final"]["k3"] if d.steps else None
+    print(d.verdict, d.adequacy["channels"], k3, f"{time.perf_counter() - t0:.1f} s")
     assert d.named_effects == ["cubic_stiffness"]
     assert d.steps[0]["coefficients_final"]["k3"] == pytest.approx(3e6, rel=0.05)
     assert d.adequacy["explained"] and d.adequacy["channels"]["V"]["status"] == "explained"

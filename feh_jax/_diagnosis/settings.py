@@ -75,6 +75,7 @@ class Setup:
     cand_paths: frozenset
     settings: DiagnoseSettings
     lset: LossSettings
+    notes: tuple = ()  # what reading the channels said (e.g. a column not fitted)
 
     def keys(self, name) -> tuple:
         """The params.json paths of the coefficients of effect `name`."""
@@ -128,6 +129,7 @@ def check_arguments(model, campaign, table, free, candidates, settings, loss_set
         cand_paths=frozenset(p for e in cand_effects for p in keys(e)),
         settings=settings,
         lset=lset,
+        notes=tuple(notes),
     )
 
 
