@@ -111,6 +111,8 @@ def diagnose(
     t_start = time.perf_counter()
     log = log or (lambda s: None)
     setup = check_arguments(model, campaign, table, free, candidates, settings, loss_settings)
+    for note in setup.notes:
+        log(note)
     quiet = signal(setup.campaign.records)[1]
     if quiet:  # nothing to diagnose: no record carries a cycle above its noise
         log(quiet)
@@ -124,7 +126,7 @@ def diagnose(
     while start is not None:
         rounds.append(judge(ctx, fit_round(ctx, start), log))
         start = start.after(rounds[-1].named, setup.settings.max_effects)
-    located = locate(data, rounds[0].current, ctx.compare, float(setup.model.beam.L))
+    located = locate(data, rounds[0].current, ctx.compare, ctx.L)
     checked = check(ctx, rounds, log)  # swap in the strong alternatives, drop the unneeded
     out = report(ctx, rounds, located, checked, t_start)
     ctx.solver.close()  # after the report: the bar's summary counts all of the call's time

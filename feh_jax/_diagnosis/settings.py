@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from .._channel_fit import channel_campaign
 from .._data import Campaign, as_campaign
 from .._defaults import table_or_default
 from .._effects import EFFECTS, AbstractEffect
@@ -66,7 +67,7 @@ class Setup:
 
     model: Harvester
     full: Harvester
-    campaign: Campaign
+    campaign: Campaign  # a ChannelCampaign (views) when records fit other channels than w
     table: ForceTable
     free: tuple
     candidates: tuple
@@ -75,6 +76,7 @@ class Setup:
     settings: DiagnoseSettings
     lset: LossSettings
     skipped: tuple = ()
+    notes: tuple = ()  # what reading the channels said (e.g. a column not fitted)
 
     def keys(self, name) -> tuple:
         """The params.json paths of the coefficients of effect `name`."""
@@ -98,6 +100,9 @@ def check_arguments(model, campaign, table, free, candidates, settings, loss_set
     settings = DiagnoseSettings() if settings is None else settings
     lset = LossSettings() if loss_settings is None else loss_settings
     campaign = as_campaign("diagnose", campaign)
+    # Records of other channels than w alone: one view per fitted channel (`_channel_fit`).
+    notes: list = []
+    campaign = channel_campaign(campaign, model, notes) or campaign
     if free is None:
         free = [f"effects.{e.name}.{k}" for e in model.effects for k in e.coefficients]
     free = resolve_free(model, list(free))
@@ -126,6 +131,7 @@ def check_arguments(model, campaign, table, free, candidates, settings, loss_set
         settings=settings,
         lset=lset,
         skipped=tuple(skipped),
+        notes=tuple(notes),
     )
 
 
