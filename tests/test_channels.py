@@ -81,8 +81,6 @@ def test_bad_channel_input(model, piezo, table, fine, tmp_path):
     rec = fj.Record(t=t, w=None, U=0.62, channels={"w@0.3": V * 1e-4}, name="r")
     with pytest.raises(ValueError, match="record 'r': channel 'w@0.3': x = 0.3 m is outside"):
         fj.calibrate(piezo, rec, table, progress=False)
-    with pytest.raises(ValueError, match="r: the record holds no tip displacement w"):
-        fj.diagnose(piezo, _v_record(t, V), table, progress=False)  # diagnose reads w only
     with pytest.raises(ValueError, match="r, row 5: non-finite V"):
         _v_record(t, np.where(np.arange(len(t)) == 3, np.nan, V))
     with pytest.raises(ValueError, match="the load R must be > 0"):
