@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._bounded import run_status
 from ._data import Campaign, Record
 from ._force_table import ForceTable
 from ._model import Harvester
@@ -43,13 +44,16 @@ def synthetic_campaign(
     for u in np.atleast_1d(np.asarray(U, float)):
         tr = simulate(model, float(u), table, t1=transient + T, fs=fs, w0=w0, throw=False)
         t, w = np.asarray(tr.t), np.asarray(tr.w)
-        if int(tr.result) != 0 or not np.all(np.isfinite(w)):
-            raise ValueError(f"the simulation at U = {u:g} m/s failed (result {int(tr.result)})")
         keep = t >= transient
-        if np.max(np.abs(w[keep])) > 0.5 * float(model.beam.L):
+        # The one bounded regime of every verdict and figure (`feh_jax._bounded`).
+        status = run_status(w[keep], float(model.beam.L), solver_ok=int(tr.result) == 0)
+        if status == "failed":
+            raise ValueError(f"the simulation at U = {u:g} m/s failed (result {int(tr.result)})")
+        if status == "unbounded":
             raise ValueError(
                 f"at U = {u:g} m/s the tip left any bounded oscillation (|w| reached "
-                f"{np.max(np.abs(w[keep])):.3g} m): static divergence or escape"
+                f"{np.max(np.abs(w[keep])):.3g} m > L = {float(model.beam.L):.3g} m): "
+                "static divergence or escape"
             )
         wn = w[keep] + noise * rng.standard_normal(keep.sum())
         records.append(

@@ -91,3 +91,9 @@ def test_sweep_lane_past_the_beam_length_is_unbounded(model, table, tmp_path):
     d = json.loads((tmp_path / "sweep.json").read_text())
     assert d["amplitude_m"] == [None] and d["status"] == ["unbounded"]
     plots.sweep_figure(res, tmp_path / "sweep.png")
+
+
+def test_synthetic_campaign_refuses_an_escaped_model(escaped, table):
+    # Data are made only of bounded runs, by the same definition as every verdict.
+    with pytest.raises(ValueError, match=r"U = 0.63 m/s the tip left any bounded.*> L = 0.108"):
+        fj.synthetic_campaign(escaped, table, (0.63,), T=6.0, fs=60.0, noise=0.0)

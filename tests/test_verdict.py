@@ -232,3 +232,12 @@ def test_cli_failed_calibration_exits_non_zero(tmp_path, monkeypatch, model, one
     assert r.exit_code != 0 and "no valid fit (failed)" in r.output, r.output
     assert not (out / "params.json").exists()
     assert json.loads((out / "calibration.json").read_text())["fit_status"] == "failed"
+
+
+def test_backward_check_wording_follows_the_sign():
+    from feh_jax._diagnosis.report import _removed_text
+
+    up = _removed_text([{"effect": "a", "backward_delta_bic": 3.25}])
+    down = _removed_text([{"effect": "b", "backward_delta_bic": -314.7}])
+    assert "a (BIC up by only 3.2 without it)" in up
+    assert "b (BIC lower by 314.7 without it)" in down and "-314" not in down

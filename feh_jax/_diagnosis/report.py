@@ -215,6 +215,11 @@ def _spectra(ctx: Context, first: Fit, final: Fit) -> dict:
     }
 
 
+def _bic_change(db) -> str:
+    """How removing a step moves BIC, in words (a negative change is an improvement)."""
+    return f"BIC up by only {db:.1f}" if db >= 0 else f"BIC lower by {-db:.1f}"
+
+
 def _removed_text(removed) -> str:
     """The verdict's sentence on the steps dropped by the backward check."""
     if not removed:
@@ -222,8 +227,7 @@ def _removed_text(removed) -> str:
     return (
         " Dropped by the backward check: "
         + ", ".join(
-            f"{s['effect']} (BIC up by only {s['backward_delta_bic']:.1f} without it)"
-            for s in removed
+            f"{s['effect']} ({_bic_change(s['backward_delta_bic'])} without it)" for s in removed
         )
         + "."
     )
