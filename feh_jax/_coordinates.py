@@ -113,7 +113,9 @@ class Chart(eqx.Module):
 
     def to_coordinates(self, values, bdiv=None) -> np.ndarray:
         """The inverse map on the host: the coordinates (P,) of physical `values` (P,), a
-        softening value measured against `bdiv` (default: `bdiv0`, the start's)."""
+        softening value measured against `bdiv` (default: `bdiv0`, the start's). A log
+        coordinate of a value <= 0 is -inf: the value is off its chart (a coefficient held
+        at zero, whose coordinate the caller does not use)."""
         bdiv = float(self.bdiv0) if bdiv is None else float(bdiv)
         v0, scale, u0 = (np.asarray(a, float) for a in (self.v0, self.scale, self.u0))
         x = np.zeros(len(self.paths))
@@ -122,7 +124,7 @@ class Chart(eqx.Module):
             if kind == "softening":
                 x[i] = np.log(max(1.0 - v / bdiv, 1e-6)) - u0[i]
             elif kind == "log":
-                x[i] = np.log(v / v0[i])
+                x[i] = np.log(v / v0[i]) if v / v0[i] > 0 else -np.inf
             else:
                 x[i] = (v - v0[i]) / scale[i]
         return x

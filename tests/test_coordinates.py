@@ -1,5 +1,7 @@
 """The one map between physical parameters and the optimiser's coordinates."""
 
+import warnings
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -22,6 +24,10 @@ def test_signed_and_log_charts_start_at_zero_and_invert(model):
     assert v[0] == pytest.approx(float(model.vi.m) * np.exp(0.3))
     assert v[1] == pytest.approx(float(model.get(GAMMA)) * (1 - 0.7))  # scale = |start|
     assert np.allclose(ch.to_coordinates(v), x)
+    # A log value held at zero is off its chart: -inf, without a divide-by-zero warning.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert ch.to_coordinates(np.array([0.0, v[1]]))[0] == -np.inf
     # A zero start: the declared scale (gamma: 0.05), and no log chart from zero.
     z = chart(model.set(GAMMA, 0.0).set("vi.m", 0.0), [GAMMA, "vi.m"])
     assert z.kinds == ("signed", "signed")
