@@ -381,6 +381,7 @@ def sweep(params, table, U, t1, method, out, overwrite, no_figures, strict):
 )
 @click.option("--window", default=10.0, show_default=True, help="Window (s) simulated and cut.")
 @click.option("--transient", default=3.0, show_default=True, help="Simulated transient (s).")
+@click.option("--dt", type=float, default=None, help="Fixed step (s; default 10 ms or finer).")
 @click.option("--threshold", default=10.0, show_default=True, help="BIC drop that counts.")
 @click.option("--max-effects", default=3, show_default=True)
 @click.option(

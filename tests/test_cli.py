@@ -185,6 +185,9 @@ def test_diagnose_command(tmp_path, model, table):
     _finished(out, "diagnose")
     r = CliRunner().invoke(main, ["diagnose", str(manifest), "--out", str(out), "--overwrite"])
     assert r.exit_code != 0 and "fewer than two windows" in r.output
+    # The step reaches the diagnosis (the one check of DiagnoseSettings.dt).
+    r = CliRunner().invoke(main, args + ["--overwrite", "--dt", "-0.01"])
+    assert r.exit_code != 0 and "dt must be a step > 0 s, got -0.01" in r.output
 
 
 def test_console_script_outputs_and_exit_codes(tmp_path):

@@ -107,6 +107,8 @@ def check_arguments(model, campaign, table, free, candidates, settings, loss_set
         free = [f"effects.{e.name}.{k}" for e in model.effects for k in e.coefficients]
     free = resolve_free(model, list(free))
     cand_effects, skipped = _candidate_effects(set(model.effect_names), candidates)
+    if settings.dt is not None and not settings.dt > 0:
+        raise ValueError(f"DiagnoseSettings.dt must be a step > 0 s, got {settings.dt!r}")
     unknown = set(settings.features or ()) - set(FEATURES) - {"lines"}
     if unknown:
         raise ValueError(f"unknown features {sorted(unknown)}; known: {list(FEATURES) + ['lines']}")
