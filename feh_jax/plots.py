@@ -381,16 +381,16 @@ def diagnosis_figures(diag, out_dir):
     fin = diag.gap_final
     panels = [
         ("frequency (Hz)", "frequency_data_Hz", "frequency_model_Hz", "frequency_error"),
-        ("amplitude (mm)", "amplitude_data_m", "amplitude_model_m", "amplitude_error"),
-        ("offset (mm)", "offset_data_m", "offset_model_m", None),
+        ("amplitude (mm; mV)", "amplitude_data_m", "amplitude_model_m", "amplitude_error"),
+        ("offset (mm; mV)", "offset_data_m", "offset_model_m", None),
         ("2nd harmonic / 1st", "h2_data", "h2_model", None),
         ("3rd harmonic / 1st", "h3_data", "h3_model", None),
     ]
     fig, axs = _subplots(out_dir, 1, 5, figsize=(17, 3.4))
     for ax, (lab, kd, km, kf) in zip(axs, panels, strict=True):
-        sc = 1e3 if "(mm)" in lab else 1.0
-        d = np.array([p[kd] for p in per]) * sc
-        m0 = np.array([p[km] for p in per]) * sc
+        sc = 1e3 if "(mm" in lab else 1.0  # mm, and mV for a voltage channel's rows
+        d, m0 = (np.array([p[k[:-1] + p.get("unit", "m") if k.endswith("_m") else k]
+                           for p in per]) * sc for k in (kd, km))  # fmt: skip
         ax.plot(U, d, "ko", label="data")
         ax.plot(U, m0, "rx", ms=8, label="start model (calibrated)")
         if kf is not None:

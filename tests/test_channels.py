@@ -321,7 +321,13 @@ def test_diagnose_on_voltage_names_a_hidden_cubic_stiffness(table):
     assert d.named_effects == ["cubic_stiffness"]
     assert d.steps[0]["coefficients_final"]["k3"] == pytest.approx(3e6, rel=0.05)
     assert d.adequacy["explained"] and d.adequacy["channels"]["V"]["status"] == "explained"
-    assert [r["U"] for r in d.disagreement["per_record"]] == list(DIAG_SPEEDS)
+    per = d.disagreement["per_record"]
+    assert [r["U"] for r in per] == list(DIAG_SPEEDS)
+    # Volts are not metres: the keys carry the channel's unit.
+    assert all(
+        r["channel"] == "V" and r["unit"] == "V" and "amplitude_data_m" not in r for r in per
+    )
+    assert all(0.01 < r["amplitude_data_V"] < 100 for r in per)
 
 
 def test_cli_diagnose_on_w_and_v_of_the_model_names_nothing(tmp_path, table):

@@ -13,6 +13,8 @@ import numpy as np
 
 from .._adequacy import shrunk_scatter
 from .._bounded import BAD, row_status
+from .._channel_fit import ChannelView
+from .._channels import channel_unit
 from .._fit import FAILED
 from .._signatures import FEATURES, _record_stats
 from .._verdict import model_features, record_lines
@@ -161,28 +163,40 @@ class Disagreement:
         return dataclasses.asdict(self)
 
 
+# The key suffix of each channel unit (`feh_jax._channels.CHANNEL_UNITS`).
+_UNIT_KEY = {"m": "m", "V": "V", "m/s^2": "m_s2"}
+
+
 def locate(data: Data, fit, compare, L=None) -> Disagreement:
     """The disagreement of the model of `fit` (the calibrated starting model), per record
     and as trends over U: its features computed from its simulated windows by `compare`
     (`(ts, mask, settings)`), NaN (null) for a record whose simulation failed or left the
     bounded regime (past the beam's length `L`, m: `feh_jax._bounded`), its
-    `model_status` saying which."""
+    `model_status` saying which. Each row names its `record` and `channel`; the amplitude
+    and offset keys end in the channel's `unit` (`amplitude_data_m`, `amplitude_data_V`,
+    `amplitude_data_m_s2`)."""
     target, U, a_ref = data.target, data.U, data.a_ref
     s = model_features(fit.w, *compare[:2], data.lines, a_ref, compare[2], L)
     status = row_status(fit.w, L)
     names = list(FEATURES) + [f"line_{j}" for j in range(target.shape[1] - len(FEATURES))]
     ok = np.all(np.isfinite(s), axis=1)
     z = np.where(data.valid & ok[:, None], (s - target) / data.sigma, 0.0)
+    # One meaning per key: an amplitude in volts is not `amplitude_data_m`.
+    chans = [r.channel if isinstance(r, ChannelView) else "w" for r in data.records]
+    units = [_UNIT_KEY[channel_unit(c)] for c in chans]
     per_record = [
         {
             "U": float(U[i]),
+            "record": data.records[i].name,
+            "channel": chans[i],
+            "unit": units[i],
             "model_status": status[i] if status[i] in BAD or ok[i] else "failed",
             "frequency_data_Hz": float(np.exp(target[i, 0])),
             "frequency_model_Hz": float(np.exp(s[i, 0])),
-            "amplitude_data_m": float(np.exp(target[i, 1])),
-            "amplitude_model_m": float(np.exp(s[i, 1])),
-            "offset_data_m": float(target[i, 2] * a_ref[i]),
-            "offset_model_m": float(s[i, 2] * a_ref[i]),
+            f"amplitude_data_{units[i]}": float(np.exp(target[i, 1])),
+            f"amplitude_model_{units[i]}": float(np.exp(s[i, 1])),
+            f"offset_data_{units[i]}": float(target[i, 2] * a_ref[i]),
+            f"offset_model_{units[i]}": float(s[i, 2] * a_ref[i]),
             "h2_data": float(target[i, 3]),
             "h2_model": float(s[i, 3]),
             "h3_data": float(target[i, 4]),
