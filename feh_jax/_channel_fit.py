@@ -14,10 +14,12 @@ model's, which may be free as `electrical.R`).
 
 **Load sweep.** Records of one speed at several loads give the fitted model's mean power
 into the load, $P(R) = \\overline{V^2}/R$, on a grid of loads, and its optimum $R^*$: the
-vertex of a parabola in $(\\ln R, \\ln P)$ through five loads around the grid's best. Its
-standard deviation is $\\sigma_{R^*}^2 = g^T C g$, $g = \\partial R^*/\\partial x$ by
-forward-mode AD through the simulations, $C$ the fit's covariance in its coordinates
-(inflated as the parameters' are). The measured powers are $\\overline{V^2}/R$ of each
+vertex of a parabola in $(\\ln R, \\ln P)$ through five loads within half a grid step of
+the grid's best. Its statistical deviation is $\\sigma_{stat}^2 = g^T C g$,
+$g = \\partial R^*/\\partial x$ by forward-mode AD through the simulations, $C$ the fit's
+covariance in its coordinates (inflated as the parameters' are); the parabola's own error
+is measured by the shift of the vertex through loads twice as far apart (a whole grid step
+either side): `numerical_error`, added in quadrature, `sigma`. The measured powers are $\\overline{V^2}/R$ of each
 record, less the noise's share $\\sigma_n^2/R$.
 """
 
@@ -40,7 +42,7 @@ from ._channels import (
     validate_channel,
 )
 from ._data import MIN_PERIODS, Campaign
-from ._fit import simulate_record
+from ._fit import SimSettings, simulate_record
 from ._loss import spectral_features
 from ._spectra import dominant_harmonic, noise_variance, steady_part
 
@@ -290,6 +292,9 @@ def _powers(model, table, U, rho_f, w0, loads, ts, mask, sim, C_p, forward=False
     return jax.vmap(one)(jnp.asarray(loads), jnp.asarray(steps))
 
 
+_SETTLE = 10.0  # s
+
+
 def load_sweep(campaign, prob, physical, x, cov_x, n_grid=11) -> dict | None:
     """The load sweep of a fitted campaign (module docstring), or None when the records
     do not sweep the load of a V channel at one speed.
@@ -307,31 +312,39 @@ def load_sweep(campaign, prob, physical, x, cov_x, n_grid=11) -> dict | None:
     i0 = int(np.argmin(np.abs(np.log(campaign.loads) - np.log(np.median(finite)))))
     U, rho, w0 = prob.U[i0], prob.rho_f[i0], prob.w0[i0]
     model, table = physical(x)
+    # The steady power: each load's cycle settles from the record's amplitude for at least
+    # _SETTLE s (at the fit's 3 s, the vertex sat 1.2 % below the steady one, measured).
+    s0 = prob.sim
+    sim = SimSettings(dt=s0.dt, transient=max(s0.transient, _SETTLE), window=s0.window, fs=s0.fs)
+    ts, mask = sim.times()
     # Each load runs at a step of R C_p / 16 or finer (`_powers`): at most 50 times the
     # settings' steps, which bounds the grid from below.
-    low = max(finite.min() / 4, 16 * prob.sim.dt / (50 * float(model.electrical.C_p)))
+    low = max(finite.min() / 4, 16 * sim.dt / (50 * float(model.electrical.C_p)))
     grid = np.geomspace(low, max(finite.max() * 4, 4 * low), n_grid)
     C_p = float(model.electrical.C_p)
-    P = _powers(model, table, U, rho, w0, grid, prob.ts, prob.mask, prob.sim, C_p)
+    P = _powers(model, table, U, rho, w0, grid, ts, mask, sim, C_p)
     P = np.asarray(P)
     if not np.any(np.isfinite(P)):
         raise ValueError("the fitted model's simulations failed at every load of the sweep")
     k = int(np.clip(np.nanargmax(P), 2, n_grid - 3))
     step = np.log(grid[1] / grid[0])
-    fine = np.exp(np.log(grid[k]) + step * np.linspace(-1.0, 1.0, 5))
 
-    def opt(y):
+    def opt(y, width):
+        fine = np.exp(np.log(grid[k]) + step * width * np.linspace(-1.0, 1.0, 5))
         m, tb = physical(y)
-        p = _powers(m, tb, U, rho, w0, fine, prob.ts, prob.mask, prob.sim, C_p, forward=True)
+        p = _powers(m, tb, U, rho, w0, fine, ts, mask, sim, C_p, forward=True)
         return _vertex(jnp.log(fine), jnp.log(p))
 
-    ln_opt = opt(x)
-    g = np.asarray(jax.jacfwd(opt)(x))
-    R_opt = float(np.exp(ln_opt))
+    g, ln_opt = jax.jacfwd(lambda y: (v := opt(y, 0.5), v), has_aux=True)(x)
+    g, R_opt = np.asarray(g), float(np.exp(ln_opt))
+    # The parabola's own error: its vertex moves by about this between half-widths.
+    num = R_opt * abs(float(opt(x, 1.0)) - float(ln_opt))
     sd = R_opt * float(np.sqrt(max(g @ cov_x @ g, 0.0))) if cov_x is not None else float("nan")
     return {
         "optimal_load_ohm": R_opt,
-        "sigma": sd,
+        "sigma": float(np.hypot(sd, num)),
+        "sigma_statistical": sd,
+        "numerical_error": num,
         "U": float(U),
         "R_ohm": grid.tolist(),
         "P_model_W": P.tolist(),

@@ -289,13 +289,17 @@ def test_load_sweep_finds_the_optimum_load(table):
     res = fj.calibrate(fj.default_piezo_model(R_LOAD), camp, table, free=free, progress=False)
     sweep = res.load_sweep
     _report(res, _truth(free), t0)
-    true_opt = _optimum(hidden_model(R_LOAD), table, 0.62, np.geomspace(1.5e5, 5e5, 5))
+    # The steady optimum, on loads 15 % apart (on loads 3.3x apart its parabola is 0.3 % low).
+    true_opt = _optimum(hidden_model(R_LOAD), table, 0.62, np.geomspace(2.4e5, 3.3e5, 5))
     print(
-        f"optimum {sweep['optimal_load_ohm']:.5g} +- {sweep['sigma']:.3g} ohm, true {true_opt:.5g}"
+        f"optimum {sweep['optimal_load_ohm']:.5g} +- {sweep['sigma']:.3g} ohm "
+        f"(stat {sweep['sigma_statistical']:.3g}, parabola {sweep['numerical_error']:.3g}), "
+        f"true {true_opt:.5g}"
     )
     print("measured", sweep["measured"])
     assert sweep["optimal_load_ohm"] == pytest.approx(true_opt, rel=0.05)
-    assert 0 < sweep["sigma"] < 0.05 * true_opt
+    # sigma covers the truth; its statistical part alone (about 11 ohm) would not.
+    assert abs(sweep["optimal_load_ohm"] - true_opt) < 2 * sweep["sigma"] < 0.05 * true_opt
     assert [p["R_ohm"] for p in sweep["measured"]] == loads
     assert len(sweep["P_model_W"]) == len(sweep["R_ohm"])
 
