@@ -286,7 +286,7 @@ def calibrate(
     t_start = time.perf_counter()
     log = log or (lambda s: None)
     table = table_or_default("calibrate", model, table)
-    campaign = as_campaign("calibrate", campaign)
+    campaign = as_campaign("calibrate", campaign, table)
     free, found = _checked_free(model, free)
     settings = LossSettings() if settings is None else settings
     sim = SimSettings() if sim is None else sim

@@ -129,16 +129,21 @@ class Campaign:
         return len(self.records)
 
 
-def as_campaign(where: str, campaign) -> Campaign:
-    """`campaign` as a [`Campaign`][] (one [`Record`][] becomes a campaign of one).
+def as_campaign(where: str, campaign, table=None) -> Campaign:
+    """`campaign` as a [`Campaign`][] (one [`Record`][] becomes a campaign of one), each
+    record's speed checked against the force `table` when one is given
+    ([`ForceTable.check_speed`][feh_jax.ForceTable.check_speed]).
 
-    **Raises:** `TypeError` for anything else."""
+    **Raises:** `TypeError` for anything else; `ValueError` for a speed far outside the
+    table (a speed in cm/s, most likely)."""
     if isinstance(campaign, Record):
-        return Campaign(name=campaign.name, records=(campaign,))
+        campaign = Campaign(name=campaign.name, records=(campaign,))
     if not isinstance(campaign, Campaign):
         raise TypeError(
             f"{where}: campaign must be a Campaign or a Record, got {type(campaign).__name__}"
         )
+    for r in campaign.records if table is not None else ():
+        table.check_speed(f"{where}: record '{r.name}'", r.U)
     return campaign
 
 

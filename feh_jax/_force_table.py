@@ -191,7 +191,8 @@ class ForceTable(eqx.Module):
             raise ValueError(
                 f"{where}: U = {U:.6g} m/s is far outside the force table's {U_lo:.6g}-"
                 f"{U_hi:.6g} m/s (more than {REACH:g} times its fastest speed, where the forces "
-                f"would be extrapolated by (U/U_max)^2); give a table that covers U"
+                f"would be extrapolated by (U/U_max)^2); a speed in cm/s or mm/s? (m/s expected) "
+                "Otherwise give a table that covers U"
             )
         return U
 

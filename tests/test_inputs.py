@@ -200,3 +200,13 @@ def test_a_load_that_is_not_positive_is_refused(model, R):
         fj.default_piezo_model(R)
     with pytest.raises(ValueError, match=f"power_map: the load R must be > 0 ohm.*got {R:g}"):
         fj.power_map(fj.default_piezo_model(1e5), [0.63], [1e5, R])
+
+
+@pytest.mark.parametrize("run", [fj.calibrate, fj.diagnose])
+def test_record_speed_in_cm_per_s_is_named_before_any_work(model, table, run):
+    # Issue 20: U = 63 (cm/s) failed with "start closer to the data" after the compilation.
+    t = np.arange(0.0, 20.0, 1 / 60)
+    rec = fj.Record(t=t, w=9e-3 * np.sin(2 * np.pi * 3.6 * t), U=63.0, name="flume_63")
+    match = r"record 'flume_63': U = 63 m/s is far outside the force table's 0.567-0.693 m/s.*cm/s"
+    with pytest.raises(ValueError, match=match):
+        run(model, rec, table, progress=False)

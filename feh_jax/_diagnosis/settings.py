@@ -99,7 +99,7 @@ def check_arguments(model, campaign, table, free, candidates, settings, loss_set
     table = table_or_default("diagnose", model, table)
     settings = DiagnoseSettings() if settings is None else settings
     lset = LossSettings() if loss_settings is None else loss_settings
-    campaign = as_campaign("diagnose", campaign)
+    campaign = as_campaign("diagnose", campaign, table)
     # Records of other channels than w alone: one view per fitted channel (`_channel_fit`).
     notes: list = []
     campaign = channel_campaign(campaign, model, notes) or campaign
