@@ -20,28 +20,11 @@ import json
 import pathlib
 import sys
 import time
-from typing import ClassVar
-
-import equinox as eqx
-import jax.numpy as jnp
 
 import feh_jax as fj
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
-from test_discover import Shake  # noqa: E402  (the user effect of the tests)
-
-
-class Friction(fj.AbstractEffect):
-    """Dry friction at the tip, -F_c tanh(dw / v_s) (N, m/s)."""
-
-    name: ClassVar[str] = "bench_friction"
-    coefficients: ClassVar[tuple] = ("F_c", "v_s")
-    F_c: float = eqx.field(converter=float, default=0.0)
-    v_s: float = eqx.field(converter=float, default=3e-3)
-
-    def force(self, ctx):
-        return -self.F_c * jnp.tanh(ctx.dw_tip / self.v_s) * ctx.modal.z_tip
-
+from test_discover import Friction, Shake  # noqa: E402  (the user effects of the tests)
 
 U3 = (0.55, 0.59, 0.63)
 U5 = (0.55, 0.57, 0.59, 0.61, 0.63)

@@ -94,6 +94,7 @@ _SLOW = {
         "test_discovers_a_fixed_frequency_shake",
         "test_null_case_discovers_nothing",
         "test_in_library_case_discovers_nothing",
+        "test_discovers_dry_friction_in_its_form",
     },
     "test_calibrate.py": {
         "test_noise_free_recovery_within_1_percent",

@@ -17,6 +17,7 @@ from feh_jax.cli import main
 
 U3 = (0.55, 0.59, 0.63)
 FAST = fj.DiagnoseSettings(transient=2.0, window=6.0, max_effects=2)
+STEPS = 30  # Adam steps of the learned force in the friction test
 
 
 class Shake(fj.AbstractEffect):
@@ -33,6 +34,18 @@ class Shake(fj.AbstractEffect):
 
     def force(self, ctx):
         return self.F_s * jnp.sin(2 * jnp.pi * self.f_s * ctx.t) * ctx.modal.z_tip
+
+
+class Friction(fj.AbstractEffect):
+    """Dry friction at the tip, -F_c tanh(dw / v_s) (N, m/s): a clamp that rubs."""
+
+    name: ClassVar[str] = "test_friction"
+    coefficients: ClassVar[tuple] = ("F_c", "v_s")
+    F_c: float = eqx.field(converter=float, default=0.0)
+    v_s: float = eqx.field(converter=float, default=3e-3)
+
+    def force(self, ctx):
+        return -self.F_c * jnp.tanh(ctx.dw_tip / self.v_s) * ctx.modal.z_tip
 
 
 def test_coefficient_lines_is_checked():
@@ -130,3 +143,39 @@ def test_in_library_case_discovers_nothing(model, table):
                     settings=FAST, progress=False, discover=True)  # fmt: skip
     assert d.named_effects == ["cubic_stiffness"]
     assert d.adequacy["explained"] and d.discovered == []
+
+
+def test_discovers_dry_friction_in_its_form(model, table):
+    """Dry friction, -2 mN tanh(dw / 3 mm/s), that no candidate explains (reduced: three
+    speeds, 20-s records, lift_offset the only candidate): along the limit cycles the
+    learned force's sparse regression proposes a viscous damping, nearly collinear with the
+    friction there; its refit leaves the records unexplained, and the rival refitted alone
+    through the ODE (`feh_jax._discovery.rivals`) is the tanh, kept, the data explained.
+    The discovered force along the TRUE trajectory of each whole record matches the hidden
+    one with R^2 >= 0.9."""
+    F_c, v_s = 2e-3, 3e-3
+    truth = model.with_effect(Friction(F_c=F_c, v_s=v_s))
+    camp = fj.synthetic_campaign(truth, table, U3, T=20.0, fs=60.0, noise=2e-4, seed=4)
+    d = fj.diagnose(model, camp, table, candidates=["lift_offset"], settings=FAST,
+                    progress=False, discover=fj.DiscoverSettings(steps=STEPS), log=print)  # fmt: skip
+    print(d.verdict)
+    assert d.discovery["library_adequacy"]["status"] == "not explained"
+    assert len(d.discovered) == 1, d.discovery
+    (term,) = d.discovered
+    assert "tanh" in term["expression"] or "sign" in term["expression"], term
+    assert d.adequacy["explained"], d.adequacy
+    ns = {k: getattr(np, k) for k in ("sin", "cos", "tanh", "exp", "abs", "sign", "sqrt", "pi")}
+    for u in U3:  # the records as synthetic_campaign makes them: 10 s of transient cut
+        tr = fj.simulate(truth, u, table, t1=30.0, fs=60.0, w0=5e-3)
+        keep = np.asarray(tr.t) >= 10.0
+        dw = np.asarray(tr.out["dw"])[keep]
+        hidden = -F_c * np.tanh(dw / v_s)
+        t = np.asarray(tr.t)[keep] - 10.0
+        env = ns | {"t": t, "w": np.asarray(tr.w)[keep], "dw": dw, "U": u}
+        found = np.broadcast_to(eval(term["expression"], env), dw.shape)  # noqa: S307
+        r2 = 1 - np.sum((hidden - found) ** 2) / np.sum((hidden - hidden.mean()) ** 2)
+        print(f"U = {u}: R^2 = {r2:.4f}")
+        assert r2 >= 0.9, (u, r2)
+    c = term["coefficients"]
+    print("coefficients", c, "sigma", term["sigma"])
+    assert abs(abs(c["F_c"]) / F_c - 1) < 0.2, c

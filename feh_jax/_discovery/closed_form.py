@@ -62,7 +62,8 @@ def class_source(term: Term, index: int, values: dict | None = None) -> str:
     values = values or term.coefficients
     name = f"discovered_{index}"
     keys = tuple(term.coefficients)
-    meta = ", ".join(f"{k!r}: " + _META[k].format(v=abs(values[k]) or 1.0) for k in keys)
+    typical = term.scales or values
+    meta = ", ".join(f"{k!r}: " + _META[k].format(v=abs(typical[k]) or 1.0) for k in keys)
     fields = "\n".join(
         f"    {k}: float = eqx.field(converter=jnp.asarray, default={values[k]!r})" for k in keys
     )

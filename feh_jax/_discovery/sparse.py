@@ -31,12 +31,14 @@ _FRICTION_V = (1e-3, 3e-3, 1e-2)  # m/s
 @dataclasses.dataclass(frozen=True)
 class Term:
     """A chosen term: its `kind` ("poly", "tanh", "line"), its NumPy `expression` in `w`,
-    `dw`, `U`, `t` with the coefficient names of `coefficients` {name: start value (SI)}."""
+    `dw`, `U`, `t` with the coefficient names of `coefficients` {name: start value (SI)};
+    `scales` {name: typical value (SI)} where a start is zero (None: the starts)."""
 
     kind: str
     expression: str
     coefficients: dict
     columns: tuple
+    scales: dict | None = None
 
 
 def library(w, dw, U, t, rec, lines, n_rec):

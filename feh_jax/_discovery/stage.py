@@ -41,6 +41,7 @@ from .._progress import Progress
 from .._verdict import judge
 from .closed_form import HEADER, class_source, effect_classes, expression
 from .learned import init_learned, train
+from .rivals import choose, rivals
 from .sparse import Term, library, regress, terms
 
 __all__ = ["DiscoverSettings", "Discovery", "discover"]
@@ -162,7 +163,8 @@ def discover(ctx, final, settings: DiscoverSettings, log, progress=True) -> Disc
         return out
     log("discover: proposed " + "; ".join(t.expression for t in proposed))
     values = np.asarray(res.values(theta, active))  # the trained fit's parameters
-    return _refit(ctx, final, values, proposed, settings, out, log, progress)
+    found = _refit(ctx, final, values, proposed, settings, out, log, progress)
+    return _rival_refit(ctx, final, proposed, found, settings, log, progress)
 
 
 def _grid(data):
@@ -261,6 +263,65 @@ def _refit(ctx, final, values, proposed, settings, out: Discovery, log, progress
     return out
 
 
+def _bic(fit, n_res):
+    return fit.chi2 + len(fit.free) * np.log(n_res)
+
+
+def _rival_refit(ctx, final, proposed, found, settings, log, progress) -> Discovery:
+    """`found`, or, when it leaves the records unexplained, the proposal's rival of least
+    BIC in the proposal's place ([`feh_jax._discovery.rivals`][]) when its final model's
+    BIC is lower; the rivals are listed in `proposed` either way."""
+    if found.adequacy is not None and found.adequacy.explained:
+        return found
+    cands = rivals(found.samples)
+    if not cands:
+        return found
+    lines = [t for t in proposed if t.kind == "line"]
+    alts = [t for t, _ in cands]
+    log("discover: the proposal leaves the records unexplained; its rivals: "
+        + "; ".join(f"{t.expression} (R^2 {r:.3f})" for t, r in cands))  # fmt: skip
+    # From the library's fit, each rival at zero: the trained fit's parameters carry what
+    # the network's viscous part took from them (measured: a tanh started there stopped at
+    # chi2 4027, from the library's fit at 265).
+    base = np.asarray(final.values)
+    res, _, _, keys, _, paths = _with_terms(_fine(ctx, alts), base, lines + alts, log)
+    n_res = ctx.data.n_res
+    j, fit, bic = choose(res, final.free, keys, len(lines), n_res, settings.max_iter, log,
+                         [t.expression for t in alts], progress)  # fmt: skip
+    now = _bic(found.fit if found.fit is not None else final, n_res)
+    found.proposed += [{"expression": t.expression, "start": t.coefficients, "rival_r2": r}
+                       for t, r in cands]  # fmt: skip
+    if not bic < now:
+        log(f"discover: no rival lowers the BIC {now:.5g} (best {bic:.5g})")
+        return found
+    # The chosen rival and the lines, started at their values in its refit.
+    val = dict(zip(paths, fit.values, strict=True))
+    picked = [dataclasses.replace(t, coefficients={c: float(val[p]) for c, p in
+                                                   zip(t.coefficients, k, strict=True)})
+              for t, k in zip(lines + [alts[j]], keys[: len(lines)] + [keys[len(lines) + j]],
+                              strict=True)]  # fmt: skip
+    log(
+        f"discover: the rival {alts[j].expression} (BIC {bic:.5g}) replaces the proposal ({now:.5g})"
+    )
+    fresh = dataclasses.replace(found, status="nothing discovered", discovered=[], source="",
+                                fit=None, adequacy=None, model=None)  # fmt: skip
+    again = _refit(_fine(ctx, picked), final, np.asarray(fit.values)[: len(base)], picked,
+                   settings, fresh, log, progress)  # fmt: skip
+    return again if again.fit is not None and _bic(again.fit, n_res) < now else found
+
+
+def _fine(ctx, terms):
+    """`ctx` with half its fixed step when a term has a step in the velocity (a tanh): the
+    step of the diagnosis (a twelfth of the period) crosses it blind (measured on
+    `benchmarks/discover.py friction3`: the true model leaves chi2 276 at 9.5 ms, 17.7 at
+    half of it, 13.6 at a quarter)."""
+    if not any(t.kind == "tanh" for t in terms):
+        return ctx
+    sim = ctx.residuals.sim
+    sim = dataclasses.replace(sim, dt=sim.dt / 2)
+    return dataclasses.replace(ctx, residuals=dataclasses.replace(ctx.residuals, sim=sim))
+
+
 def _with_terms(ctx, values, proposed, log):
     """The campaign's residuals with the `proposed` terms as effects (their starts), the
     columns `values` (P,) the starts of the diagnosis's own."""
@@ -275,8 +336,13 @@ def _with_terms(ctx, values, proposed, log):
     new = [p for k in keys for p in k]
     paths = tuple(setup.paths) + tuple(new)
     v0 = np.concatenate([values, [t.coefficients[k] for t in proposed for k in t.coefficients]])
+    # A term left out is its amplitude at zero; its shape (v_s, f) stays at its start, so
+    # that no 0 * tanh(0 / 0) makes a NaN.
+    amps = {
+        f"effects.{e.name}.{_AMPLITUDE[t.kind]}" for e, t in zip(effects, proposed, strict=True)
+    }
     ch = chart(full, paths, setup.table, float(np.max(data.U)), values=v0,
-               off=set(setup.cand_paths) | set(new), log=log)  # fmt: skip
+               off=set(setup.cand_paths) | amps, log=log)  # fmt: skip
     res = dataclasses.replace(ctx.residuals, model=full, chart=ch)
     return res, effects, full, keys, new, paths
 
