@@ -22,6 +22,10 @@ model with the kept terms; the library's names stay in the report.
    Gauss-Newton deviations from zero and leaving it out raises chi^2 by more than the BIC's
    `threshold` plus its price $k\\ln n$; the kept terms are refitted alone when some are
    dropped, and the final model is judged by the one adequacy test.
+5. **Rivals** ([`feh_jax._discovery.rivals`][]): when that final model leaves the records
+   unexplained, the library terms that the samples cannot tell from the proposal are
+   refitted alone through the ODE, and the one of least BIC takes the proposal's place
+   (steps 4's rules) when its BIC is lower.
 """
 
 from __future__ import annotations
