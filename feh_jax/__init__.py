@@ -59,6 +59,7 @@ from ._diagnose import DiagnoseSettings as DiagnoseSettings
 from ._diagnose import Diagnosis as Diagnosis
 from ._diagnose import DiscoverSettings as DiscoverSettings
 from ._diagnose import diagnose as diagnose
+from ._discovery.truth import discovered_force_r2 as discovered_force_r2
 from ._effects import EFFECTS as EFFECTS
 from ._effects import AbstractEffect as AbstractEffect
 from ._effects import AddedMass as AddedMass

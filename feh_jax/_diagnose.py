@@ -130,10 +130,14 @@ def diagnose(
     checked = check(ctx, rounds, log)  # swap in the strong alternatives, drop the unneeded
     out = report(ctx, rounds, located, checked, t_start)
     ctx.solver.close()  # after the report: the bar's summary counts all of the call's time
-    if discover and out.adequacy.get("status") == "not explained":
-        settings = discover if isinstance(discover, DiscoverSettings) else DiscoverSettings()
+    settings = discover if isinstance(discover, DiscoverSettings) else DiscoverSettings()
+    status = out.adequacy.get("status")
+    missing = status == "not explained"
+    if discover and (missing or (settings.always and status == "explained")):
         # From the calibrated starting model: an effect named only to absorb part of the
         # missing force (vortex shedding for a shake) would hold the learned force's place.
-        out = attach(out, discover_stage(ctx, rounds[0].current, settings, log, progress))
+        # On records the library explains (`always`), from its final model: what is left?
+        base = rounds[0].current if missing else checked.final
+        out = attach(out, discover_stage(ctx, base, settings, log, progress, missing))
         out.wall_time_s = time.perf_counter() - t_start
     return out

@@ -61,16 +61,6 @@ def test_user_candidate_composes_and_its_frequency_starts_from_the_line(model, t
         fj.diagnose(model, camp, table, candidates=["fluid_beam_velocity"], progress=False)
 
 
-def _r2_with_phase(t, hidden, A, f):
-    """R^2 of A sin(2 pi f t + phi) against `hidden`, the phase phi a nuisance (a record's
-    time origin is arbitrary): phi by least squares."""
-    s, c = np.sin(2 * np.pi * f * t), np.cos(2 * np.pi * f * t)
-    a, b = np.linalg.lstsq(np.stack([s, c], 1), hidden, rcond=None)[0]
-    phi = np.arctan2(b, a)
-    model = A * np.sin(2 * np.pi * f * t + phi) * np.sign(a * np.cos(phi) + b * np.sin(phi))
-    return 1 - np.sum((hidden - model) ** 2) / np.sum((hidden - hidden.mean()) ** 2)
-
-
 def test_discovers_a_fixed_frequency_shake(model, table, tmp_path):
     """A pump's shake, 4 mN at 5 Hz, that no candidate explains (reduced: the candidates
     the shake would be mistaken for are cut to lift_offset, three speeds, 20-s records),
@@ -97,10 +87,12 @@ def test_discovers_a_fixed_frequency_shake(model, table, tmp_path):
     assert abs(c["f"] / 5.0 - 1) < 0.01 and abs(abs(c["A"]) / 4e-3 - 1) < 0.2
     assert term["delta_chi2"] > 100 and set(term["sigma"]) == {"A", "f"}
     assert d["adequacy"]["explained"], d["adequacy"]
-    # The discovered force along a true trajectory (one compared window of each record).
-    t = np.arange(0.0, 6.0, 1 / 60.0)
-    r2 = _r2_with_phase(t, 4e-3 * np.sin(2 * np.pi * 5.0 * (t + 3.7)), c["A"], c["f"])
-    assert r2 >= 0.9, r2
+    # The discovered force along the true trajectories: every record, whole, its phase a
+    # nuisance (a record's time origin is arbitrary).
+    fit = fj.discovered_force_r2(truth, table, U3, "4e-3 * sin(2 * pi * 5.0 * t)",
+                                 term["expression"], T=20.0, period=1 / c["f"])  # fmt: skip
+    print("R^2 along the true trajectories", fit)
+    assert fit["r2"] >= 0.9, fit
     # The expression is NumPy in t; the file's class is importable and in params.json.
     t0 = np.linspace(0, 1, 5)
     ns = {k: getattr(np, k) for k in ("sin", "cos", "tanh", "exp", "abs", "sign", "sqrt", "pi")}
@@ -114,19 +106,44 @@ def test_discovers_a_fixed_frequency_shake(model, table, tmp_path):
     assert (out / "discovery.png").stat().st_size > 0
 
 
-def test_null_case_discovers_nothing(model, table):
+ALWAYS = fj.DiscoverSettings(always=True)  # the stage runs on explained records too
+
+
+def _nothing_learned(d, path):
+    """The stage ran from the library's final model and learned nothing: the network took
+    no step (chi^2 at most its expected value), nothing proposed, the library's model kept
+    and explained, and diagnosis.json's `discovery` says so."""
+    disc = d.discovery
+    print(disc["status"], {k: v for k, v in disc["learned"].items() if k != "adequacy"})
+    assert disc["base"] == "library's final model"
+    assert disc["status"].startswith("nothing learned"), disc["status"]
+    assert disc["learned"]["steps"] == 0 and disc["learned"]["force_rms_N"] == 0.0
+    assert disc["learned"]["chi2"] <= disc["learned"]["chi2_target"]
+    assert disc["proposed"] == [] and d.discovered == []
+    assert d.adequacy["explained"] and d.adequacy == disc["library_adequacy"]
+    assert "nothing learned" in d.verdict
+    d.save(path / "diagnosis.json")
+    assert (
+        json.loads((path / "diagnosis.json").read_text())["discovery"]["status"] == disc["status"]
+    )
+
+
+def test_null_case_discovers_nothing(model, table, tmp_path):
+    """The default model's own records (reduced: three speeds, 20-s records), the stage
+    forced on them (`always`): nothing learned, the model kept, explained."""
     camp = fj.synthetic_campaign(model, table, U3, T=20.0, fs=60.0, noise=2e-4, seed=6)
     d = fj.diagnose(model, camp, table, candidates=["lift_offset"], settings=FAST,
-                    progress=False, discover=True)  # fmt: skip
-    assert d.adequacy["explained"] and d.discovered == []
+                    progress=False, discover=ALWAYS)  # fmt: skip
+    assert d.named_effects == []
+    _nothing_learned(d, tmp_path)
 
 
-def test_in_library_case_discovers_nothing(model, table):
+def test_in_library_case_discovers_nothing(model, table, tmp_path):
     """Cubic stiffness, in the library (reduced: two candidates): named, explained, and
-    the discovery adds nothing."""
+    the discovery, forced on the library's final model (`always`), adds nothing."""
     truth = model.with_effect(fj.CubicStiffness(k3=1.5e6))
     camp = fj.synthetic_campaign(truth, table, U3, T=20.0, fs=60.0, noise=3e-4, seed=2)
     d = fj.diagnose(model, camp, table, candidates=["cubic_stiffness", "lift_offset"],
-                    settings=FAST, progress=False, discover=True)  # fmt: skip
+                    settings=FAST, progress=False, discover=ALWAYS)  # fmt: skip
     assert d.named_effects == ["cubic_stiffness"]
-    assert d.adequacy["explained"] and d.discovered == []
+    _nothing_learned(d, tmp_path)

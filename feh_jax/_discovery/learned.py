@@ -18,8 +18,17 @@ $$\chi^2(\theta) + \lambda\,n\,\overline{(F_{MLP}/F_s)^2},$$
 with $\chi^2$ the whitened residuals of the same signature features as calibration and
 diagnosis ([`CampaignResiduals`][feh_jax._diagnosis.lanes.CampaignResiduals], the final
 fit's parameters fixed), $n$ the number of residuals and the mean over the network's
-output on a grid of the records' states: a campaign that the model explains has nothing
-to gain and the network stays at zero.
+output on a grid of the records' states. The penalty alone does not hold the network at
+zero where nothing is missing: its scale $F_s$ is some $10^4$ times the force that moves the
+features by one scatter (measured on a null campaign, three speeds, 20-s records: 5.4e-6 N
+against $F_s$ = 0.061 N). There 150 steps took $\chi^2$ only from 4.31 to 3.76 on 13
+degrees of freedom, but the network learned 6.9e-5 N RMS, which moved the frequency
+feature by 12.6 scatters while the free parameters moved it back: a direction that the
+features do not see, and a force that the sparse regression then read as terms. So
+training stops, by the discrepancy principle, once $\chi^2$ is at most its expected value
+$\nu = n - p$ for the $p$ fitted parameters: below it, a force fits the noise. On records
+that the model explains to their noise ($\chi^2 \le \nu$) no step is taken and the
+network stays at zero.
 """
 
 from __future__ import annotations
@@ -120,13 +129,15 @@ def _trainable(lf):
     )
 
 
-def train(residuals, theta, active, E, lf, grid, *, steps=150, lr=0.02, lam=1.0, progress=True):
+def train(residuals, theta, active, E, lf, grid, *, steps=150, lr=0.02, lam=1.0, target=None,
+          progress=True):  # fmt: skip
     """Train `lf` through the ODE: `residuals` a `CampaignResiduals` (reverse mode) whose
     model carries `lf`, from the fitted `theta` with the fit's free coordinates (`E` (P, p)
     selects them; `active` (P,) marks them) trained too, so that the network need not
     learn what the fitted terms already do; `grid` (G, 3) states (w m, dw m/s, U m/s) on
-    which the network's output is penalised. **Returns:** `(lf, theta, chi2)`, the trained
-    force, coordinates and the chi^2 of each step."""
+    which the network's output is penalised; training stops once chi^2 is at most
+    `target` (None: never; module docstring). **Returns:** `(lf, theta, chi2)`, the
+    trained force, coordinates and the chi^2 of each step."""
     n = float(np.sum(np.asarray(residuals.weight) > 0))
     idx = [e.name for e in residuals.model.effects].index(LearnedForce.name)
     grid = jnp.asarray(grid)
@@ -159,6 +170,8 @@ def train(residuals, theta, active, E, lf, grid, *, steps=150, lr=0.02, lam=1.0,
         hist.append(float(chi2))
         if hist[-1] < best[0]:
             best = (hist[-1], params)
+        if target is not None and hist[-1] <= target:  # at the noise: stop (`params` kept)
+            break
         params = new
         bar.update(k + 1, chi2=hist[-1])
     bar.close("done")

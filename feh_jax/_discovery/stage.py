@@ -40,6 +40,7 @@ from .._fit import gauss_newton_cov, simulate_records
 from .._progress import Progress
 from .._verdict import judge
 from .closed_form import HEADER, class_source, effect_classes, expression
+from .evidence import learned_size
 from .learned import init_learned, train
 from .sparse import Term, library, regress, terms
 
@@ -54,7 +55,10 @@ class DiscoverSettings:
     """How the discovery stage learns and regresses: `steps` Adam steps at rate `lr` and
     network penalty `lam` (module `feh_jax._discovery.learned`); `width`, `depth` of the
     network; `threshold` of the sparse regression (a fraction of the learned force's RMS);
-    `max_terms` terms refitted at most (the largest first); `max_iter` of the refit."""
+    `max_terms` terms refitted at most (the largest first); `max_iter` of the refit;
+    `always`: run the stage on records that the library's model explains too (from that
+    model, not the calibrated start), to show that nothing is learned where nothing is
+    missing (by default the stage runs only when the library leaves them unexplained)."""
 
     steps: int = 150
     lr: float = 2e-3
@@ -64,6 +68,7 @@ class DiscoverSettings:
     threshold: float = 0.05
     max_terms: int = 3
     max_iter: int = 30
+    always: bool = False
 
 
 @dataclasses.dataclass
@@ -85,9 +90,12 @@ class Discovery:
     adequacy: object = None
     model: object = None
     samples: dict = dataclasses.field(default_factory=dict)
+    start: bool = True
 
     def to_dict(self) -> dict:
-        return {"status": self.status, "learned": self.learned, "proposed": self.proposed}
+        base = "calibrated start" if self.start else "library's final model"
+        return {"status": self.status, "base": base, "learned": self.learned,
+                "proposed": self.proposed}  # fmt: skip
 
 
 def residual_lines(ctx, final) -> tuple:
@@ -126,36 +134,47 @@ def residual_lines(ctx, final) -> tuple:
     return out_f, out_a
 
 
-def discover(ctx, final, settings: DiscoverSettings, log, progress=True) -> Discovery:
-    """The stage (module docstring) from the diagnosis context `ctx` and its `final` fit."""
+def discover(ctx, final, settings: DiscoverSettings, log, progress=True, start=True) -> Discovery:
+    """The stage (module docstring) from the diagnosis context `ctx` and its `final` fit:
+    the calibrated start's (`start`) or the library's final model's (`settings.always`)."""
     setup, data = ctx.setup, ctx.data
     f_lines, a_lines = residual_lines(ctx, final)
     log("discover: residual lines " + (", ".join(f"{f:.4g} Hz" for f in f_lines) or "none"))
     theta, f_lines, a_lines = _line_prefit(ctx, final, f_lines, a_lines, settings, log, progress)
-    lf = init_learned(setup.full, data.U, data.f0, data.a_ref, f_lines, a_lines,
-                      settings.width, settings.depth)  # fmt: skip
+    lf0 = lf = init_learned(setup.full, data.U, data.f0, data.a_ref, f_lines, a_lines,
+                            settings.width, settings.depth)  # fmt: skip
     res = dataclasses.replace(ctx.residuals, model=setup.full.with_effect(lf), forward=False)
     E, act = ctx.solver.batch([final.free])
     theta, active = jnp.asarray(theta), act[0]
     E = E[0][:, : len(final.free)]
+    nu = data.n_res - len(final.free)  # chi2's expected value: training stops there
     lf, theta, hist = train(res, theta, active, E, lf, _grid(data), steps=settings.steps,
-                            lr=settings.lr, lam=settings.lam, progress=progress)  # fmt: skip
+                            lr=settings.lr, lam=settings.lam, target=nu, progress=progress)  # fmt: skip
     res = dataclasses.replace(res, model=setup.full.with_effect(lf))
     w_learned = np.asarray(res.residuals(theta, active)[1])
     ts, mask = ctx.compare[:2]
     adq = _judge(ctx, w_learned, len(final.free))
     learned = {"lines_Hz": [float(f) for f in np.asarray(lf.frequencies)],
                "line_amplitudes_N": [float(a) for a in np.asarray(lf.amplitudes)],
-               "chi2_start": hist[0], "chi2": min(hist), "adequacy": adq.to_dict()}  # fmt: skip
+               "chi2_start": hist[0], "chi2": min(hist), "chi2_target": float(nu),
+               "steps": len(hist) - (hist[-1] <= nu), "adequacy": adq.to_dict()}  # fmt: skip
     log(
         f"discover: the learned force takes chi2 from {hist[0]:.4g} to {min(hist):.4g}; lines "
         + ", ".join(f"{f:.5g} Hz ({a:.3g} N)" for f, a in zip(learned["lines_Hz"],
                                                             learned["line_amplitudes_N"], strict=True))
     )  # fmt: skip
     smp = _sample(res, theta, active, lf, np.asarray(lf.frequencies))
+    learned["chi2_base"] = float(final.chi2)
+    out = Discovery("nothing discovered", learned, [], samples=smp, start=start)
+    if not f_lines and len(hist) == 1:  # no line, no step: the learned force is zero
+        learned |= {"force_rms_N": 0.0, "features_moved_sigma": 0.0}
+        out.status = (f"nothing learned: chi2 {hist[0]:.4g} is at most its expected value "
+                      f"{nu} already (the records are fitted to their noise)")  # fmt: skip
+        log("discover: " + out.status)
+        return out
+    learned |= learned_size(res, theta, active, lf, lf0, smp, setup.full)
     proposed = terms(smp["coef"], smp["names"], smp["groups"], smp["lines"], len(data.U),
                      smp["rms"])[: settings.max_terms]  # fmt: skip
-    out = Discovery("nothing discovered", learned, [], samples=smp)
     out.proposed = [{"expression": t.expression, "start": t.coefficients} for t in proposed]
     if not proposed:
         log("discover: the sparse regression keeps no term")
@@ -338,6 +357,9 @@ def attach(diagnosis, found: Discovery):
     diagnosis.discovered = found.discovered
     diagnosis.discovery_samples = found.samples
     learned = found.learned.get("adequacy", {})
+    if found.status.startswith("nothing learned"):
+        diagnosis.verdict += f" Discovery (on the library's final model): {found.status}."
+        return diagnosis
     if learned:
         diagnosis.verdict += (
             f" Discovery: a learned tip force takes chi2 from {found.learned['chi2_start']:.4g} to "
@@ -348,9 +370,11 @@ def attach(diagnosis, found: Discovery):
         return diagnosis
     diagnosis.discovered_source = found.source
     # The final model is the calibrated start plus the discovered terms: the library's
-    # picks are not in it, so they are listed apart, not as named effects.
+    # picks are not in it, so they are listed apart, not as named effects (from the
+    # library's final model, `always`, they stay in it).
     diagnosis.discovery["library_named"] = list(diagnosis.named_effects)
-    diagnosis.named_effects = []
+    if found.start:
+        diagnosis.named_effects = []
     diagnosis.params = model_to_dict(found.model)
     diagnosis.adequacy = found.adequacy.to_dict() | {"verdict": found.adequacy.verdict}
     diagnosis.verdict += (
