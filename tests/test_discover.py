@@ -111,14 +111,16 @@ ALWAYS = fj.DiscoverSettings(always=True)  # the stage runs on explained records
 
 def _nothing_learned(d, path):
     """The stage ran from the library's final model and learned nothing: the network took
-    no step (chi^2 at most its expected value), nothing proposed, the library's model kept
-    and explained, and diagnosis.json's `discovery` says so."""
+    no step (chi^2 at most its expected value nu) or lowered chi^2 by less than one term's
+    price, far less than nu (more would be the noise fitted); nothing proposed, the
+    library's model kept and explained, and diagnosis.json's `discovery` says so."""
     disc = d.discovery
-    print(disc["status"], {k: v for k, v in disc["learned"].items() if k != "adequacy"})
+    ln = disc["learned"]
+    print(disc["status"], {k: v for k, v in ln.items() if k != "adequacy"})
     assert disc["base"] == "library's final model"
     assert disc["status"].startswith("nothing learned"), disc["status"]
-    assert disc["learned"]["steps"] == 0 and disc["learned"]["force_rms_N"] == 0.0
-    assert disc["learned"]["chi2"] <= disc["learned"]["chi2_target"]
+    assert ln["chi2_base"] - ln["chi2"] < ln["chi2_target"]
+    assert ln["steps"] > 0 or ln["force_rms_N"] == 0.0
     assert disc["proposed"] == [] and d.discovered == []
     assert d.adequacy["explained"] and d.adequacy == disc["library_adequacy"]
     assert "nothing learned" in d.verdict

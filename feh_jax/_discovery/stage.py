@@ -166,13 +166,14 @@ def discover(ctx, final, settings: DiscoverSettings, log, progress=True, start=T
     smp = _sample(res, theta, active, lf, np.asarray(lf.frequencies))
     learned["chi2_base"] = float(final.chi2)
     out = Discovery("nothing discovered", learned, [], samples=smp, start=start)
-    if not f_lines and len(hist) == 1:  # no line, no step: the learned force is zero
+    if f_lines or len(hist) > 1:
+        learned |= learned_size(res, theta, active, lf, lf0, smp, setup.full)
+    else:  # no line, no step: the learned force is zero
         learned |= {"force_rms_N": 0.0, "features_moved_sigma": 0.0}
-        out.status = (f"nothing learned: chi2 {hist[0]:.4g} is at most its expected value "
-                      f"{nu} already (the records are fitted to their noise)")  # fmt: skip
-        log("discover: " + out.status)
+    if (status := _nothing_learned(final.chi2, hist, nu, ctx)) is not None:
+        out.status = status
+        log("discover: " + status)
         return out
-    learned |= learned_size(res, theta, active, lf, lf0, smp, setup.full)
     proposed = terms(smp["coef"], smp["names"], smp["groups"], smp["lines"], len(data.U),
                      smp["rms"])[: settings.max_terms]  # fmt: skip
     out.proposed = [{"expression": t.expression, "start": t.coefficients} for t in proposed]
@@ -182,6 +183,22 @@ def discover(ctx, final, settings: DiscoverSettings, log, progress=True, start=T
     log("discover: proposed " + "; ".join(t.expression for t in proposed))
     values = np.asarray(res.values(theta, active))  # the trained fit's parameters
     return _refit(ctx, final, values, proposed, settings, out, log, progress)
+
+
+def _nothing_learned(chi2_base, hist, nu, ctx):
+    """Why nothing was learned, or None: no step taken (chi^2 at most its expected value
+    `nu` from the start), or a chi^2 drop from `chi2_base` below the price of one term
+    (`_kept`'s threshold plus ln n): a closed form does no better than the learned force,
+    so none could be kept."""
+    drop = chi2_base - min(hist)
+    price = ctx.setup.settings.threshold + np.log(ctx.data.n_res)
+    if len(hist) == 1 and drop <= 0:
+        return (f"nothing learned: chi2 {hist[0]:.4g} is at most its expected value {nu} "
+                "already (the records are fitted to their noise)")  # fmt: skip
+    if drop <= price:
+        return (f"nothing learned: the learned force lowers chi2 by {drop:.3g}, less than "
+                f"one term's price {price:.3g} (threshold + ln n)")  # fmt: skip
+    return None
 
 
 def _grid(data):
