@@ -396,6 +396,7 @@ def sweep(params, table, U, t1, method, out, overwrite, no_figures, strict):
     help="When the library leaves the data unexplained, learn the missing tip force and "
     "propose its closed form (diagnosis.json 'discovered', discovered_effects.py).",
 )
+@click.option("--discover-always", is_flag=True, help="--discover on explained data too (a check).")
 @_RESAMPLE
 @_MAX_GAP
 @_OUT_DIR
@@ -403,14 +404,15 @@ def sweep(params, table, U, t1, method, out, overwrite, no_figures, strict):
 @_STRICT
 def diagnose(campaign, params, table, free, candidates, out, overwrite, **settings):
     """Find the effects the model lacks; write diagnosis.json, params.json and figures."""
-    from ._diagnose import DiagnoseSettings
+    from ._diagnose import DiagnoseSettings, DiscoverSettings
     from ._diagnose import diagnose as run
     from ._fit_validity import check_fit
     from ._params import save_params
 
     resample, max_gap = settings.pop("resample"), settings.pop("max_gap")
     no_figures, strict = settings.pop("no_figures"), settings.pop("strict")
-    discover = settings.pop("discover")
+    discover, always = settings.pop("discover"), settings.pop("discover_always")
+    discover = DiscoverSettings(always=True) if always else discover
     features = settings.pop("features").strip()
     settings["features"] = None if features == "auto" else tuple(_split(features))
     try:

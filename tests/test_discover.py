@@ -61,6 +61,27 @@ def test_user_candidate_composes_and_its_frequency_starts_from_the_line(model, t
         fj.diagnose(model, camp, table, candidates=["fluid_beam_velocity"], progress=False)
 
 
+def test_discovered_force_r2_fits_the_phase_per_record(model, table):
+    """`fj.discovered_force_r2` along the true trajectories (one speed, 8-s records): the
+    hidden shake found with another time origin and sign scores 1 (the shift is a
+    nuisance), nothing scores 0, a 1 % frequency error over the record loses phase."""
+    truth = model.with_effect(Shake(F_s=4e-3, f_s=5.0))
+    hidden = "4e-3 * sin(2 * pi * 5.0 * t)"
+    kw = {"T": 8.0, "transient": 2.0}
+    fit = fj.discovered_force_r2(truth, table, [0.6], hidden, "-4e-3 * sin(10 * pi * t + 1)",
+                                 period=0.2, **kw)  # fmt: skip
+    assert fit["r2"] > 1 - 1e-6 and len(fit["shift_s"]) == 1, fit
+    assert abs(fj.discovered_force_r2(truth, table, [0.6], hidden, "0 * t", **kw)["r2"]) < 1e-3
+    off = fj.discovered_force_r2(truth, table, [0.6], hidden, "4e-3 * sin(2 * pi * 5.05 * t)",
+                                 period=1 / 5.05, **kw)  # fmt: skip
+    # A sinusoid whose phase drifts by +-phi over the record: R^2 = 2 sinc(phi) - 1.
+    phi = 2 * np.pi * 0.05 * 4.0
+    assert abs(off["r2"] - (2 * np.sin(phi) / phi - 1)) < 0.02, off
+    lin = fj.discovered_force_r2(truth, table, [0.6], lambda w, dw, U, t: -1e-3 * dw,
+                                 "-1e-3 * dw", **kw)  # fmt: skip
+    assert lin["r2"] > 1 - 1e-9 and lin["shift_s"] == [0.0]
+
+
 def test_discovers_a_fixed_frequency_shake(model, table, tmp_path):
     """A pump's shake, 4 mN at 5 Hz, that no candidate explains (reduced: the candidates
     the shake would be mistaken for are cut to lift_offset, three speeds, 20-s records),
@@ -109,35 +130,37 @@ def test_discovers_a_fixed_frequency_shake(model, table, tmp_path):
 ALWAYS = fj.DiscoverSettings(always=True)  # the stage runs on explained records too
 
 
-def _nothing_learned(d, path):
+def _nothing_learned(d):
     """The stage ran from the library's final model and learned nothing: the network took
     no step (chi^2 at most its expected value nu) or lowered chi^2 by less than one term's
     price, far less than nu (more would be the noise fitted); nothing proposed, the
-    library's model kept and explained, and diagnosis.json's `discovery` says so."""
-    disc = d.discovery
+    library's model kept and explained, and diagnosis.json `d`'s `discovery` says so."""
+    disc = d["discovery"]
     ln = disc["learned"]
     print(disc["status"], {k: v for k, v in ln.items() if k != "adequacy"})
     assert disc["base"] == "library's final model"
     assert disc["status"].startswith("nothing learned"), disc["status"]
     assert ln["chi2_base"] - ln["chi2"] < ln["chi2_target"]
     assert ln["steps"] > 0 or ln["force_rms_N"] == 0.0
-    assert disc["proposed"] == [] and d.discovered == []
-    assert d.adequacy["explained"] and d.adequacy == disc["library_adequacy"]
-    assert "nothing learned" in d.verdict
-    d.save(path / "diagnosis.json")
-    assert (
-        json.loads((path / "diagnosis.json").read_text())["discovery"]["status"] == disc["status"]
-    )
+    assert disc["proposed"] == [] and d["discovered"] == []
+    assert d["adequacy"]["explained"] and d["adequacy"] == disc["library_adequacy"]
+    assert "nothing learned" in d["verdict"]
 
 
 def test_null_case_discovers_nothing(model, table, tmp_path):
     """The default model's own records (reduced: three speeds, 20-s records), the stage
-    forced on them (`always`): nothing learned, the model kept, explained."""
+    forced on them (`feh-jax diagnose --discover-always`): nothing learned, the model
+    kept, explained."""
     camp = fj.synthetic_campaign(model, table, U3, T=20.0, fs=60.0, noise=2e-4, seed=6)
-    d = fj.diagnose(model, camp, table, candidates=["lift_offset"], settings=FAST,
-                    progress=False, discover=ALWAYS)  # fmt: skip
-    assert d.named_effects == []
-    _nothing_learned(d, tmp_path)
+    manifest = fj.save_campaign(camp, tmp_path / "camp")
+    out = tmp_path / "diag"
+    args = ["diagnose", str(manifest), "--out", str(out), "--window", "6", "--transient", "2"]
+    args += ["--max-effects", "2", "--candidates", "lift_offset", "--discover-always"]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 0, r.output
+    d = json.loads((out / "diagnosis.json").read_text())
+    assert d["named_effects"] == []
+    _nothing_learned(d)
 
 
 def test_in_library_case_discovers_nothing(model, table, tmp_path):
@@ -148,4 +171,5 @@ def test_in_library_case_discovers_nothing(model, table, tmp_path):
     d = fj.diagnose(model, camp, table, candidates=["cubic_stiffness", "lift_offset"],
                     settings=FAST, progress=False, discover=ALWAYS)  # fmt: skip
     assert d.named_effects == ["cubic_stiffness"]
-    _nothing_learned(d, tmp_path)
+    d.save(tmp_path / "diagnosis.json")
+    _nothing_learned(json.loads((tmp_path / "diagnosis.json").read_text()))

@@ -21,14 +21,15 @@ fit's parameters fixed), $n$ the number of residuals and the mean over the netwo
 output on a grid of the records' states. The penalty alone does not hold the network at
 zero where nothing is missing: its scale $F_s$ is some $10^4$ times the force that moves the
 features by one scatter (measured on a null campaign, three speeds, 20-s records: 5.4e-6 N
-against $F_s$ = 0.061 N). There 150 steps took $\chi^2$ only from 4.31 to 3.76 on 13
-degrees of freedom, but the network learned 6.9e-5 N RMS, which moved the frequency
+against $F_s$ = 0.061 N). There 150 steps took $\chi^2$ only from 4.31 to 3.76 (its
+expected value is 10), but the network learned 6.9e-5 N RMS, which moved the frequency
 feature by 12.6 scatters while the free parameters moved it back: a direction that the
 features do not see, and a force that the sparse regression then read as terms. So
 training stops, by the discrepancy principle, once $\chi^2$ is at most its expected value
 $\nu = n - p$ for the $p$ fitted parameters: below it, a force fits the noise. On records
 that the model explains to their noise ($\chi^2 \le \nu$) no step is taken and the
-network stays at zero.
+network stays at zero; where it trains but lowers $\chi^2$ by less than one term's price,
+the stage learns nothing (`feh_jax._discovery.stage`).
 """
 
 from __future__ import annotations

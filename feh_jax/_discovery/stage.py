@@ -140,6 +140,13 @@ def discover(ctx, final, settings: DiscoverSettings, log, progress=True, start=T
     setup, data = ctx.setup, ctx.data
     f_lines, a_lines = residual_lines(ctx, final)
     log("discover: residual lines " + (", ".join(f"{f:.4g} Hz" for f in f_lines) or "none"))
+    nu = data.n_res - len(final.free)  # chi2's expected value: training stops there
+    if not f_lines and final.chi2 <= nu:  # train's stop at its first step, not compiled
+        learned = {"chi2_start": final.chi2, "chi2": final.chi2, "chi2_target": float(nu),
+                   "steps": 0, "chi2_base": final.chi2, "force_rms_N": 0.0}  # fmt: skip
+        status = _nothing_learned(final.chi2, [final.chi2], nu, ctx)
+        log("discover: " + status)
+        return Discovery(status, learned, start=start)
     theta, f_lines, a_lines = _line_prefit(ctx, final, f_lines, a_lines, settings, log, progress)
     lf0 = lf = init_learned(setup.full, data.U, data.f0, data.a_ref, f_lines, a_lines,
                             settings.width, settings.depth)  # fmt: skip
@@ -147,7 +154,6 @@ def discover(ctx, final, settings: DiscoverSettings, log, progress=True, start=T
     E, act = ctx.solver.batch([final.free])
     theta, active = jnp.asarray(theta), act[0]
     E = E[0][:, : len(final.free)]
-    nu = data.n_res - len(final.free)  # chi2's expected value: training stops there
     lf, theta, hist = train(res, theta, active, E, lf, _grid(data), steps=settings.steps,
                             lr=settings.lr, lam=settings.lam, target=nu, progress=progress)  # fmt: skip
     res = dataclasses.replace(res, model=setup.full.with_effect(lf))
@@ -166,10 +172,7 @@ def discover(ctx, final, settings: DiscoverSettings, log, progress=True, start=T
     smp = _sample(res, theta, active, lf, np.asarray(lf.frequencies))
     learned["chi2_base"] = float(final.chi2)
     out = Discovery("nothing discovered", learned, [], samples=smp, start=start)
-    if f_lines or len(hist) > 1:
-        learned |= learned_size(res, theta, active, lf, lf0, smp, setup.full)
-    else:  # no line, no step: the learned force is zero
-        learned |= {"force_rms_N": 0.0, "features_moved_sigma": 0.0}
+    learned |= learned_size(res, theta, active, lf, lf0, smp, setup.full)
     if (status := _nothing_learned(final.chi2, hist, nu, ctx)) is not None:
         out.status = status
         log("discover: " + status)
