@@ -92,6 +92,7 @@ _SLOW = {
     "test_discover.py": {
         "test_user_candidate_composes_and_its_frequency_starts_from_the_line",
         "test_discovers_a_fixed_frequency_shake",
+        "test_discovered_force_r2_fits_the_phase_per_record",
         "test_null_case_discovers_nothing",
         "test_in_library_case_discovers_nothing",
     },

@@ -61,6 +61,18 @@ def test_user_candidate_composes_and_its_frequency_starts_from_the_line(model, t
         fj.diagnose(model, camp, table, candidates=["fluid_beam_velocity"], progress=False)
 
 
+def _cli_diagnose(camp, tmp_path, flag):
+    """`feh-jax diagnose` of `camp` in the reduced setting (6-s windows, lift_offset the
+    only candidate) with `flag`; **returns** (diagnosis.json, the output folder)."""
+    manifest = fj.save_campaign(camp, tmp_path / "camp")
+    out = tmp_path / "diag"
+    args = ["diagnose", str(manifest), "--out", str(out), "--window", "6", "--transient", "2"]
+    args += ["--max-effects", "2", "--candidates", "lift_offset", flag]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 0, r.output
+    return json.loads((out / "diagnosis.json").read_text()), out
+
+
 def test_discovered_force_r2_fits_the_phase_per_record(model, table):
     """`fj.discovered_force_r2` along the true trajectories (one speed, 8-s records): the
     hidden shake found with another time origin and sign scores 1 (the shift is a
@@ -91,13 +103,7 @@ def test_discovers_a_fixed_frequency_shake(model, table, tmp_path):
     discovered_effects.py, params.json and the figure hold it."""
     truth = model.with_effect(Shake(F_s=4e-3, f_s=5.0))
     camp = fj.synthetic_campaign(truth, table, U3, T=20.0, fs=60.0, noise=2e-4, seed=3)
-    manifest = fj.save_campaign(camp, tmp_path / "camp")
-    out = tmp_path / "diag"
-    args = ["diagnose", str(manifest), "--out", str(out), "--window", "6", "--transient", "2"]
-    args += ["--max-effects", "2", "--candidates", "lift_offset", "--discover"]
-    r = CliRunner().invoke(main, args)
-    assert r.exit_code == 0, r.output
-    d = json.loads((out / "diagnosis.json").read_text())
+    d, out = _cli_diagnose(camp, tmp_path, "--discover")
     print(d["verdict"])
     # The final model is the start plus the discovered term; the library's picks apart.
     assert d["named_effects"] == [] and isinstance(d["discovery"]["library_named"], list)
@@ -152,13 +158,7 @@ def test_null_case_discovers_nothing(model, table, tmp_path):
     forced on them (`feh-jax diagnose --discover-always`): nothing learned, the model
     kept, explained."""
     camp = fj.synthetic_campaign(model, table, U3, T=20.0, fs=60.0, noise=2e-4, seed=6)
-    manifest = fj.save_campaign(camp, tmp_path / "camp")
-    out = tmp_path / "diag"
-    args = ["diagnose", str(manifest), "--out", str(out), "--window", "6", "--transient", "2"]
-    args += ["--max-effects", "2", "--candidates", "lift_offset", "--discover-always"]
-    r = CliRunner().invoke(main, args)
-    assert r.exit_code == 0, r.output
-    d = json.loads((out / "diagnosis.json").read_text())
+    d, _ = _cli_diagnose(camp, tmp_path, "--discover-always")
     assert d["named_effects"] == []
     _nothing_learned(d)
 
