@@ -148,8 +148,8 @@ def discover(ctx, final, settings: DiscoverSettings, log, progress=True, start=T
         log("discover: " + status)
         return Discovery(status, learned, start=start)
     theta, f_lines, a_lines = _line_prefit(ctx, final, f_lines, a_lines, settings, log, progress)
-    lf0 = lf = init_learned(setup.full, data.U, data.f0, data.a_ref, f_lines, a_lines,
-                            settings.width, settings.depth)  # fmt: skip
+    lf = init_learned(setup.full, data.U, data.f0, data.a_ref, f_lines, a_lines,
+                      settings.width, settings.depth)  # fmt: skip
     res = dataclasses.replace(ctx.residuals, model=setup.full.with_effect(lf), forward=False)
     E, act = ctx.solver.batch([final.free])
     theta, active = jnp.asarray(theta), act[0]
@@ -172,7 +172,7 @@ def discover(ctx, final, settings: DiscoverSettings, log, progress=True, start=T
     smp = _sample(res, theta, active, lf, np.asarray(lf.frequencies))
     learned["chi2_base"] = float(final.chi2)
     out = Discovery("nothing discovered", learned, [], samples=smp, start=start)
-    learned |= learned_size(res, theta, active, lf, lf0, smp, setup.full)
+    learned |= learned_size(res, theta, active, lf, smp, setup.full)
     if (status := _nothing_learned(final.chi2, hist, nu, ctx)) is not None:
         out.status = status
         log("discover: " + status)
