@@ -101,7 +101,8 @@ def diagnose(
     - `progress`: show a progress bar on stderr; `log`: a callable for messages.
     - `discover`: when the final model leaves the records unexplained, learn the missing
       tip force and propose its closed form (`True` or a [`DiscoverSettings`][]; see
-      `feh_jax._discovery`): the `discover` stage after the checks.
+      `feh_jax._discovery`): the `discover` stage after the checks; with
+      `DiscoverSettings(always=True)` on explained records too, from the final model.
 
     **Returns:** a [`Diagnosis`][].
 

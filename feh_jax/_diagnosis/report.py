@@ -42,7 +42,8 @@ class Diagnosis:
     round's `best_not_named` holds a best candidate refused as insignificant or implausible,
     with its numbers. `skipped`: the candidates passed that the model already carries
     (not tried). With `discover=True` on data the library leaves unexplained: `discovery`
-    (the learned force's gap and the sparse regression's proposal) and `discovered` (per
+    (`status`, e.g. "nothing learned"; `base`; the learned force's gap and size, `learned`;
+    the sparse regression's proposal) and `discovered` (per
     kept term: `effect`, `expression`, `coefficients`, `sigma`, `delta_chi2`); `params` and
     `adequacy` are then the final model's (the calibrated start plus the discovered terms;
     `named_effects` is then empty and the library's picks are in `discovery["library_named"]`),

@@ -79,7 +79,8 @@ class Discovery:
     terms: `expression`, `coefficients`, `sigma`, `delta_chi2`); `source` (the text of
     discovered_effects.py); `fit`, `adequacy`, `model` of the final model (None when
     nothing is kept); `samples` (the learned and closed-form forces along the fitted
-    trajectories, for the figures)."""
+    trajectories, for the figures); `start`: from the calibrated start (False: from the
+    library's final model, `always`)."""
 
     status: str
     learned: dict = dataclasses.field(default_factory=dict)
