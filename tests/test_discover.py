@@ -74,14 +74,37 @@ def test_user_candidate_composes_and_its_frequency_starts_from_the_line(model, t
         fj.diagnose(model, camp, table, candidates=["fluid_beam_velocity"], progress=False)
 
 
-def _r2_with_phase(t, hidden, A, f):
-    """R^2 of A sin(2 pi f t + phi) against `hidden`, the phase phi a nuisance (a record's
-    time origin is arbitrary): phi by least squares."""
-    s, c = np.sin(2 * np.pi * f * t), np.cos(2 * np.pi * f * t)
-    a, b = np.linalg.lstsq(np.stack([s, c], 1), hidden, rcond=None)[0]
-    phi = np.arctan2(b, a)
-    model = A * np.sin(2 * np.pi * f * t + phi) * np.sign(a * np.cos(phi) + b * np.sin(phi))
-    return 1 - np.sum((hidden - model) ** 2) / np.sum((hidden - hidden.mean()) ** 2)
+def _cli_diagnose(camp, tmp_path, flag):
+    """`feh-jax diagnose` of `camp` in the reduced setting (6-s windows, lift_offset the
+    only candidate) with `flag`; **returns** (diagnosis.json, the output folder)."""
+    manifest = fj.save_campaign(camp, tmp_path / "camp")
+    out = tmp_path / "diag"
+    args = ["diagnose", str(manifest), "--out", str(out), "--window", "6", "--transient", "2"]
+    args += ["--max-effects", "2", "--candidates", "lift_offset", flag]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 0, r.output
+    return json.loads((out / "diagnosis.json").read_text()), out
+
+
+def test_discovered_force_r2_fits_the_phase_per_record(model, table):
+    """`fj.discovered_force_r2` along the true trajectories (one speed, 8-s records): the
+    hidden shake found with another time origin and sign scores 1 (the shift is a
+    nuisance), nothing scores 0, a 1 % frequency error over the record loses phase."""
+    truth = model.with_effect(Shake(F_s=4e-3, f_s=5.0))
+    hidden = "4e-3 * sin(2 * pi * 5.0 * t)"
+    kw = {"T": 8.0, "transient": 2.0}
+    fit = fj.discovered_force_r2(truth, table, [0.6], hidden, "-4e-3 * sin(10 * pi * t + 1)",
+                                 period=0.2, **kw)  # fmt: skip
+    assert fit["r2"] > 1 - 1e-6 and len(fit["shift_s"]) == 1, fit
+    assert abs(fj.discovered_force_r2(truth, table, [0.6], hidden, "0 * t", **kw)["r2"]) < 1e-3
+    off = fj.discovered_force_r2(truth, table, [0.6], hidden, "4e-3 * sin(2 * pi * 5.05 * t)",
+                                 period=1 / 5.05, **kw)  # fmt: skip
+    # A sinusoid whose phase drifts by +-phi over the record: R^2 = 2 sinc(phi) - 1.
+    phi = 2 * np.pi * 0.05 * 4.0
+    assert abs(off["r2"] - (2 * np.sin(phi) / phi - 1)) < 0.02, off
+    lin = fj.discovered_force_r2(truth, table, [0.6], lambda w, dw, U, t: -1e-3 * dw,
+                                 "-1e-3 * dw", **kw)  # fmt: skip
+    assert lin["r2"] > 1 - 1e-9 and lin["shift_s"] == [0.0]
 
 
 def test_discovers_a_fixed_frequency_shake(model, table, tmp_path):
@@ -93,13 +116,7 @@ def test_discovers_a_fixed_frequency_shake(model, table, tmp_path):
     discovered_effects.py, params.json and the figure hold it."""
     truth = model.with_effect(Shake(F_s=4e-3, f_s=5.0))
     camp = fj.synthetic_campaign(truth, table, U3, T=20.0, fs=60.0, noise=2e-4, seed=3)
-    manifest = fj.save_campaign(camp, tmp_path / "camp")
-    out = tmp_path / "diag"
-    args = ["diagnose", str(manifest), "--out", str(out), "--window", "6", "--transient", "2"]
-    args += ["--max-effects", "2", "--candidates", "lift_offset", "--discover"]
-    r = CliRunner().invoke(main, args)
-    assert r.exit_code == 0, r.output
-    d = json.loads((out / "diagnosis.json").read_text())
+    d, out = _cli_diagnose(camp, tmp_path, "--discover")
     print(d["verdict"])
     # The final model is the start plus the discovered term; the library's picks apart.
     assert d["named_effects"] == [] and isinstance(d["discovery"]["library_named"], list)
@@ -110,10 +127,12 @@ def test_discovers_a_fixed_frequency_shake(model, table, tmp_path):
     assert abs(c["f"] / 5.0 - 1) < 0.01 and abs(abs(c["A"]) / 4e-3 - 1) < 0.2
     assert term["delta_chi2"] > 100 and set(term["sigma"]) == {"A", "f"}
     assert d["adequacy"]["explained"], d["adequacy"]
-    # The discovered force along a true trajectory (one compared window of each record).
-    t = np.arange(0.0, 6.0, 1 / 60.0)
-    r2 = _r2_with_phase(t, 4e-3 * np.sin(2 * np.pi * 5.0 * (t + 3.7)), c["A"], c["f"])
-    assert r2 >= 0.9, r2
+    # The discovered force along the true trajectories: every record, whole, its phase a
+    # nuisance (a record's time origin is arbitrary).
+    fit = fj.discovered_force_r2(truth, table, U3, "4e-3 * sin(2 * pi * 5.0 * t)",
+                                 term["expression"], T=20.0, period=1 / c["f"])  # fmt: skip
+    print("R^2 along the true trajectories", fit)
+    assert fit["r2"] >= 0.9, fit
     # The expression is NumPy in t; the file's class is importable and in params.json.
     t0 = np.linspace(0, 1, 5)
     ns = {k: getattr(np, k) for k in ("sin", "cos", "tanh", "exp", "abs", "sign", "sqrt", "pi")}
@@ -127,22 +146,46 @@ def test_discovers_a_fixed_frequency_shake(model, table, tmp_path):
     assert (out / "discovery.png").stat().st_size > 0
 
 
-def test_null_case_discovers_nothing(model, table):
+ALWAYS = fj.DiscoverSettings(always=True)  # the stage runs on explained records too
+
+
+def _nothing_learned(d):
+    """The stage ran from the library's final model and learned nothing: the network took
+    no step (chi^2 at most its expected value nu) or lowered chi^2 by less than one term's
+    price, far less than nu (more would be the noise fitted); nothing proposed, the
+    library's model kept and explained, and diagnosis.json `d`'s `discovery` says so."""
+    disc = d["discovery"]
+    ln = disc["learned"]
+    print(disc["status"], {k: v for k, v in ln.items() if k != "adequacy"})
+    assert disc["base"] == "library's final model"
+    assert disc["status"].startswith("nothing learned"), disc["status"]
+    assert ln["chi2_base"] - ln["chi2"] < ln["chi2_target"]
+    assert ln["steps"] > 0 or ln["force_rms_N"] == 0.0
+    assert disc["proposed"] == [] and d["discovered"] == []
+    assert d["adequacy"]["explained"] and d["adequacy"] == disc["library_adequacy"]
+    assert "nothing learned" in d["verdict"]
+
+
+def test_null_case_discovers_nothing(model, table, tmp_path):
+    """The default model's own records (reduced: three speeds, 20-s records), the stage
+    forced on them (`feh-jax diagnose --discover-always`): nothing learned, the model
+    kept, explained."""
     camp = fj.synthetic_campaign(model, table, U3, T=20.0, fs=60.0, noise=2e-4, seed=6)
-    d = fj.diagnose(model, camp, table, candidates=["lift_offset"], settings=FAST,
-                    progress=False, discover=True)  # fmt: skip
-    assert d.adequacy["explained"] and d.discovered == []
+    d, _ = _cli_diagnose(camp, tmp_path, "--discover-always")
+    assert d["named_effects"] == []
+    _nothing_learned(d)
 
 
-def test_in_library_case_discovers_nothing(model, table):
+def test_in_library_case_discovers_nothing(model, table, tmp_path):
     """Cubic stiffness, in the library (reduced: two candidates): named, explained, and
-    the discovery adds nothing."""
+    the discovery, forced on the library's final model (`always`), adds nothing."""
     truth = model.with_effect(fj.CubicStiffness(k3=1.5e6))
     camp = fj.synthetic_campaign(truth, table, U3, T=20.0, fs=60.0, noise=3e-4, seed=2)
     d = fj.diagnose(model, camp, table, candidates=["cubic_stiffness", "lift_offset"],
-                    settings=FAST, progress=False, discover=True)  # fmt: skip
+                    settings=FAST, progress=False, discover=ALWAYS)  # fmt: skip
     assert d.named_effects == ["cubic_stiffness"]
-    assert d.adequacy["explained"] and d.discovered == []
+    d.save(tmp_path / "diagnosis.json")
+    _nothing_learned(json.loads((tmp_path / "diagnosis.json").read_text()))
 
 
 def test_discovers_dry_friction_in_its_form(model, table):
@@ -164,18 +207,11 @@ def test_discovers_dry_friction_in_its_form(model, table):
     (term,) = d.discovered
     assert "tanh" in term["expression"] or "sign" in term["expression"], term
     assert d.adequacy["explained"], d.adequacy
-    ns = {k: getattr(np, k) for k in ("sin", "cos", "tanh", "exp", "abs", "sign", "sqrt", "pi")}
-    for u in U3:  # the records as synthetic_campaign makes them: 10 s of transient cut
-        tr = fj.simulate(truth, u, table, t1=30.0, fs=60.0, w0=5e-3)
-        keep = np.asarray(tr.t) >= 10.0
-        dw = np.asarray(tr.out["dw"])[keep]
-        hidden = -F_c * np.tanh(dw / v_s)
-        t = np.asarray(tr.t)[keep] - 10.0
-        env = ns | {"t": t, "w": np.asarray(tr.w)[keep], "dw": dw, "U": u}
-        found = np.broadcast_to(eval(term["expression"], env), dw.shape)  # noqa: S307
-        r2 = 1 - np.sum((hidden - found) ** 2) / np.sum((hidden - hidden.mean()) ** 2)
-        print(f"U = {u}: R^2 = {r2:.4f}")
-        assert r2 >= 0.9, (u, r2)
+    # Along the TRUE trajectory of each whole record (10 s of transient cut, as generated).
+    fit = fj.discovered_force_r2(truth, table, U3, lambda w, dw, U, t: -F_c * np.tanh(dw / v_s),
+                                 term["expression"], T=20.0)  # fmt: skip
+    print("R^2 per record", fit["r2_per_record"])
+    assert min(fit["r2_per_record"]) >= 0.9, fit
     c = term["coefficients"]
     print("coefficients", c, "sigma", term["sigma"])
     assert abs(abs(c["F_c"]) / F_c - 1) < 0.2, c

@@ -44,6 +44,7 @@ from .._fit import gauss_newton_cov, simulate_records
 from .._progress import Progress
 from .._verdict import judge
 from .closed_form import HEADER, class_source, effect_classes, expression
+from .evidence import learned_size
 from .learned import init_learned, train
 from .rivals import choose, rivals
 from .sparse import Term, library, regress, terms
@@ -59,7 +60,10 @@ class DiscoverSettings:
     """How the discovery stage learns and regresses: `steps` Adam steps at rate `lr` and
     network penalty `lam` (module `feh_jax._discovery.learned`); `width`, `depth` of the
     network; `threshold` of the sparse regression (a fraction of the learned force's RMS);
-    `max_terms` terms refitted at most (the largest first); `max_iter` of the refit."""
+    `max_terms` terms refitted at most (the largest first); `max_iter` of the refit;
+    `always`: run the stage on records that the library's model explains too (from that
+    model, not the calibrated start), to show that nothing is learned where nothing is
+    missing (by default the stage runs only when the library leaves them unexplained)."""
 
     steps: int = 150
     lr: float = 2e-3
@@ -69,6 +73,7 @@ class DiscoverSettings:
     threshold: float = 0.05
     max_terms: int = 3
     max_iter: int = 30
+    always: bool = False
 
 
 @dataclasses.dataclass
@@ -79,7 +84,8 @@ class Discovery:
     terms: `expression`, `coefficients`, `sigma`, `delta_chi2`); `source` (the text of
     discovered_effects.py); `fit`, `adequacy`, `model` of the final model (None when
     nothing is kept); `samples` (the learned and closed-form forces along the fitted
-    trajectories, for the figures)."""
+    trajectories, for the figures); `start`: from the calibrated start (False: from the
+    library's final model, `always`)."""
 
     status: str
     learned: dict = dataclasses.field(default_factory=dict)
@@ -90,9 +96,12 @@ class Discovery:
     adequacy: object = None
     model: object = None
     samples: dict = dataclasses.field(default_factory=dict)
+    start: bool = True
 
     def to_dict(self) -> dict:
-        return {"status": self.status, "learned": self.learned, "proposed": self.proposed}
+        base = "calibrated start" if self.start else "library's final model"
+        return {"status": self.status, "base": base, "learned": self.learned,
+                "proposed": self.proposed}  # fmt: skip
 
 
 def residual_lines(ctx, final) -> tuple:
@@ -131,11 +140,19 @@ def residual_lines(ctx, final) -> tuple:
     return out_f, out_a
 
 
-def discover(ctx, final, settings: DiscoverSettings, log, progress=True) -> Discovery:
-    """The stage (module docstring) from the diagnosis context `ctx` and its `final` fit."""
+def discover(ctx, final, settings: DiscoverSettings, log, progress=True, start=True) -> Discovery:
+    """The stage (module docstring) from the diagnosis context `ctx` and its `final` fit:
+    the calibrated start's (`start`) or the library's final model's (`settings.always`)."""
     setup, data = ctx.setup, ctx.data
     f_lines, a_lines = residual_lines(ctx, final)
     log("discover: residual lines " + (", ".join(f"{f:.4g} Hz" for f in f_lines) or "none"))
+    nu = data.n_res - len(final.free)  # chi2's expected value: training stops there
+    if not f_lines and final.chi2 <= nu:  # train's stop at its first step, not compiled
+        learned = {"chi2_start": final.chi2, "chi2": final.chi2, "chi2_target": float(nu),
+                   "steps": 0, "chi2_base": final.chi2, "force_rms_N": 0.0}  # fmt: skip
+        status = _nothing_learned(final.chi2, [final.chi2], nu, ctx)
+        log("discover: " + status)
+        return Discovery(status, learned, start=start)
     theta, f_lines, a_lines = _line_prefit(ctx, final, f_lines, a_lines, settings, log, progress)
     lf = init_learned(setup.full, data.U, data.f0, data.a_ref, f_lines, a_lines,
                       settings.width, settings.depth)  # fmt: skip
@@ -144,23 +161,30 @@ def discover(ctx, final, settings: DiscoverSettings, log, progress=True) -> Disc
     theta, active = jnp.asarray(theta), act[0]
     E = E[0][:, : len(final.free)]
     lf, theta, hist = train(res, theta, active, E, lf, _grid(data), steps=settings.steps,
-                            lr=settings.lr, lam=settings.lam, progress=progress)  # fmt: skip
+                            lr=settings.lr, lam=settings.lam, target=nu, progress=progress)  # fmt: skip
     res = dataclasses.replace(res, model=setup.full.with_effect(lf))
     w_learned = np.asarray(res.residuals(theta, active)[1])
     ts, mask = ctx.compare[:2]
     adq = _judge(ctx, w_learned, len(final.free))
     learned = {"lines_Hz": [float(f) for f in np.asarray(lf.frequencies)],
                "line_amplitudes_N": [float(a) for a in np.asarray(lf.amplitudes)],
-               "chi2_start": hist[0], "chi2": min(hist), "adequacy": adq.to_dict()}  # fmt: skip
+               "chi2_start": hist[0], "chi2": min(hist), "chi2_target": float(nu),
+               "steps": len(hist) - (hist[-1] <= nu), "adequacy": adq.to_dict()}  # fmt: skip
     log(
         f"discover: the learned force takes chi2 from {hist[0]:.4g} to {min(hist):.4g}; lines "
         + ", ".join(f"{f:.5g} Hz ({a:.3g} N)" for f, a in zip(learned["lines_Hz"],
                                                             learned["line_amplitudes_N"], strict=True))
     )  # fmt: skip
     smp = _sample(res, theta, active, lf, np.asarray(lf.frequencies))
+    learned["chi2_base"] = float(final.chi2)
+    out = Discovery("nothing discovered", learned, [], samples=smp, start=start)
+    learned |= learned_size(res, theta, active, lf, smp, setup.full)
+    if (status := _nothing_learned(final.chi2, hist, nu, ctx)) is not None:
+        out.status = status
+        log("discover: " + status)
+        return out
     proposed = terms(smp["coef"], smp["names"], smp["groups"], smp["lines"], len(data.U),
                      smp["rms"])[: settings.max_terms]  # fmt: skip
-    out = Discovery("nothing discovered", learned, [], samples=smp)
     out.proposed = [{"expression": t.expression, "start": t.coefficients} for t in proposed]
     if not proposed:
         log("discover: the sparse regression keeps no term")
@@ -169,6 +193,22 @@ def discover(ctx, final, settings: DiscoverSettings, log, progress=True) -> Disc
     values = np.asarray(res.values(theta, active))  # the trained fit's parameters
     found = _refit(ctx, final, values, proposed, settings, out, log, progress)
     return _rival_refit(ctx, final, proposed, found, settings, log, progress)
+
+
+def _nothing_learned(chi2_base, hist, nu, ctx):
+    """Why nothing was learned, or None: no step taken (chi^2 at most its expected value
+    `nu` from the start), or a chi^2 drop from `chi2_base` below the price of one term
+    (`_kept`'s threshold plus ln n): a closed form does no better than the learned force,
+    so none could be kept."""
+    drop = chi2_base - min(hist)
+    price = ctx.setup.settings.threshold + np.log(ctx.data.n_res)
+    if len(hist) == 1 and drop <= 0:
+        return (f"nothing learned: chi2 {hist[0]:.4g} is at most its expected value {nu} "
+                "already (the records are fitted to their noise)")  # fmt: skip
+    if drop <= price:
+        return (f"nothing learned: the learned force lowers chi2 by {drop:.3g}, less than "
+                f"one term's price {price:.3g} (threshold + ln n)")  # fmt: skip
+    return None
 
 
 def _grid(data):
@@ -408,6 +448,9 @@ def attach(diagnosis, found: Discovery):
     diagnosis.discovered = found.discovered
     diagnosis.discovery_samples = found.samples
     learned = found.learned.get("adequacy", {})
+    if found.status.startswith("nothing learned"):
+        diagnosis.verdict += f" Discovery (on the library's final model): {found.status}."
+        return diagnosis
     if learned:
         diagnosis.verdict += (
             f" Discovery: a learned tip force takes chi2 from {found.learned['chi2_start']:.4g} to "
@@ -418,9 +461,11 @@ def attach(diagnosis, found: Discovery):
         return diagnosis
     diagnosis.discovered_source = found.source
     # The final model is the calibrated start plus the discovered terms: the library's
-    # picks are not in it, so they are listed apart, not as named effects.
+    # picks are not in it, so they are listed apart, not as named effects (from the
+    # library's final model, `always`, they stay in it).
     diagnosis.discovery["library_named"] = list(diagnosis.named_effects)
-    diagnosis.named_effects = []
+    if found.start:
+        diagnosis.named_effects = []
     diagnosis.params = model_to_dict(found.model)
     diagnosis.adequacy = found.adequacy.to_dict() | {"verdict": found.adequacy.verdict}
     diagnosis.verdict += (
