@@ -215,3 +215,7 @@ def test_discovers_dry_friction_in_its_form(model, table):
     c = term["coefficients"]
     print("coefficients", c, "sigma", term["sigma"])
     assert abs(abs(c["F_c"]) / F_c - 1) < 0.2, c
+    # The figure's closed form is the kept term, not the sparse regression's viscous one.
+    smp = d.discovery_samples
+    assert np.allclose(smp["closed"], c["F_c"] * np.tanh(np.asarray(smp["dw"]) / c["v_s"]))
+    assert "regression" in smp and not np.allclose(smp["regression"], smp["closed"])

@@ -48,6 +48,7 @@ from .evidence import learned_size
 from .learned import init_learned, train
 from .rivals import choose, rivals
 from .sparse import Term, library, regress, terms
+from .truth import align
 
 __all__ = ["DiscoverSettings", "Discovery", "discover"]
 
@@ -83,8 +84,8 @@ class Discovery:
     with the R^2 of the closed form against the learned force); `discovered` (the kept
     terms: `expression`, `coefficients`, `sigma`, `delta_chi2`); `source` (the text of
     discovered_effects.py); `fit`, `adequacy`, `model` of the final model (None when
-    nothing is kept); `samples` (the learned and closed-form forces along the fitted
-    trajectories, for the figures); `start`: from the calibrated start (False: from the
+    nothing is kept); `samples` (the learned force and the chosen closed form,
+    the kept terms', along the fitted trajectories, for the figures); `start`: from the calibrated start (False: from the
     library's final model, `always`)."""
 
     status: str
@@ -192,7 +193,25 @@ def discover(ctx, final, settings: DiscoverSettings, log, progress=True, start=T
     log("discover: proposed " + "; ".join(t.expression for t in proposed))
     values = np.asarray(res.values(theta, active))  # the trained fit's parameters
     found = _refit(ctx, final, values, proposed, settings, out, log, progress)
-    return _rival_refit(ctx, final, proposed, found, settings, log, progress)
+    found = _rival_refit(ctx, final, proposed, found, settings, log, progress)
+    if found.discovered:
+        found.samples = _chosen_samples(found.samples, found.discovered)
+    return found
+
+
+def _chosen_samples(smp, discovered) -> dict:
+    """The samples with the kept terms' closed form as `closed` and its `r2` against the
+    learned force (each record at the time shift that aligns a term in t: its phase is a
+    nuisance); the sparse regression's under `regression`, `r2_regression`."""
+    expr = " + ".join(f"({d['expression']})" for d in discovered)
+    f = [d["coefficients"]["f"] for d in discovered if "f" in d["coefficients"]]
+    F, rec, out = np.asarray(smp["learned"]), np.asarray(smp["rec"]), np.empty(len(smp["rec"]))
+    for r in np.unique(rec):
+        on = rec == r
+        x = [np.asarray(smp[k])[on] for k in ("w", "dw", "U", "t")]
+        out[on] = align(F[on], expr, *x, 1.0 / min(f) if f else None)[0]
+    r2 = 1 - float(np.sum((F - out) ** 2) / max(np.sum((F - F.mean()) ** 2), 1e-300))
+    return smp | {"closed": out, "r2": r2, "regression": smp["closed"], "r2_regression": smp["r2"]}
 
 
 def _nothing_learned(chi2_base, hist, nu, ctx):

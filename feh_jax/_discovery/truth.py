@@ -7,7 +7,7 @@ import numpy as np
 
 from .._simulate import simulate
 
-__all__ = ["discovered_force_r2"]
+__all__ = ["align", "discovered_force_r2"]
 
 # The names of a discovered term's NumPy expression (`diagnosis.json` `discovered`).
 _NAMES = ("sin", "cos", "tanh", "exp", "abs", "sign", "sqrt", "pi")
@@ -20,6 +20,21 @@ def _force(f, w, dw, U, t):
     ns = {"__builtins__": {}} | {k: getattr(np, k) for k in _NAMES}
     val = eval(f, ns, {"w": w, "dw": dw, "U": U, "t": t})  # noqa: S307  (the JSON's language)
     return np.broadcast_to(np.asarray(val, float), w.shape)
+
+
+def align(reference, found, w, dw, U, t, period=None):
+    """`(force, tau)`: the force `found` (an expression or a callable, as in
+    [`discovered_force_r2`][feh_jax.discovered_force_r2]) along one record's samples `w`
+    (m), `dw` (m/s), `U` (m/s), `t` (s), at the time shift `tau` in [0, `period`) (s) that
+    brings it closest to `reference` (N) in least squares (None: no shift)."""
+    taus = [0.0] if period is None else np.linspace(0.0, period, 361)[:-1]
+    sse = [np.sum((reference - _force(found, w, dw, U, t + tau)) ** 2) for tau in taus]
+    tau = float(taus[int(np.argmin(sse))])
+    if period is not None:  # refine on a grid a step wide around the best
+        fine = tau + np.linspace(-1, 1, 41) * period / 360
+        sse = [np.sum((reference - _force(found, w, dw, U, t + x)) ** 2) for x in fine]
+        tau = float(fine[int(np.argmin(sse))]) % period
+    return _force(found, w, dw, U, t + tau), tau
 
 
 def discovered_force_r2(
@@ -58,14 +73,7 @@ def discovered_force_r2(
         t = t[keep]
         w, dw = np.asarray(tr.w)[keep], np.asarray(tr.out["dw"])[keep]
         h = _force(hidden, w, dw, u, t)
-        taus = [0.0] if period is None else np.linspace(0.0, period, 361)[:-1]
-        sse = [np.sum((h - _force(found, w, dw, u, t + tau)) ** 2) for tau in taus]
-        tau = float(taus[int(np.argmin(sse))])
-        if period is not None:  # refine on a grid a step wide around the best
-            fine = tau + np.linspace(-1, 1, 41) * period / 360
-            sse = [np.sum((h - _force(found, w, dw, u, t + x)) ** 2) for x in fine]
-            tau = float(fine[int(np.argmin(sse))]) % period
-        d = _force(found, w, dw, u, t + tau)
+        d, tau = align(h, found, w, dw, u, t, period)
         h_all.append(h)
         d_all.append(d)
         shifts.append(tau)
