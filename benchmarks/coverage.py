@@ -34,6 +34,8 @@ import feh_jax as fj
 from feh_jax._jsonio import write_json
 
 GAMMA, BETA = 0.0626, 3.11
+# Whether `calibrate` reports the estimate moved by the extrapolated bias (feh_jax._sigma).
+MOVED = True
 
 
 class CoulombFriction(fj.AbstractEffect):
@@ -89,50 +91,74 @@ def cases(model):
 
 
 def one(case, table, seed, T, noise):
-    """One campaign of `case`, calibrated: per parameter the estimate, the reported sigma,
-    the Gauss-Newton sigma before any inflation, and the old rule (Gauss-Newton times the
-    adequacy's sqrt(chi2/dof), before the step-halving term of `feh_jax._sigma`)."""
+    """One campaign of `case`, calibrated: per parameter the estimate, the reported sigma
+    and its parts (`CalibrationResult.sigma_parts`: the Gauss-Newton sigma before any
+    inflation, the sandwich and statistical sigma, the numerical sigma left after the
+    extrapolation to dt -> 0, the shifts of the optimum to dt/2 and dt/4), the
+    extrapolated `bias` of the fixed step, and the old rule (Gauss-Newton times the
+    adequacy's sqrt(chi2/dof), the rule before issue 20)."""
     truth, start, free, U, _ = case
     camp = fj.synthetic_campaign(truth, table, U, T=T, fs=60.0, noise=noise, seed=seed)
     res = fj.calibrate(start, camp, table=table, free=free, progress=False, max_iter=30)
     infl = res.uncertainty_inflation
     out = {}
     for k in free:
-        sig, shift = res.uncertainty[k], res.numerical_error.get(k, 0.0)
-        gn = sig / res.sigma_inflation[k]  # before any inflation
+        parts = res.sigma_parts[k]
         out[k] = {
             "estimate": res.parameters[k],
-            "sigma": sig,
-            "gauss_newton": gn,
-            "old_rule": gn * infl,  # the rule before issue 20: sqrt(chi2/dof) only
-            "shift": shift,
-            "statistical": float(np.sqrt(max(sig**2 - shift**2, 0.0))),  # without the shift
-        }
+            "sigma": res.uncertainty[k],
+            "bias": res.numerical_error.get(k, 0.0),
+            "old_rule": parts["gauss_newton"] * infl,
+        } | parts
     chi = res.adequacy.get("chi2", float("nan"))
     dof = res.adequacy.get("dof", 0)
     return out, {
         "reduced_chi2": chi / dof if dof else float("nan"),
         "inflation": infl,
         "converged": res.converged,
+        "explained": bool(res.adequacy.get("explained")),
     }
 
 
+def _binomial_interval(k, n):
+    """The 95 % (Wilson) interval of a proportion k/n."""
+    z, p = 1.96, k / n
+    c = (p + z * z / (2 * n)) / (1 + z * z / n)
+    h = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return [float(c - h), float(c + h)]
+
+
 def coverage(rows, truth):
-    """Per parameter: the fraction of campaigns with |estimate - truth| <= 2 sigma, for the
-    reported sigma, the Gauss-Newton one and the old rule; and the median |z|."""
+    """Per parameter: the fraction of campaigns with |estimate - truth| <= 2 sigma for the
+    reported sigma (with its 95 % binomial interval), and for the alternatives the same
+    campaigns give: the Gauss-Newton sigma alone, the old rule, the statistical part alone,
+    and the fitted (not bias-corrected) estimate with the bias added to sigma in
+    quadrature; and the median |z|."""
     per = {}
     for k, v in truth.items():
-        err = np.array([r[k]["estimate"] for r in rows]) - v
         col = lambda key, k=k: np.array([r[k][key] for r in rows])
+        est, bias = col("estimate"), col("bias")
+        err = est - v
+        fitted = est - bias if MOVED else est  # the optimum at the fit's own step
+        inside = lambda e, s: float(np.mean(np.abs(e) <= 2 * s))
+        n_in = int(np.sum(np.abs(err) <= 2 * col("sigma")))
+        stat, num = col("statistical"), col("numerical")
         per[k] = {
-            "coverage_2sigma": float(np.mean(np.abs(err) <= 2 * col("sigma"))),
-            "coverage_2sigma_old_rule": float(np.mean(np.abs(err) <= 2 * col("old_rule"))),
-            "coverage_2sigma_gauss_newton": float(np.mean(np.abs(err) <= 2 * col("gauss_newton"))),
-            "coverage_2sigma_statistical": float(np.mean(np.abs(err) <= 2 * col("statistical"))),
+            "coverage_2sigma": n_in / len(rows),
+            "coverage_2sigma_interval95": _binomial_interval(n_in, len(rows)),
+            "coverage_2sigma_old_rule": inside(fitted - v, col("old_rule")),
+            "coverage_2sigma_gauss_newton": inside(fitted - v, col("gauss_newton")),
+            "coverage_2sigma_statistical": inside(fitted + bias - v, stat),
+            "coverage_2sigma_bias_in_quadrature": inside(
+                fitted - v, np.sqrt(stat**2 + num**2 + bias**2)
+            ),
+            "coverage_2sigma_bias_removed": inside(fitted + bias - v, np.sqrt(stat**2 + num**2)),
             "median_abs_z": float(np.median(np.abs(err) / col("sigma"))),
             "median_error": float(np.median(err)),
             "median_sigma": float(np.median(col("sigma"))),
-            "median_shift": float(np.median(np.abs(col("shift")))),
+            "median_bias": float(np.median(bias)),
+            "median_numerical": float(np.median(num)),
+            "sd_error_over_median_statistical": float(np.std(fitted + bias - v) / np.median(stat)),
         }
     return per
 

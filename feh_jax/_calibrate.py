@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _channel_fit as chf
+from ._calibrate_sigma import sigma_inputs, step_corrected
 from ._calibration_report import (
     CalibrationResult,
     fit_adequacy,
@@ -70,7 +71,7 @@ from ._loss import (
 from ._model import Harvester
 from ._params import model_to_dict
 from ._progress import Progress
-from ._sigma import SIGMA_METHOD, noise_ratio, numerical_shift, step_halving
+from ._sigma import SIGMA_METHOD
 from ._verdict import rest_growth, signal
 
 __all__ = ["CalibrationResult", "calibrate"]
@@ -551,13 +552,14 @@ def _result(fit, campaign, found, sim, settings, uncertainty, messages, t_start,
         cols = [int(idx[k]) for k in scalar]
         D = np.asarray(_physical_jac(problem, flat_fit, unravel))[:, cols]
         typical = [c.typical(params[k]) for c, k in zip(problem.chart.info, scalar, strict=True)]
-        e = None if fit.rj is None else step_halving(problem, theta, fit.rj[0])
-        delta = None if e is None else numerical_shift(np.asarray(fit.rj[1])[:, cols], e)
-        rho = noise_ratio(campaign.records, problem.targets, settings, sim.window)
+        num, noise, loss, Jfr = sigma_inputs(
+            fit, campaign, cols, D, params, found, scalar, _levenberg_marquardt
+        )
         unc, corr, unident, said, extra = parameter_uncertainty(
-            np.asarray(fit.Jfr)[:, cols], D, scalar, params, typical, fit_test, delta, rho
+            Jfr, D, scalar, params, typical, fit_test, num, noise, loss
         )
         messages.extend(said)
+        model_fit, params = step_corrected(model_fit, params, found, extra, unident, problem)
     if not fit_test.explained:
         messages.append(
             fit_test.verdict

@@ -22,7 +22,7 @@ from ._force_table import ForceTable
 from ._jsonio import write_json
 from ._model import Harvester
 from ._params import model_from_dict, model_to_dict
-from ._sigma import combined_sigma
+from ._sigma import reported_sigma
 from ._spectra import dominant_harmonic
 from ._verdict import judge
 
@@ -82,6 +82,7 @@ class CalibrationResult:
     sigma_method: str = ""
     numerical_error: dict = dataclasses.field(default_factory=dict)
     sigma_inflation: dict = dataclasses.field(default_factory=dict)
+    sigma_parts: dict = dataclasses.field(default_factory=dict)
 
     @property
     def model(self) -> Harvester:
@@ -155,30 +156,35 @@ def record_report(campaign, w_fit, ts, mask, L=None) -> list:
     return records
 
 
-def parameter_uncertainty(Jfr, D, names, values, typical, fit_test, delta=None, rho=None):
+def parameter_uncertainty(
+    Jfr, D, names, values, typical, fit_test, num=None, noise=None, loss=None
+):
     """The uncertainty of the scalar parameters `names` at their fitted `values`, by the
     rule of `feh_jax._sigma` ([`combined_sigma`][feh_jax._sigma.combined_sigma]).
 
     **Arguments:** `Jfr` (n, p) the Jacobian of the covariance rows in their coordinates;
     `D` (p, p) the chart's Jacobian; `typical` per name the scale below which a deviation
-    counts as zero; `fit_test` the [`Adequacy`][] of the fit, or None; `delta` (p,) the
-    shift of the coordinates when the simulation's step is halved (None: not measured);
-    `rho` (n,) each row's noise over its whitening deviation (None: 1).
+    counts as zero; `fit_test` the [`Adequacy`][] of the fit, or None; `num` the
+    simulation's error `(bias, sd, shifts)` of
+    [`numerical_error`][feh_jax._sigma.numerical_error] (None: not measured); `noise`
+    (n, n) the covariance of the whitened rows (None: the identity); `loss` `(J_r, C_r)`
+    the Jacobian of the residuals the fit minimises and their noise covariance, for the
+    sandwich (None: that of `Jfr` and `noise`).
 
     **Returns:** `(uncertainty {name: std}, correlation {names, matrix}, unidentifiable
-    [names], messages, extra)`, `extra` = {`numerical_error`: {name: step-halving
-    shift}, `sigma_inflation`: {name: reported over Gauss-Newton std}}: an unidentifiable
-    parameter's uncertainty is inf.
+    [names], messages, extra)`, `extra` = {`numerical_error`: {name: the extrapolated
+    shift of the optimum to dt -> 0}, `sigma_inflation`: {name: reported over
+    Gauss-Newton std}, `sigma_parts`: {name: {gauss_newton, sandwich, statistical,
+    numerical, dt_half, dt_quarter}}}: an unidentifiable parameter's uncertainty is inf.
     """
     unc, corr = {k: float("nan") for k in names}, {"names": names, "matrix": None}
-    extra, big = {"numerical_error": {}, "sigma_inflation": {}}, []
+    extra, big = {"numerical_error": {}, "sigma_inflation": {}, "sigma_parts": {}}, []
     Jt = np.where(np.isfinite(Jfr), Jfr, 0.0)
     try:
         _, std_gn = gauss_newton_cov(Jt, D)
-        # Never below what the data support: inflated by sqrt(reduced chi2), and never
-        # below the step-halving shift of the simulation.
-        infl = 1.0 if fit_test is None else fit_test.inflation
-        cov, std, dx = combined_sigma(Jt, D, infl, delta, rho)
+        # Birge-inflated only where the adequacy test says the model misfits.
+        cov, std, parts = reported_sigma(Jt, D, fit_test, noise, num, loss)
+        bias = None if num is None else num[0]
         with np.errstate(invalid="ignore", divide="ignore"):
             corr["matrix"] = (cov / np.outer(std, std)).tolist()
         scale = [max(abs(values[k]), t) for k, t in zip(names, typical, strict=True)]
@@ -189,13 +195,17 @@ def parameter_uncertainty(Jfr, D, names, values, typical, fit_test, delta=None, 
         unc = {
             k: (float("inf") if k in unident else float(s)) for k, s in zip(names, std, strict=True)
         }
-        if delta is not None:
-            extra["numerical_error"] = {k: float(v) for k, v in zip(names, dx, strict=True)}
+        if num is not None:
+            parts = parts | {"dt_half": num[2][0], "dt_quarter": num[2][1]}
+            extra["numerical_error"] = {k: float(v) for k, v in zip(names, bias, strict=True)}
             big = [
                 f"{k} by {d:.3g}"
-                for k, d, g in zip(names, dx, std_gn, strict=True)
+                for k, d, g in zip(names, bias, std_gn, strict=True)
                 if k not in unident and abs(d) > g
             ]
+        extra["sigma_parts"] = {
+            k: {p: float(v[i]) for p, v in parts.items()} for i, k in enumerate(names)
+        }
         with np.errstate(invalid="ignore", divide="ignore"):
             extra["sigma_inflation"] = {
                 k: float(s / g) for k, s, g in zip(names, std, std_gn, strict=True)
@@ -206,9 +216,9 @@ def parameter_uncertainty(Jfr, D, names, values, typical, fit_test, delta=None, 
     messages = []
     if big:
         messages.append(
-            "halving the simulation's step moves " + ", ".join(big) + " (more than the "
-            "Gauss-Newton sigma): included in the uncertainty; a smaller SimSettings.dt "
-            "reduces it"
+            "the fixed-step simulation's error moves " + ", ".join(big) + " (extrapolated "
+            "to dt -> 0 from dt/2 and dt/4; more than the Gauss-Newton sigma): included in "
+            "the uncertainty; a smaller SimSettings.dt reduces it"
         )
     if unident:
         messages.append(

@@ -14,7 +14,7 @@ from feh_jax._adequacy import adequacy
 from feh_jax._calibration_report import parameter_uncertainty
 from feh_jax._fit import gauss_newton_cov
 from feh_jax._loss import LossSettings, _window_features
-from feh_jax._sigma import combined_sigma, numerical_shift, white_noise_sd
+from feh_jax._sigma import combined_sigma, numerical_shift, richardson, white_noise_sd
 
 SEEDS = 12
 J = np.array([[1.0, 0.2], [0.3, 2.0], [0.5, -0.4], [1.0, 1.0]])
@@ -22,43 +22,61 @@ D = np.array([[2.0, 0.0], [0.5, 1.0]])
 
 
 def test_inflation_rule_on_a_constructed_fit():
-    """A fit with chi2/dof = 4 gets its sigma doubled; chi2/dof below 1 never shrinks it."""
+    """A fit the adequacy test refuses (chi2/dof = 4) gets its sigma doubled; one it
+    accepts is not inflated, and chi2/dof below 1 never shrinks the sigma."""
     _, gn = gauss_newton_cov(J, D)
     z = np.full(8, 2.0)  # chi2 = 32 on 8 - 0 dof: reduced chi2 4
     bad = adequacy(z, ["f"] * 8, ["r"] * 8, 0)
-    assert bad.reduced_chi2 == pytest.approx(4.0)
+    assert bad.reduced_chi2 == pytest.approx(4.0) and not bad.explained
     unc = parameter_uncertainty(J, D, ["a", "b"], {"a": 1.0, "b": 1.0}, [1.0, 1.0], bad)
     assert [unc[0][k] for k in "ab"] == pytest.approx(2 * gn)
     assert [unc[4]["sigma_inflation"][k] for k in "ab"] == pytest.approx([2.0, 2.0])
     good = adequacy(np.full(8, 0.1), ["f"] * 8, ["r"] * 8, 0)
-    assert combined_sigma(J, D, good.inflation)[1] == pytest.approx(gn)
+    unc = parameter_uncertainty(J, D, ["a", "b"], {"a": 1.0, "b": 1.0}, [1.0, 1.0], good)
+    assert [unc[0][k] for k in "ab"] == pytest.approx(gn)
+    slightly = adequacy(np.full(8, 1.1), ["f"] * 8, ["r"] * 8, 0)  # chi2/dof 1.21, p 0.19
+    assert slightly.explained
+    unc = parameter_uncertainty(J, D, ["a", "b"], {"a": 1.0, "b": 1.0}, [1.0, 1.0], slightly)
+    assert [unc[0][k] for k in "ab"] == pytest.approx(gn)  # explained: not inflated
 
 
-def test_step_halving_shift_is_added_in_quadrature():
-    """The shift the finer simulation's residuals imply, D (J^TJ)^-1 J^T e, is what a refit
-    on them would move, and it enters the variance as its square."""
+def test_richardson_extrapolates_the_step_error():
+    """x(dt) = x0 + C dt^p: from the shifts to dt/2 and dt/4 the extrapolation finds the
+    shift to dt -> 0 for p = 1 (kinked dynamics) and p = 5 (Tsit5, smooth), its remaining
+    sd is the extrapolated part; halvings that do not converge give the last shift with
+    both shifts' sizes as sd."""
+    for p in (1.0, 5.0):
+        x = lambda h, p=p: 3.0 * h**p  # x0 = 0, dt = 1
+        d1, d2 = x(0.5) - x(1.0), x(0.25) - x(1.0)
+        bias, sd, q = richardson([d1], [d2])
+        assert bias == pytest.approx([-x(1.0)]) and q == pytest.approx([2**-p])
+        assert sd == pytest.approx([abs(bias[0] - d2)])
+    bias, sd, _ = richardson([1.0, 0.0], [-1.5, 0.0])  # q = -2.5: no order observed
+    assert bias == pytest.approx([-1.5, 0.0]) and sd == pytest.approx([2.5, 0.0])
+
+
+def test_numerical_error_enters_in_quadrature_and_sandwich_is_the_noise():
+    """The numerical sd left after the bias correction enters the variance as its square;
+    the sandwich with the whitened rows' true covariance R is the covariance of the
+    weighted fit: R = 9 I triples the Gauss-Newton sigma, R = 0.04 I gives a fifth of it
+    (no floor: whitening deviations too large give a sigma too large), and a correlated R
+    is the exact (J^TJ)^-1 J^T R J (J^TJ)^-1."""
+    cov_gn, gn = gauss_newton_cov(J, D)
+    num = np.array([0.3, -0.1])
+    cov, std, parts = combined_sigma(J, D, 1.0, np.array([1.0, -1.0]), None, np.abs(num))
+    assert cov == pytest.approx(cov_gn + np.outer(num, num))
+    assert parts["numerical"] == pytest.approx(num)
+    assert combined_sigma(J, D, noise=9 * np.eye(4))[1] == pytest.approx(3 * gn)
+    assert combined_sigma(J, D, noise=0.04 * np.eye(4))[1] == pytest.approx(0.2 * gn)
+    assert combined_sigma(J, D, 4.0, noise=0.04 * np.eye(4))[1] == pytest.approx(4 * gn)
+    A = np.random.default_rng(1).standard_normal((4, 4))
+    R = A @ A.T
+    H = np.linalg.inv(J.T @ J)
+    exact = D @ H @ J.T @ R @ J @ H @ D.T
+    assert combined_sigma(J, D, noise=R)[0] == pytest.approx(exact)
     e = np.array([0.3, -0.1, 0.2, 0.05])
-    delta = numerical_shift(J, e)
     refit = np.linalg.lstsq(J, -e, rcond=None)[0]  # the optimum of r + e, from r = 0
-    assert delta == pytest.approx(refit)
-    cov_gn, _ = gauss_newton_cov(J, D)
-    cov, std, shift = combined_sigma(J, D, 1.5, delta)
-    assert shift == pytest.approx(D @ delta)
-    assert cov == pytest.approx(2.25 * cov_gn + np.outer(shift, shift))
-    assert np.all(std >= 1.5 * np.sqrt(np.diag(cov_gn)))
-
-
-def test_sandwich_never_below_gauss_newton():
-    """Rows noisier than they were whitened by (rho > 1) widen sigma; rho = 3 everywhere
-    triples it, and rho < 1 is taken as 1 (never below the Gauss-Newton sigma). The Birge
-    ratio and the sandwich are two estimates of one noise: the larger is kept, not both."""
-    _, gn = gauss_newton_cov(J, D)
-    assert combined_sigma(J, D, rho=np.full(4, 3.0))[1] == pytest.approx(3 * gn)
-    assert combined_sigma(J, D, 2.0, rho=np.full(4, 3.0))[1] == pytest.approx(3 * gn)
-    assert combined_sigma(J, D, 4.0, rho=np.full(4, 3.0))[1] == pytest.approx(4 * gn)
-    assert combined_sigma(J, D, rho=np.full(4, 0.2))[1] == pytest.approx(gn)
-    one = combined_sigma(J, D, rho=np.array([1.0, 1.0, 1.0, 4.0]))[1]
-    assert np.all(one > gn)
+    assert numerical_shift(J, e) == pytest.approx(refit)
 
 
 def test_white_noise_sd_matches_the_scatter_over_realisations():

@@ -4,15 +4,18 @@ campaign, their solver, and the arithmetic of coefficients, uncertainties and th
 from __future__ import annotations
 
 import dataclasses
+import functools
 from types import SimpleNamespace
 
 import jax.numpy as jnp
 import numpy as np
 
+from .._adequacy import adequacy
 from .._bounded import BAD, row_status
 from .._channel_fit import ChannelCampaign, objective_fields, start_amplitudes
-from .._fit import SimSettings, gauss_newton_cov
+from .._fit import SimSettings
 from .._progress import Progress
+from .._sigma import reported_sigma, signature_rows_covariance
 from .lanes import CampaignResiduals, LaneSolver, predict
 from .measure import Data, gap
 from .propose import Proposal
@@ -37,9 +40,26 @@ class Context:
         paths = self.setup.paths
         return {p.rsplit(".", 1)[1]: float(row[paths.index(p)]) for p in self.setup.keys(name)}
 
-    def uncertainty(self, fit) -> np.ndarray:
-        """The (P,) deviations of a fit, inflated by its reduced chi^2 when above 1."""
-        return gauss_newton_cov(fit.J, fit.D, fit.chi2, self.data.n_res - fit.J.shape[1])[1]
+    def uncertainty(self, fit, fit_test=None) -> np.ndarray:
+        """The (P,) deviations of a fit by the rule that calibrate reports
+        ([`reported_sigma`][feh_jax._sigma.reported_sigma]): the sandwich of its residuals
+        with the white-noise covariance of the records' signatures, Birge-inflated where
+        the adequacy test `fit_test` says the model misfits (None: the test of the fit's
+        own chi^2 on its residuals)."""
+        if fit_test is None:
+            keep = self.data.weight.ravel() > 0
+            n = int(keep.sum())
+            fit_test = adequacy(np.asarray(fit.r)[keep], ["r"] * n, ["r"] * n, fit.J.shape[1])
+        return reported_sigma(fit.J, fit.D, fit_test, self.noise)[1]
+
+    @functools.cached_property
+    def noise(self) -> np.ndarray | None:
+        """The covariance of the whitened residuals that the records' white noise gives
+        ([`signature_rows_covariance`][feh_jax._sigma.signature_rows_covariance])."""
+        d, st = self.data, self.setup
+        return signature_rows_covariance(
+            d.records, d.lines, d.a_ref, d.weight, st.settings.window, st.lset
+        )
 
     def penalty(self, name) -> float:
         """The BIC's price of the coefficients of effect `name`."""

@@ -111,16 +111,6 @@ def report(
     named = [s.effect for s in kept]
     if unit:
         final = first
-    # The named effects' coefficients refitted together at the end, with their deviations.
-    unc_f = ctx.uncertainty(final) if final.J.shape[1] else [0.0] * len(setup.paths)
-    step_dicts = [
-        dict(
-            s.to_dict(),
-            coefficients_final=ctx.coefficients(final.values, s.effect),
-            uncertainty_final=ctx.coefficients(unc_f, s.effect),
-        )
-        for s in kept
-    ]
     removed = [s.to_dict() for s in checked.steps if s.removed]
     round_dicts = [r.to_dict() for r in rounds]
     gap_initial, gap_final = _gap_initial(ctx, first), ctx.gap(final)
@@ -131,6 +121,17 @@ def report(
     )  # fmt: skip
     if unit:
         fit = dataclasses.replace(fit, explained=False, reason=unit)
+    # The named effects' coefficients refitted together at the end, with their deviations
+    # by calibrate's rule, Birge-inflated where the final adequacy test says it misfits.
+    unc_f = ctx.uncertainty(final, fit) if final.J.shape[1] else [0.0] * len(setup.paths)
+    step_dicts = [
+        dict(
+            s.to_dict(),
+            coefficients_final=ctx.coefficients(final.values, s.effect),
+            uncertainty_final=ctx.coefficients(unc_f, s.effect),
+        )
+        for s in kept
+    ]
     verdict = _verdict(named, step_dicts, round_dicts, gap_initial, gap_final, setup.settings, fit)
     proposal = ctx.proposal
     return Diagnosis(
