@@ -235,11 +235,12 @@ def loss_noise_covariance(problem, records, window, n) -> np.ndarray | None:
     offset) and $T_i$ the residuals' derivative in the target's features. None where the
     residuals are not laid out so (a log-spectrum term, whose noise is not modelled, or
     channel features)."""
-    t = problem.targets
+    if problem.channels != ("w",) or problem.loads is not None:
+        return None
     R = len(records)
     wts = jnp.ones((R, 3)) if problem.weights is None else problem.weights
-    T = np.asarray(_target_map(t, problem.settings, wts))
-    if T.shape[1] != 3 or 3 * R > n or problem.channels != ("w",) or problem.loads is not None:
+    T = np.asarray(_target_map(problem.targets, problem.settings, wts))
+    if T.shape[1] != 3 or 3 * R > n:
         return None
     C = np.zeros((n, n))
     for i, r in enumerate(records):

@@ -109,7 +109,10 @@ _SLOW = {
     "test_continuation.py": {"test_parkinson_smith_stable_branches_match_transients"},
     "test_orbit.py": {"test_harvester_orbit_gradients_match_finite_differences"},
     "test_notebooks.py": {"test_notebook_runs"},
-    "test_coverage.py": {"test_user_friction_sigma_covers_the_truth"},
+    "test_coverage.py": {
+        "test_user_friction_sigma_covers_the_truth",
+        "test_diagnose_reports_the_sigma_of_calibrate",
+    },
 }
 
 

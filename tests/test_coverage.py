@@ -120,3 +120,27 @@ def test_user_friction_sigma_covers_the_truth(table):
     cov = bench.coverage(rows, case[4])["F_c"]
     assert cov["coverage_2sigma"] * SEEDS >= SEEDS - 3 - 1e-9, cov
     assert cov["coverage_2sigma_old_rule"] < cov["coverage_2sigma"], cov
+
+
+def test_diagnose_reports_the_sigma_of_calibrate(table):
+    """diagnose and calibrate report sigma by one rule (`feh_jax._sigma.reported_sigma`):
+    on a hidden lift offset (F_0 = 2e-3 N, 3 speeds, 0.2 mm noise, seed 4) diagnose names
+    it, and its final sigma of F_0 matches calibrate's sandwich sigma for the same
+    parameters (gamma, beta, F_0) from diagnose's model within 25 % (measured on ac5720f:
+    2.96e-5 against 2.73e-5 N, 8 %; the two fit different features, 6-s against 10-s
+    windows). Before, diagnose reported Gauss-Newton x Birge sigma, whitened by the scatter
+    over three windows."""
+    model = fj.default_model()
+    truth = model.with_effect(fj.LiftOffset(F_0=2e-3))
+    camp = fj.synthetic_campaign(
+        truth, table, (0.55, 0.59, 0.63), T=20.0, fs=60.0, noise=2e-4, seed=4
+    )
+    fast = fj.DiagnoseSettings(transient=2.0, window=6.0, max_effects=2)
+    d = fj.diagnose(model, camp, table, settings=fast, progress=False, free=["gamma", "beta"])
+    assert d.named_effects == ["lift_offset"] and d.adequacy["explained"]
+    s_diag = d.steps[0]["uncertainty_final"]["F_0"]
+    res = fj.calibrate(
+        d.model, camp, table=table, free=("gamma", "beta", "F_0"), progress=False, max_iter=3
+    )
+    s_cal = res.sigma_parts["F_0"]["sandwich"]
+    assert s_diag == pytest.approx(s_cal, rel=0.25), (s_diag, s_cal, res.adequacy["verdict"])
