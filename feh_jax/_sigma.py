@@ -336,18 +336,9 @@ def signature_noise_cov(record, lines, a_ref, window, settings) -> np.ndarray:
     order, as [`white_noise_cov`][feh_jax._sigma.white_noise_cov]; `lines` (Hz) and
     `a_ref` (m) as for the signature."""
     t, w = record.steady()
-    tw, ww = windows(t, w, window)
     nv = noise_variance(t, w)
-    G = np.asarray(
-        _signature_grads(
-            jnp.asarray(tw),
-            jnp.asarray(ww),
-            jnp.asarray(lines, dtype=float),
-            jnp.asarray(a_ref, dtype=float),
-            settings,
-            jnp.asarray(nv, dtype=float),
-        )
-    )
+    args = [jnp.asarray(x, dtype=float) for x in (*windows(t, w, window), lines, a_ref)]
+    G = np.asarray(_signature_grads(*args, settings, jnp.asarray(nv, dtype=float)))
     return nv * np.einsum("kin,kjn->ij", G, G) / G.shape[0] ** 2
 
 

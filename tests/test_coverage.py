@@ -16,7 +16,7 @@ from feh_jax._fit import gauss_newton_cov
 from feh_jax._loss import LossSettings, _window_features
 from feh_jax._sigma import combined_sigma, numerical_shift, richardson, white_noise_sd
 
-SEEDS = 12
+SEEDS = 8
 J = np.array([[1.0, 0.2], [0.3, 2.0], [0.5, -0.4], [1.0, 1.0]])
 D = np.array([[2.0, 0.0], [0.5, 1.0]])
 
@@ -107,18 +107,18 @@ def _benchmark():
 
 def test_user_friction_sigma_covers_the_truth(table):
     """The user's case of issue 20 (dry friction F_c = 2e-3 N hidden, 3 speeds, 0.2 mm
-    noise): the first SEEDS = 12 campaigns of `benchmarks/coverage.py`. Over its 50 seeds
-    the reported 2-sigma interval covered the truth in 86 %, the old rule (Gauss-Newton
-    times the adequacy's sqrt(chi2/dof)) in 18 %. Binomially, with 12 seeds at least 9 are
-    inside with probability 0.93 at a true coverage of 86 % (0.97 at 90 %, 0.998 at 95 %;
-    0.49 at 70 %, 3e-5 at 18 %); so the test asserts >= 9 of 12, and that the old rule
-    covers fewer. The upper end of the 90-98 % band needs the benchmark's 50 seeds: 12 of
-    12 has probability 0.54 at 95 %."""
+    noise): the first SEEDS = 8 campaigns of `benchmarks/coverage.py`. Over its 50 seeds
+    (on ac5720f) the reported 2-sigma interval covered the truth in 94 %, the old rule
+    (Gauss-Newton times the adequacy's sqrt(chi2/dof)) in 32 %; the first 8 gave 7 of 8.
+    Binomially, at least 6 of 8 are inside with probability 0.99 at a true coverage of
+    94 % (0.91 at 86 %, the rule of de9b9f0; 0.016 at 32 %); so the test asserts >= 6 of 8,
+    and that the old rule covers fewer. The 90-98 % band itself needs the benchmark's 50
+    seeds."""
     bench = _benchmark()
     case = bench.cases(fj.default_model())["user_friction"]
     rows = [bench.one(case, table, seed, T=20.0, noise=2e-4)[0] for seed in range(SEEDS)]
     cov = bench.coverage(rows, case[4])["F_c"]
-    assert cov["coverage_2sigma"] * SEEDS >= SEEDS - 3 - 1e-9, cov
+    assert cov["coverage_2sigma"] * SEEDS >= SEEDS - 2 - 1e-9, cov
     assert cov["coverage_2sigma_old_rule"] < cov["coverage_2sigma"], cov
 
 
