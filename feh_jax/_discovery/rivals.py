@@ -36,7 +36,8 @@ import numpy as np
 
 from .._diagnosis.lanes import LaneSolver
 from .._progress import Progress
-from .sparse import _FRICTION_V, Term, library
+from .sparse import Term, friction_v, library
+from .truth import r_squared
 
 __all__ = ["MAX_RIVALS", "R2_MIN", "choose", "rivals"]
 
@@ -47,8 +48,8 @@ MAX_RIVALS = 4
 def _term(key, k, c) -> Term:
     """The single term of column `k` of the group `key`, started at zero amplitude with the
     least-squares coefficient `c` (SI) as its scale."""
-    if key == "friction":  # the tanh columns, then sign(dw): a tanh of the smallest v_s
-        v = _FRICTION_V[k] if k < len(_FRICTION_V) else _FRICTION_V[0]
+    if key == "friction":
+        v = friction_v(k)
         return Term("tanh", "F_c * tanh(dw / v_s)", {"F_c": 0.0, "v_s": v}, (),
                     {"F_c": float(c), "v_s": v})  # fmt: skip
     return Term("poly", f"c * {key}", {"c": 0.0}, (), {"c": float(c)})
@@ -79,7 +80,7 @@ def rivals(smp, r2_min=R2_MIN, max_n=MAX_RIVALS) -> list:
             if not xx > 0:
                 continue
             c = float(x @ y) / xx
-            r2 = 1 - float(np.sum((y - c * x) ** 2)) / sst
+            r2 = r_squared(y, c * x)
             best = max(best, (r2, k, c))
         if best[0] >= r2_min:
             out.append((_term(key, best[1], best[2]), best[0]))

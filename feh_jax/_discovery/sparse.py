@@ -23,9 +23,15 @@ import dataclasses
 
 import numpy as np
 
-__all__ = ["Term", "library", "regress"]
+__all__ = ["Term", "friction_v", "library", "regress"]
 
 _FRICTION_V = (1e-3, 3e-3, 1e-2)  # m/s
+
+
+def friction_v(k: int) -> float:
+    """The smoothing $v_s$ (m/s) of column `k` of the friction group: its tanh columns in
+    order, then sign(dw), read as the tanh of the smallest $v_s$."""
+    return _FRICTION_V[k] if k < len(_FRICTION_V) else _FRICTION_V[0]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,7 +111,7 @@ def terms(coef, names, groups, lines, n_rec, rms) -> list:
                             {"A": amp, "f": float(lines[j])}, tuple(idx)))  # fmt: skip
         elif key == "friction":
             k = int(np.argmax(np.abs(c) * rms[idx]))
-            v = _FRICTION_V[k] if k < len(_FRICTION_V) else _FRICTION_V[0]
+            v = friction_v(k)
             out.append(Term("tanh", "F_c * tanh(dw / v_s)", {"F_c": float(np.sum(c)), "v_s": v},
                             tuple(idx)))  # fmt: skip
         else:

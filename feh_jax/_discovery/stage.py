@@ -48,7 +48,7 @@ from .evidence import learned_size
 from .learned import init_learned, train
 from .rivals import choose, rivals
 from .sparse import Term, library, regress, terms
-from .truth import align
+from .truth import align, r_squared
 
 __all__ = ["DiscoverSettings", "Discovery", "discover"]
 
@@ -210,7 +210,7 @@ def _chosen_samples(smp, discovered) -> dict:
         on = rec == r
         x = [np.asarray(smp[k])[on] for k in ("w", "dw", "U", "t")]
         out[on] = align(F[on], expr, *x, 1.0 / min(f) if f else None)[0]
-    r2 = 1 - float(np.sum((F - out) ** 2) / max(np.sum((F - F.mean()) ** 2), 1e-300))
+    r2 = r_squared(F, out)
     return smp | {"closed": out, "r2": r2, "regression": smp["closed"], "r2_regression": smp["r2"]}
 
 
@@ -256,7 +256,7 @@ def _sample(res, theta, active, lf, lines) -> dict:
     X, names, groups = library(*flat, lines, R)
     coef = regress(X, F)
     closed = X @ coef
-    r2 = 1 - float(np.sum((F - closed) ** 2) / max(np.sum((F - F.mean()) ** 2), 1e-300))
+    r2 = r_squared(F, closed)
     return {"w": flat[0], "dw": flat[1], "U": flat[2], "t": flat[3], "rec": flat[4],
             "learned": F, "closed": closed, "r2": r2, "coef": coef, "names": names,
             "groups": groups, "lines": lines, "rms": np.sqrt(np.mean(X**2, axis=0))}  # fmt: skip

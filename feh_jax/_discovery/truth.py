@@ -7,7 +7,7 @@ import numpy as np
 
 from .._simulate import simulate
 
-__all__ = ["align", "discovered_force_r2"]
+__all__ = ["align", "discovered_force_r2", "r_squared"]
 
 # The names of a discovered term's NumPy expression (`diagnosis.json` `discovered`).
 _NAMES = ("sin", "cos", "tanh", "exp", "abs", "sign", "sqrt", "pi")
@@ -20,6 +20,13 @@ def _force(f, w, dw, U, t):
     ns = {"__builtins__": {}} | {k: getattr(np, k) for k in _NAMES}
     val = eval(f, ns, {"w": w, "dw": dw, "U": U, "t": t})  # noqa: S307  (the JSON's language)
     return np.broadcast_to(np.asarray(val, float), w.shape)
+
+
+def r_squared(reference, fit) -> float:
+    """$1 - \\sum(y - \\hat y)^2/\\sum(y - \\bar y)^2$ of `fit` against `reference`."""
+    y = np.asarray(reference, float)
+    sst = max(float(np.sum((y - y.mean()) ** 2)), 1e-300)
+    return 1 - float(np.sum((y - np.asarray(fit, float)) ** 2)) / sst
 
 
 def align(reference, found, w, dw, U, t, period=None):
@@ -77,7 +84,6 @@ def discovered_force_r2(
         h_all.append(h)
         d_all.append(d)
         shifts.append(tau)
-        per.append(1 - float(np.sum((h - d) ** 2) / max(np.sum((h - h.mean()) ** 2), 1e-300)))
+        per.append(r_squared(h, d))
     h, d = np.concatenate(h_all), np.concatenate(d_all)
-    r2 = 1 - float(np.sum((h - d) ** 2) / max(np.sum((h - h.mean()) ** 2), 1e-300))
-    return {"r2": r2, "r2_per_record": per, "shift_s": shifts}
+    return {"r2": r_squared(h, d), "r2_per_record": per, "shift_s": shifts}
