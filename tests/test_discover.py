@@ -112,7 +112,8 @@ def test_discovers_a_fixed_frequency_shake(model, table, tmp_path):
     the shake would be mistaken for are cut to lift_offset, three speeds, 20-s records),
     through `feh-jax diagnose --discover`: the learned force closes the gap, the sparse
     regression proposes a line term, and the refitted term is kept, the data explained,
-    with its frequency within 1 % and its amplitude within 20 %; diagnosis.json,
+    with its frequency within 1 % (measured from the records' lines, the truth within 3 of
+    its sigma) and its amplitude within 20 %; diagnosis.json,
     discovered_effects.py, params.json and the figure hold it."""
     truth = model.with_effect(Shake(F_s=4e-3, f_s=5.0))
     camp = fj.synthetic_campaign(truth, table, U3, T=20.0, fs=60.0, noise=2e-4, seed=3)
@@ -126,6 +127,9 @@ def test_discovers_a_fixed_frequency_shake(model, table, tmp_path):
     c = term["coefficients"]
     assert abs(c["f"] / 5.0 - 1) < 0.01 and abs(abs(c["A"]) / 4e-3 - 1) < 0.2
     assert term["delta_chi2"] > 100 and set(term["sigma"]) == {"A", "f"}
+    # The frequency is measured from the records' lines (over each whole record), its sigma
+    # the spread of that measurement: the truth within 3 of it.
+    assert term["measured"] == ["f"] and abs(c["f"] - 5.0) < 3 * term["sigma"]["f"], term
     assert d["adequacy"]["explained"], d["adequacy"]
     # The discovered force along the true trajectories: every record, whole, its phase a
     # nuisance (a record's time origin is arbitrary).

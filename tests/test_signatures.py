@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import feh_jax as fj
+from feh_jax._diagnosis.line_starts import line_frequency
 from feh_jax._diagnosis.propose import shedding_starts
 from feh_jax._spectra import noise_variance
 
@@ -133,3 +134,35 @@ def test_noise_scatter_of_the_power_ratios_is_the_scatter_of_noisy_windows():
     assert np.var(z, axis=0) == pytest.approx(expected, rel=0.3)
     # h2 and h3 are pure noise: the noise-corrected ratios are unbiased.
     assert np.all(np.abs(windows.mean(axis=0)[:2]) < 3 * q[:2] / np.sqrt(180))
+
+
+def test_line_frequency_pools_the_records_and_its_sigma_is_the_cramer_rao_spread():
+    """A forcing line read from three 20-s records in 0.2 mm noise, 150 times: the pooled
+    frequency is unbiased, and its sigma matches the estimates' spread (a closed form, the
+    Cramer-Rao bound of a sinusoid's frequency, checked by Monte Carlo), so z has unit
+    spread; a line seen in one record only is not measured."""
+    rng = np.random.default_rng(5)
+    tt = np.arange(0, 20.0, 1 / 60.0)
+    amps, f = (2.5e-4, 5e-4, 4.5e-4), 5.0
+    z, est = [], []
+    for _ in range(150):
+        recs = [
+            fj.Record(
+                tt,
+                8e-3 * np.sin(2 * np.pi * f0 * tt)
+                + a * np.sin(2 * np.pi * f * tt + p)
+                + 2e-4 * rng.standard_normal(tt.size),
+                U=0.6,
+            )  # fmt: skip
+            for a, f0, p in zip(amps, (8.8, 6.7, 3.7), rng.uniform(0, 6, 3), strict=True)
+        ]
+        found = [
+            fj.extra_lines(*r.steady(), f0) for r, f0 in zip(recs, (8.8, 6.7, 3.7), strict=True)
+        ]
+        m, s = line_frequency(found, recs, 5.01)
+        z.append((m - f) / s)
+        est.append(m)
+    assert abs(np.mean(est) - f) < 3 * np.std(est) / np.sqrt(len(est))
+    print("sd of z", np.std(z))
+    assert 0.8 < np.std(z) < 1.25, np.std(z)
+    assert line_frequency([found[0], [], []], recs, 5.0) is None

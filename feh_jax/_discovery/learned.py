@@ -67,6 +67,7 @@ class LearnedForce(AbstractEffect):
     u_f: jnp.ndarray
     phase: jnp.ndarray
     U_rec: jnp.ndarray
+    free_f: jnp.ndarray  # 1 where a line's frequency is trained, 0 where it is measured
 
     def network(self, w, dw, U):
         """The network's part of the force (N)."""
@@ -86,7 +87,7 @@ class LearnedForce(AbstractEffect):
     @property
     def frequencies(self):
         """The lines' frequencies $f_l$ (Hz)."""
-        return self.f_line * jnp.exp(_F_STEP * self.u_f)
+        return self.f_line * jnp.exp(_F_STEP * self.free_f * self.u_f)
 
     def tip_force(self, w, dw, U, t):
         return self.network(w, dw, U) + self.lines(U, t)
@@ -95,10 +96,12 @@ class LearnedForce(AbstractEffect):
         return self.tip_force(ctx.w_tip, ctx.dw_tip, ctx.U, ctx.t) * ctx.modal.z_tip
 
 
-def init_learned(model, U, f0, a_ref, line_f, line_amp, width=16, depth=2, seed=0):
+def init_learned(model, U, f0, a_ref, line_f, line_amp, width=16, depth=2, seed=0, free_f=None):
     """A `LearnedForce` for records at `U` (m/s) of fundamental `f0` (Hz) and amplitude
     `a_ref` (m), with Fourier terms at `line_f` (Hz), started at the amplitudes `line_amp`
-    (N); the network's last layer is zero. The trained amplitudes are in units of $F_s$."""
+    (N); the network's last layer is zero. The trained amplitudes are in units of $F_s$.
+    `free_f` (per line, default all True): whether a line's frequency is trained; a
+    frequency measured from the records is held."""
     modal = model.modal()
     z1, zeta = float(modal.z_tip[0]), float(modal.zeta)
     a, f = float(np.mean(a_ref)), float(np.mean(f0))
@@ -117,6 +120,7 @@ def init_learned(model, U, f0, a_ref, line_f, line_amp, width=16, depth=2, seed=
         u_f=jnp.zeros(L),
         phase=jnp.zeros((len(U), L)),
         U_rec=jnp.asarray(np.asarray(U, float)),
+        free_f=jnp.asarray(np.ones(L) if free_f is None else np.asarray(free_f, float)),
     )
 
 

@@ -88,12 +88,13 @@ def rivals(smp, r2_min=R2_MIN, max_n=MAX_RIVALS) -> list:
     return out[:max_n]
 
 
-def choose(res, base_free, keys, n_lines, n_res, max_iter, log, labels, progress=True):
+def choose(res, base_free, keys, n_lines, n_res, max_iter, log, labels, progress=True, held=()):
     """The rival of least BIC (module docstring): `res` the campaign's residuals with the
     `n_lines` line terms first and then the rivals as effects; `base_free` the base fit's
-    free paths; `keys` each term's coefficient paths (lines first); `n_res` residuals.
+    free paths; `keys` each term's coefficient paths (lines first), those in `held` (the
+    measured line frequencies) held at their start; `n_res` residuals.
     **Returns:** `(j, fit, bic)` of the best rival (its index among the rivals), or None."""
-    lines = tuple(p for k in keys[:n_lines] for p in k)
+    lines = tuple(p for k in keys[:n_lines] for p in k if p not in held)
     sets = [tuple(base_free) + lines + tuple(k) for k in keys[n_lines:]]
     if not sets:
         return None

@@ -11,7 +11,10 @@ model with the kept terms; the library's names stay in the report.
 1. **Residual lines**: the tracked extra lines that the starting model misses (their feature
    more than `n_sigma` of the scatter off), read as forcings at a fixed frequency
    (`feh_jax._diagnosis.line_starts`), each started with the amplitude of the linear forced
-   response that gives the line.
+   response that gives the line. A line that two or more records show directly has its
+   frequency *measured* from them over their whole length
+   ([`feh_jax._diagnosis.line_starts.line_frequency`][], with its sigma) and held there in
+   every fit below; the others are fitted.
 2. **Learned force** ([`feh_jax._discovery.learned`][]), trained through the ODE with the
    final fit's parameters fixed; its adequacy is an upper bound on what a closed form does.
 3. **Sparse regression** ([`feh_jax._discovery.sparse`][]) of the learned force sampled along
@@ -39,7 +42,7 @@ import numpy as np
 from .._adequacy import line_pattern
 from .._coordinates import chart
 from .._diagnosis.lanes import LaneSolver
-from .._diagnosis.line_starts import line_starts
+from .._diagnosis.line_starts import line_frequency, line_starts
 from .._fit import gauss_newton_cov, simulate_records
 from .._progress import Progress
 from .._verdict import judge
@@ -82,7 +85,8 @@ class Discovery:
     """What the stage found: `status`; `learned` (the learned force's chi2 and adequacy,
     and the residual lines it started from); `proposed` (the sparse regression's terms,
     with the R^2 of the closed form against the learned force); `discovered` (the kept
-    terms: `expression`, `coefficients`, `sigma`, `delta_chi2`); `source` (the text of
+    terms: `expression`, `coefficients`, `sigma`, `delta_chi2`, `measured`: the coefficients
+    measured from the records, step 1); `source` (the text of
     discovered_effects.py); `fit`, `adequacy`, `model` of the final model (None when
     nothing is kept); `samples` (the learned force and the chosen closed form,
     the kept terms', along the fitted trajectories, for the figures); `start`: from the calibrated start (False: from the
@@ -98,6 +102,7 @@ class Discovery:
     model: object = None
     samples: dict = dataclasses.field(default_factory=dict)
     start: bool = True
+    held: dict = dataclasses.field(default_factory=dict)  # measured line f (Hz): sigma (Hz)
 
     def to_dict(self) -> dict:
         base = "calibrated start" if self.start else "library's final model"
@@ -106,8 +111,9 @@ class Discovery:
 
 
 def residual_lines(ctx, final) -> tuple:
-    """`(f, A)`: the fixed-frequency lines (Hz) that the final fit misses, and the tip force
-    (N) that gives each through the linear forced response."""
+    """`(f, A, held)`: the fixed-frequency lines (Hz) that the final fit misses, the tip
+    force (N) that gives each through the linear forced response, and `{f: sigma}` (Hz) of
+    those measured from the records (module docstring, step 1)."""
     data, n_sigma = ctx.data, ctx.setup.settings.n_sigma
     r = np.asarray(final.r).reshape(data.weight.shape)[:, 5:]
     missed = [
@@ -119,12 +125,12 @@ def residual_lines(ctx, final) -> tuple:
         for i in range(len(data.U))
     ]
     if not any(missed):
-        return [], []
+        return [], [], {}
     D = float(ctx.setup.full.vi.D)
     need = max(1, (len(data.U) + 1) // 2)  # a line of the rig is seen in most records
     modal = ctx.setup.full.modal()
     z1, zeta = float(modal.z_tip[0]), float(modal.zeta)
-    out_f, out_a = [], []
+    out_f, out_a, held = [], [], {}
     for f in line_starts("Hz", missed, data.U, data.f0, D, n_starts=2):
         amps = [
             ln["amplitude_m"]
@@ -136,17 +142,21 @@ def residual_lines(ctx, final) -> tuple:
             if abs(ln["frequency_Hz"] - f) < 0.08
         ]
         if len(amps) >= need:
+            if (m := line_frequency(missed, data.records, f)) is not None:
+                f, held[m[0]] = m
             out_f.append(f)
             out_a.append(float(np.median(amps)))
-    return out_f, out_a
+    return out_f, out_a, held
 
 
 def discover(ctx, final, settings: DiscoverSettings, log, progress=True, start=True) -> Discovery:
     """The stage (module docstring) from the diagnosis context `ctx` and its `final` fit:
     the calibrated start's (`start`) or the library's final model's (`settings.always`)."""
     setup, data = ctx.setup, ctx.data
-    f_lines, a_lines = residual_lines(ctx, final)
-    log("discover: residual lines " + (", ".join(f"{f:.4g} Hz" for f in f_lines) or "none"))
+    f_lines, a_lines, held = residual_lines(ctx, final)
+    log("discover: residual lines " + (", ".join(
+        f"{f:.6g} Hz" + (f" (+- {held[f]:.2g}, measured)" if f in held else "") for f in f_lines
+    ) or "none"))  # fmt: skip
     nu = data.n_res - len(final.free)  # chi2's expected value: training stops there
     if not f_lines and final.chi2 <= nu:  # train's stop at its first step, not compiled
         learned = {"chi2_start": final.chi2, "chi2": final.chi2, "chi2_target": float(nu),
@@ -154,9 +164,10 @@ def discover(ctx, final, settings: DiscoverSettings, log, progress=True, start=T
         status = _nothing_learned(final.chi2, [final.chi2], nu, ctx)
         log("discover: " + status)
         return Discovery(status, learned, start=start)
-    theta, f_lines, a_lines = _line_prefit(ctx, final, f_lines, a_lines, settings, log, progress)
+    theta, f_lines, a_lines = _line_prefit(ctx, final, f_lines, a_lines, held, settings, log,
+                                           progress)  # fmt: skip
     lf = init_learned(setup.full, data.U, data.f0, data.a_ref, f_lines, a_lines,
-                      settings.width, settings.depth)  # fmt: skip
+                      settings.width, settings.depth, free_f=[f not in held for f in f_lines])  # fmt: skip
     res = dataclasses.replace(ctx.residuals, model=setup.full.with_effect(lf), forward=False)
     E, act = ctx.solver.batch([final.free])
     theta, active = jnp.asarray(theta), act[0]
@@ -169,6 +180,7 @@ def discover(ctx, final, settings: DiscoverSettings, log, progress=True, start=T
     adq = _judge(ctx, w_learned, len(final.free))
     learned = {"lines_Hz": [float(f) for f in np.asarray(lf.frequencies)],
                "line_amplitudes_N": [float(a) for a in np.asarray(lf.amplitudes)],
+               "lines_measured": [{"frequency_Hz": f, "sigma_Hz": s} for f, s in held.items()],
                "chi2_start": hist[0], "chi2": min(hist), "chi2_target": float(nu),
                "steps": len(hist) - (hist[-1] <= nu), "adequacy": adq.to_dict()}  # fmt: skip
     log(
@@ -178,7 +190,7 @@ def discover(ctx, final, settings: DiscoverSettings, log, progress=True, start=T
     )  # fmt: skip
     smp = _sample(res, theta, active, lf, np.asarray(lf.frequencies))
     learned["chi2_base"] = float(final.chi2)
-    out = Discovery("nothing discovered", learned, [], samples=smp, start=start)
+    out = Discovery("nothing discovered", learned, [], samples=smp, start=start, held=held)
     learned |= learned_size(res, theta, active, lf, smp, setup.full)
     if (status := _nothing_learned(final.chi2, hist, nu, ctx)) is not None:
         out.status = status
@@ -272,9 +284,10 @@ def _judge(ctx, w, n_free):
 def _refit(ctx, final, values, proposed, settings, out: Discovery, log, progress) -> Discovery:
     """Refit the `proposed` terms through the ODE (module docstring, step 4), from the
     parameter `values` (P,) of the trained fit."""
-    setup, data = ctx.setup, ctx.data
+    setup = ctx.setup
     res, effects, full, keys, new, paths = _with_terms(ctx, values, proposed, log)
-    all_free = tuple(final.free) + tuple(new)
+    held = _held(proposed, keys, out.held)
+    all_free = tuple(final.free) + tuple(p for p in new if p not in held)
     lanes = [(all_free, np.zeros(len(paths)))] + [
         (tuple(p for p in all_free if p not in k), np.zeros(len(paths))) for k in keys
     ]
@@ -297,9 +310,11 @@ def _refit(ctx, final, values, proposed, settings, out: Discovery, log, progress
         log(f"discover: the refit's chi2 {best.chi2:.4g} does not improve on {final.chi2:.4g}")
         out.status = "nothing discovered: the refitted terms do not improve the fit"
         return out
-    std = gauss_newton_cov(best.J, best.D, best.chi2, data.n_res - best.J.shape[1])[1]
+    # The deviations by the rule that calibrate and diagnose report (`Context.uncertainty`).
+    out.adequacy = _judge(ctx, best.w, len(best.free))
+    std = ctx.uncertainty(best, out.adequacy)
     val = dict(zip(paths, best.values, strict=True))
-    sig = dict(zip(paths, std, strict=True))
+    sig = dict(zip(paths, std, strict=True)) | held
     source, model = HEADER, full
     for j, t in enumerate(proposed):
         e = effects[j]
@@ -311,7 +326,8 @@ def _refit(ctx, final, values, proposed, settings, out: Discovery, log, progress
         out.discovered.append({"effect": e.name, "expression": expression(t, coef),
                                "coefficients": coef,
                                "sigma": {k: float(sig[f"effects.{e.name}.{k}"]) for k in coef},
-                               "delta_chi2": kept[j]})  # fmt: skip
+                               "delta_chi2": kept[j],
+                               "measured": [k for k in coef if f"effects.{e.name}.{k}" in held]})  # fmt: skip
     effect_classes(source)  # the classes as written, fitted values their defaults
     for p, v in val.items():
         if p in model.parameter_paths():
@@ -321,7 +337,6 @@ def _refit(ctx, final, values, proposed, settings, out: Discovery, log, progress
             model = model.without_effect(c)
     out.status = "discovered"
     out.source, out.fit, out.model = source, best, model
-    out.adequacy = _judge(ctx, best.w, len(best.free))
     log("discover: kept " + "; ".join(d["expression"] for d in out.discovered))
     return out
 
@@ -350,7 +365,7 @@ def _rival_refit(ctx, final, proposed, found, settings, log, progress) -> Discov
     res, _, _, keys, _, paths = _with_terms(_fine(ctx, alts), base, lines + alts, log)
     n_res = ctx.data.n_res
     j, fit, bic = choose(res, final.free, keys, len(lines), n_res, settings.max_iter, log,
-                         [t.expression for t in alts], progress)  # fmt: skip
+                         [t.expression for t in alts], progress, set(_held(lines, keys, found.held)))  # fmt: skip
     now = _bic(found.fit if found.fit is not None else final, n_res)
     found.proposed += [{"expression": t.expression, "start": t.coefficients, "rival_r2": r}
                        for t, r in cands]  # fmt: skip
@@ -410,11 +425,24 @@ def _with_terms(ctx, values, proposed, log):
     return res, effects, full, keys, new, paths
 
 
-def _line_prefit(ctx, base, f_lines, a_lines, settings, log, progress):
+def _held(terms, keys, held) -> dict:
+    """`{path: sigma}` (Hz) of the line terms' frequencies measured from the records
+    (`held`, `{f: sigma}`): held at their measured value in every fit."""
+    out = {}
+    for t, k in zip(terms, keys[: len(terms)], strict=True):
+        f = t.coefficients.get("f") if t.kind == "line" else None
+        for m, s in held.items():
+            if f is not None and np.isclose(f, m, rtol=1e-9, atol=0):
+                out[next(p for p in k if p.endswith(".f"))] = s
+    return out
+
+
+def _line_prefit(ctx, base, f_lines, a_lines, held, settings, log, progress):
     """Least squares (Levenberg-Marquardt) of the Fourier part alone with the base fit's
     free parameters, before the network: a line's force and the limit cycle's parameters
     are stiff for a first-order optimiser (Adam oscillated between chi2 3e5 and 3e4 on the
-    five-speed shake). The frequencies are held in a first solve. **Returns:** `(theta,
+    five-speed shake). The frequencies are held in a first solve, the measured ones
+    (`held`) in both. **Returns:** `(theta,
     f, A)`: the base chart's coordinates and the lines' frequencies (Hz) and forces (N)."""
     if not f_lines:
         return base.theta, f_lines, a_lines
@@ -426,7 +454,8 @@ def _line_prefit(ctx, base, f_lines, a_lines, settings, log, progress):
     bar = Progress(settings.max_iter * 2, "discover: fitting the lines", enabled=progress)
     solver = LaneSolver(res, 1, len(free) + len(keys), settings.max_iter, bar)
     th = solver.solve([(free, np.zeros(len(paths)))], [tuple(k[1] for k in keys)])[0].theta
-    fit = solver.solve([(tuple(base.free) + tuple(new), th)])[0]
+    hold = set(_held(lines, keys, held))
+    fit = solver.solve([(tuple(base.free) + tuple(p for p in new if p not in hold), th)])[0]
     solver.close()
     log(f"discover: the lines alone take chi2 from {base.chi2:.4g} to {fit.chi2:.4g}")
     val = dict(zip(paths, fit.values, strict=True))
@@ -490,7 +519,14 @@ def attach(diagnosis, found: Discovery):
     diagnosis.verdict += (
         "; discovered "
         + "; ".join(
-            f"{d['expression']} (delta chi2 {d['delta_chi2']:.4g})" for d in found.discovered
+            f"{d['expression']} (delta chi2 {d['delta_chi2']:.4g}"
+            + "".join(
+                f"; {k} = {d['coefficients'][k]:.6g} +- {d['sigma'][k]:.2g} measured from"
+                " the records' lines"
+                for k in d.get("measured", ())
+            )  # fmt: skip
+            + ")"
+            for d in found.discovered
         )
         + f"; the final model: {found.adequacy.verdict}."
     )
