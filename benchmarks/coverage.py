@@ -13,6 +13,11 @@ takes one campaign at a time (no vmap over seeds), but every campaign of a case 
 same shapes, so its compiled programs are reused from the second seed on.
 
     python benchmarks/coverage.py [--seeds 50] [--cases gamma_beta,lift_offset,...]
+        [--first-seed 0] [--case-seeds gamma_beta=250]
+
+`--case-seeds` gives a case its own number of seeds: 50 seeds put a correct 2-sigma
+interval (95.4 %) inside 90-98 % only about 88 % of the time, and gamma_beta, at 2 s a
+campaign, can afford more (`coverage_linear.py`: its seeds 0-49 are a quiet block).
 
 Writes `benchmarks/coverage.json`: per case the coverage of each parameter, the number of
 seeds, the median reduced chi2 of the adequacy test, the median Birge inflation, the
@@ -141,11 +146,16 @@ def coverage(rows, truth):
         err = est - v
         fitted = est - bias if MOVED else est  # the optimum at the fit's own step
         inside = lambda e, s: float(np.mean(np.abs(e) <= 2 * s))
-        n_in = int(np.sum(np.abs(err) <= 2 * col("sigma")))
+        inside_all = np.abs(err) <= 2 * col("sigma")
+        n_in = int(np.sum(inside_all))
         stat, num = col("statistical"), col("numerical")
         per[k] = {
             "coverage_2sigma": n_in / len(rows),
             "coverage_2sigma_interval95": _binomial_interval(n_in, len(rows)),
+            # per block of 50 seeds (the first: the seeds of a 50-seed run)
+            "coverage_2sigma_per_50": [
+                float(np.mean(b)) for b in np.split(inside_all, range(50, len(rows), 50))
+            ],
             "coverage_2sigma_old_rule": inside(fitted - v, col("old_rule")),
             "coverage_2sigma_gauss_newton": inside(fitted - v, col("gauss_newton")),
             "coverage_2sigma_statistical": inside(fitted + bias - v, stat),
@@ -166,6 +176,14 @@ def coverage(rows, truth):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=50)
+    ap.add_argument(
+        "--first-seed", type=int, default=0, help="seeds first-seed, first-seed + 1, ..."
+    )
+    ap.add_argument(
+        "--case-seeds",
+        default="",
+        help="per-case number of seeds, e.g. gamma_beta=250 (a cheap case, more seeds)",
+    )
     ap.add_argument("--cases", default="gamma_beta,cubic_stiffness,lift_offset,user_friction")
     ap.add_argument("--T", type=float, default=20.0)
     ap.add_argument("--noise", type=float, default=2e-4)
@@ -176,11 +194,13 @@ def main():
     model, table = fj.default_model(), fj.default_table()
     allc = cases(model)
     report = {}
+    per_case = dict(kv.split("=") for kv in a.case_seeds.split(",") if kv)
     for name in a.cases.split(","):
         case = allc[name]
+        n_seeds = int(per_case.get(name, a.seeds))
         t0 = time.perf_counter()
         rows, stats, times = [], [], []
-        for seed in tqdm(range(a.seeds), desc=name):
+        for seed in tqdm(range(a.first_seed, a.first_seed + n_seeds), desc=name):
             ts = time.perf_counter()
             r, s = one(case, table, seed, a.T, a.noise)
             times.append(time.perf_counter() - ts)
@@ -188,7 +208,8 @@ def main():
             stats.append(s)
         per = coverage(rows, case[4])
         report[name] = {
-            "seeds": a.seeds,
+            "seeds": n_seeds,
+            "first_seed": a.first_seed,
             "speeds": list(case[3]),
             "T_s": a.T,
             "noise_m": a.noise,
