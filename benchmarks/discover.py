@@ -6,7 +6,7 @@ five speeds, 45-s records at 60 frames/s, every library candidate, the default s
 (the issue's timing case, < 15 min on the 2-core machine); `shake3`, the reduced test case
 (three speeds, 20-s records, lift_offset the only candidate, 6-s windows); `friction3`
 dry friction -F_c tanh(dw / 3 mm/s) in the reduced setting (F_c = 2 mN, or
-`friction3:F_c`); `null3` the
+`friction3:F_c`); `friction5` the same friction (2 mN) in `shake5`'s setting; `null3` the
 default model's own data; `cubic3` cubic stiffness (in the library) in the reduced
 setting. Per case: the expression found, chi2/dof before and after,
 the frequency and amplitude errors, the R^2 of the discovered force against the hidden one
@@ -48,6 +48,10 @@ def case(name, model, table):
     if name == "shake3":
         camp = fj.synthetic_campaign(shake, table, U3, T=20.0, fs=60.0, noise=2e-4, seed=3)
         return camp, reduced, line | {"T": 20.0}
+    if name == "friction5":
+        truth = model.with_effect(Friction(F_c=2e-3, v_s=3e-3))
+        camp = fj.synthetic_campaign(truth, table, U5, T=45.0, fs=60.0, noise=2e-4, seed=22)
+        return camp, {}, {"model": truth, "hidden": "-0.002 * tanh(dw / 3e-3)", "T": 45.0}
     if name.startswith("friction3"):  # friction3 or friction3:F_c
         F_c = float(name.split(":")[1]) if ":" in name else 2e-3
         truth = model.with_effect(Friction(F_c=F_c, v_s=3e-3))

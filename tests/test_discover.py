@@ -16,8 +16,8 @@ import feh_jax as fj
 from feh_jax.cli import main
 
 U3 = (0.55, 0.59, 0.63)
+U5 = (0.55, 0.57, 0.59, 0.61, 0.63)
 FAST = fj.DiagnoseSettings(transient=2.0, window=6.0, max_effects=2)
-STEPS = 30  # Adam steps of the learned force in the friction test
 
 
 class Shake(fj.AbstractEffect):
@@ -130,6 +130,9 @@ def test_discovers_a_fixed_frequency_shake(model, table, tmp_path):
     # The frequency is measured from the records' lines (over each whole record), its sigma
     # the spread of that measurement: the truth within 3 of it.
     assert term["measured"] == ["f"] and abs(c["f"] - 5.0) < 3 * term["sigma"]["f"], term
+    # The force's sigma holds the step's error (the fit redone at half the step).
+    assert term["sigma_numerical"]["f"] == 0.0 and term["sigma_numerical"]["A"] > 0
+    assert abs(abs(c["A"]) - 4e-3) < 3 * term["sigma"]["A"], term
     assert d["adequacy"]["explained"], d["adequacy"]
     # The discovered force along the true trajectories: every record, whole, its phase a
     # nuisance (a record's time origin is arbitrary).
@@ -193,33 +196,58 @@ def test_in_library_case_discovers_nothing(model, table, tmp_path):
 
 
 def test_discovers_dry_friction_in_its_form(model, table):
-    """Dry friction, -2 mN tanh(dw / 3 mm/s), that no candidate explains (reduced: three
-    speeds, 20-s records, lift_offset the only candidate): along the limit cycles the
-    learned force's sparse regression proposes a viscous damping, nearly collinear with the
-    friction there; its refit leaves the records unexplained, and the rival refitted alone
-    through the ODE (`feh_jax._discovery.rivals`) is the tanh, kept, the data explained.
-    The discovered force along the TRUE trajectory of each whole record matches the hidden
-    one with R^2 >= 0.9."""
+    """Dry friction, -2 mN tanh(dw / 3 mm/s), that no candidate explains, on five speeds
+    and 45-s records (`benchmarks/discover.py friction5`, lift_offset the only candidate:
+    on three 20-s records the records cannot tell the tanh from c |dw| dw, and the stage
+    says so, `indistinguishable`): along the limit cycles the learned force's sparse
+    regression proposes terms nearly collinear with the friction there; their refit leaves
+    the records unexplained, and the rival refitted alone through the ODE
+    (`feh_jax._discovery.rivals`) is the tanh, kept, the data explained, its force within
+    2 sigma (the step's error in it). The discovered force along the TRUE trajectory of
+    each whole record matches the hidden one with R^2 >= 0.9."""
     F_c, v_s = 2e-3, 3e-3
     truth = model.with_effect(Friction(F_c=F_c, v_s=v_s))
-    camp = fj.synthetic_campaign(truth, table, U3, T=20.0, fs=60.0, noise=2e-4, seed=4)
-    d = fj.diagnose(model, camp, table, candidates=["lift_offset"], settings=FAST,
-                    progress=False, discover=fj.DiscoverSettings(steps=STEPS), log=print)  # fmt: skip
+    camp = fj.synthetic_campaign(truth, table, U5, T=45.0, fs=60.0, noise=2e-4, seed=22)
+    d = fj.diagnose(model, camp, table, candidates=["lift_offset"], progress=False,
+                    discover=True, log=print)  # fmt: skip
     print(d.verdict)
     assert d.discovery["library_adequacy"]["status"] == "not explained"
     assert len(d.discovered) == 1, d.discovery
     (term,) = d.discovered
     assert "tanh" in term["expression"] or "sign" in term["expression"], term
+    assert term["indistinguishable"] == [], term
     assert d.adequacy["explained"], d.adequacy
     # Along the TRUE trajectory of each whole record (10 s of transient cut, as generated).
-    fit = fj.discovered_force_r2(truth, table, U3, lambda w, dw, U, t: -F_c * np.tanh(dw / v_s),
-                                 term["expression"], T=20.0)  # fmt: skip
+    fit = fj.discovered_force_r2(truth, table, U5, lambda w, dw, U, t: -F_c * np.tanh(dw / v_s),
+                                 term["expression"], T=45.0)  # fmt: skip
     print("R^2 per record", fit["r2_per_record"])
     assert min(fit["r2_per_record"]) >= 0.9, fit
-    c = term["coefficients"]
-    print("coefficients", c, "sigma", term["sigma"])
-    assert abs(abs(c["F_c"]) / F_c - 1) < 0.2, c
-    # The figure's closed form is the kept term, not the sparse regression's viscous one.
+    c, sig = term["coefficients"], term["sigma"]
+    print("coefficients", c, "sigma", sig, "numerical", term["sigma_numerical"])
+    assert abs(abs(c["F_c"]) - F_c) < 2 * sig["F_c"] and abs(c["v_s"] - v_s) < 2 * sig["v_s"]
+    # The figure's closed form is the kept term, not the sparse regression's.
     smp = d.discovery_samples
     assert np.allclose(smp["closed"], c["F_c"] * np.tanh(np.asarray(smp["dw"]) / c["v_s"]))
     assert "regression" in smp and not np.allclose(smp["regression"], smp["closed"])
+
+
+def test_rivals_are_one_per_family():
+    """Along limit cycles at three speeds, a dry-friction force: the viscous family (dw,
+    U*dw, U**2*dw, one shape per record) takes one rival's place, not three, so the tanh
+    (the hidden form) is among the four."""
+    from feh_jax._discovery.rivals import rivals
+
+    t = np.linspace(0, 4, 2000)
+    U = np.repeat([0.55, 0.59, 0.63], t.size)
+    rec = np.repeat([0, 1, 2], t.size)
+    A = np.repeat([3e-3, 5e-3, 8e-3], t.size)
+    tt = np.tile(t, 3)
+    w = A * np.sin(2 * np.pi * 4 * tt)
+    dw = A * 2 * np.pi * 4 * np.cos(2 * np.pi * 4 * tt)
+    smp = {"w": w, "dw": dw, "U": U, "t": tt, "rec": rec, "lines": np.zeros(0),
+           "learned": -2e-3 * np.tanh(dw / 3e-3), "coef": np.zeros(0)}  # fmt: skip
+    found = rivals(smp)
+    forms = [tr[0].expression for tr in found]
+    print(forms, [round(tr[1], 3) for tr in found])
+    assert sum(f in ("c * dw", "c * U*dw", "c * U**2*dw") for f in forms) == 1
+    assert "F_c * tanh(dw / v_s)" in forms

@@ -13,6 +13,12 @@ proposed $\dot w$, $U\dot w$, $U^2\dot w$, whose refit ended at $\chi^2$ = 32.1 
 degrees of freedom), but the refit through the ODE does: it sees every harmonic and every
 speed at once.
 
+The rivals within the BIC threshold of the one kept are listed with it
+(`indistinguishable`): the records cannot tell those forms apart (measured on
+`benchmarks/discover.py friction3`, three 20-s records: $c|\dot w|\dot w$ left BIC 13.4 and
+the hidden tanh 19.0, both explaining the records; on five 45-s records, `friction5`, the
+tanh's BIC is 65 below it).
+
 So when the refit of the proposed terms leaves the records unexplained, the rivals are
 refitted through the ODE, each **alone** (with the proposal's line terms, which are not
 rivals: a line is a frequency, not a shape), in one batched solve from the library's fit
@@ -26,7 +32,11 @@ the true friction model left chi2 276 at the diagnosis's step, a tanh rival 265 
 the viscous proposal's 32; `feh_jax._discovery.stage._fine`). A rival is a library term ([`feh_jax._discovery.sparse`][]) that alone
 describes at least `R2_MIN` of the learned force's variance along the sampled trajectories
 (the line part of the regression removed): a term the samples cannot rule out. Rivals are
-ranked by that $R^2$, at most `MAX_RIVALS` of them. Nothing here names a particular force:
+ranked by that $R^2$, at most `MAX_RIVALS` of them, one per *family*: a monomial and its
+$U$- and $U^2$-scalings ($\dot w$, $U\dot w$, $U^2\dot w$) have one shape along each
+record and stand for one physical form, so the family's best stands for it (measured on
+`benchmarks/discover.py friction5`: without it the four places went to $|\dot w|\dot w$,
+$\dot w$, $U\dot w$, $\dot w^3$, and the tanh, the hidden form, was left out). Nothing here names a particular force:
 the friction forms are rivals of a viscous proposal because the samples make them so.
 """
 
@@ -53,6 +63,14 @@ def _term(key, k, c) -> Term:
         return Term("tanh", "F_c * tanh(dw / v_s)", {"F_c": 0.0, "v_s": v}, (),
                     {"F_c": float(c), "v_s": v})  # fmt: skip
     return Term("poly", f"c * {key}", {"c": 0.0}, (), {"c": float(c)})
+
+
+def _family(key: str) -> str:
+    """The physical form of a library term: its monomial without the $U$-scaling."""
+    for p in ("U**2*", "U*"):
+        if key.startswith(p):
+            return key[len(p) :]
+    return "1" if key in ("U", "U**2") else key
 
 
 def rivals(smp, r2_min=R2_MIN, max_n=MAX_RIVALS) -> list:
@@ -85,7 +103,13 @@ def rivals(smp, r2_min=R2_MIN, max_n=MAX_RIVALS) -> list:
         if best[0] >= r2_min:
             out.append((_term(key, best[1], best[2]), best[0]))
     out.sort(key=lambda tr: -tr[1])
-    return out[:max_n]
+    seen, kept = set(), []
+    for t, r2 in out:
+        fam = "friction" if t.kind == "tanh" else _family(t.expression.removeprefix("c * "))
+        if fam not in seen:
+            seen.add(fam)
+            kept.append((t, r2))
+    return kept[:max_n]
 
 
 def choose(res, base_free, keys, n_lines, n_res, max_iter, log, labels, progress=True, held=()):
@@ -93,7 +117,8 @@ def choose(res, base_free, keys, n_lines, n_res, max_iter, log, labels, progress
     `n_lines` line terms first and then the rivals as effects; `base_free` the base fit's
     free paths; `keys` each term's coefficient paths (lines first), those in `held` (the
     measured line frequencies) held at their start; `n_res` residuals.
-    **Returns:** `(j, fit, bic)` of the best rival (its index among the rivals), or None."""
+    **Returns:** `(j, fit, bic, bics)` of the best rival (its index among the rivals) and
+    every rival's BIC, or None."""
     lines = tuple(p for k in keys[:n_lines] for p in k if p not in held)
     sets = [tuple(base_free) + lines + tuple(k) for k in keys[n_lines:]]
     if not sets:
@@ -107,4 +132,4 @@ def choose(res, base_free, keys, n_lines, n_res, max_iter, log, labels, progress
     for lab, f, b in zip(labels, fits, bic, strict=True):
         log(f"discover: rival {lab}: chi2 {f.chi2:.4g}, BIC {b:.5g}")
     j = int(np.argmin(bic))
-    return j, fits[j], bic[j]
+    return j, fits[j], bic[j], bic

@@ -24,7 +24,9 @@ model with the kept terms; the library's names stay in the report.
    each term left out in turn. A term is kept when its amplitude is more than `n_sigma`
    Gauss-Newton deviations from zero and leaving it out raises chi^2 by more than the BIC's
    `threshold` plus its price $k\\ln n$; the kept terms are refitted alone when some are
-   dropped, and the final model is judged by the one adequacy test.
+   dropped. That fit is redone at half the fixed step (`_step_check`): its values are
+   reported, with the shift in quadrature in their sigma (`sigma_numerical`), and the
+   final model is judged by the one adequacy test.
 5. **Rivals** ([`feh_jax._discovery.rivals`][]): when that final model leaves the records
    unexplained, the library terms that the samples cannot tell from the proposal are
    refitted alone through the ODE, and the one of least BIC takes the proposal's place
@@ -85,8 +87,9 @@ class Discovery:
     """What the stage found: `status`; `learned` (the learned force's chi2 and adequacy,
     and the residual lines it started from); `proposed` (the sparse regression's terms,
     with the R^2 of the closed form against the learned force); `discovered` (the kept
-    terms: `expression`, `coefficients`, `sigma`, `delta_chi2`, `measured`: the coefficients
-    measured from the records, step 1); `source` (the text of
+    terms: `expression`, `coefficients`, `sigma`, `sigma_numerical`, `delta_chi2`,
+    `measured`: the coefficients measured from the records, step 1; `indistinguishable`:
+    the rival forms within the BIC threshold of a rival kept, step 5); `source` (the text of
     discovered_effects.py); `fit`, `adequacy`, `model` of the final model (None when
     nothing is kept); `samples` (the learned force and the chosen closed form,
     the kept terms', along the fitted trajectories, for the figures); `start`: from the calibrated start (False: from the
@@ -310,10 +313,13 @@ def _refit(ctx, final, values, proposed, settings, out: Discovery, log, progress
         log(f"discover: the refit's chi2 {best.chi2:.4g} does not improve on {final.chi2:.4g}")
         out.status = "nothing discovered: the refitted terms do not improve the fit"
         return out
-    # The deviations by the rule that calibrate and diagnose report (`Context.uncertainty`).
-    out.adequacy = _judge(ctx, best.w, len(best.free))
-    std = ctx.uncertainty(best, out.adequacy)
-    val = dict(zip(paths, best.values, strict=True))
+    # Reported: the fit at half the step, its deviations by the rule that calibrate and
+    # diagnose report (`Context.uncertainty`) with the step's error in quadrature. `out.fit`
+    # stays at the stage's step, where the rivals' BIC is compared with it.
+    fine, num = _step_check(res, best, log, progress)
+    out.adequacy = _judge(ctx, fine.w, len(fine.free))
+    std = np.hypot(ctx.uncertainty(fine, out.adequacy), num)
+    val = dict(zip(paths, fine.values, strict=True))
     sig = dict(zip(paths, std, strict=True)) | held
     source, model = HEADER, full
     for j, t in enumerate(proposed):
@@ -326,8 +332,11 @@ def _refit(ctx, final, values, proposed, settings, out: Discovery, log, progress
         out.discovered.append({"effect": e.name, "expression": expression(t, coef),
                                "coefficients": coef,
                                "sigma": {k: float(sig[f"effects.{e.name}.{k}"]) for k in coef},
+                               "sigma_numerical": {k: float(num[paths.index(f"effects.{e.name}.{k}")])
+                                                   for k in coef},
                                "delta_chi2": kept[j],
-                               "measured": [k for k in coef if f"effects.{e.name}.{k}" in held]})  # fmt: skip
+                               "measured": [k for k in coef if f"effects.{e.name}.{k}" in held],
+                               "indistinguishable": []})  # fmt: skip
     effect_classes(source)  # the classes as written, fitted values their defaults
     for p, v in val.items():
         if p in model.parameter_paths():
@@ -339,6 +348,28 @@ def _refit(ctx, final, values, proposed, settings, out: Discovery, log, progress
     out.source, out.fit, out.model = source, best, model
     log("discover: kept " + "; ".join(d["expression"] for d in out.discovered))
     return out
+
+
+def _step_check(res, best, log, progress):
+    """The final fit `best` of the residuals `res` redone at half the fixed step, from its
+    optimum: a forced response is sensitive to the step (measured on `benchmarks/discover.py
+    shake5`: at the diagnosis's 9.5 ms the line's force came out 4.0196e-3 N, at half of it
+    4.0113e-3 N, 2.3 of its statistical sigma lower, and chi^2 fell from 31.5 to 16.3).
+    **Returns:** `(fit, num)`: the fit at half the step and the (P,) shift of the values,
+    the numerical error left at the finer step for an order of one or more; `best` and NaN
+    where the finer fit fails."""
+    sim = dataclasses.replace(res.sim, dt=res.sim.dt / 2)
+    fine = dataclasses.replace(res, sim=sim)
+    bar = Progress(10, "discover: the kept terms at half the step", enabled=progress)
+    solver = LaneSolver(fine, 1, len(best.free), 10, bar)
+    fit = solver.solve([(best.free, np.asarray(best.theta))])[0]
+    solver.close()
+    num = np.abs(np.asarray(fit.values) - np.asarray(best.values))
+    if not (np.isfinite(fit.chi2) and np.all(np.isfinite(num))):
+        log("discover: the refit at half the step failed; its numerical error is not known")
+        return best, np.full(len(num), np.nan)
+    log(f"discover: at half the step ({sim.dt:.3g} s) chi2 {best.chi2:.4g} -> {fit.chi2:.4g}")
+    return fit, num
 
 
 def _bic(fit, n_res):
@@ -364,8 +395,12 @@ def _rival_refit(ctx, final, proposed, found, settings, log, progress) -> Discov
     base = np.asarray(final.values)
     res, _, _, keys, _, paths = _with_terms(_fine(ctx, alts), base, lines + alts, log)
     n_res = ctx.data.n_res
-    j, fit, bic = choose(res, final.free, keys, len(lines), n_res, settings.max_iter, log,
-                         [t.expression for t in alts], progress, set(_held(lines, keys, found.held)))  # fmt: skip
+    j, fit, bic, bics = choose(res, final.free, keys, len(lines), n_res, settings.max_iter, log,
+                               [t.expression for t in alts], progress,
+                               set(_held(lines, keys, found.held)))  # fmt: skip
+    # Forms within the BIC threshold of the best: the records cannot tell them apart.
+    close = [alts[i].expression for i, b in enumerate(bics)
+             if i != j and b - bic < ctx.setup.settings.threshold]  # fmt: skip
     now = _bic(found.fit if found.fit is not None else final, n_res)
     found.proposed += [{"expression": t.expression, "start": t.coefficients, "rival_r2": r}
                        for t, r in cands]  # fmt: skip
@@ -385,7 +420,14 @@ def _rival_refit(ctx, final, proposed, found, settings, log, progress) -> Discov
                                 fit=None, adequacy=None, model=None)  # fmt: skip
     again = _refit(_fine(ctx, picked), final, np.asarray(fit.values)[: len(base)], picked,
                    settings, fresh, log, progress)  # fmt: skip
-    return again if again.fit is not None and _bic(again.fit, n_res) < now else found
+    if not (again.fit is not None and _bic(again.fit, n_res) < now):
+        return found
+    for d in again.discovered:  # the rival is the term after the lines
+        if d["effect"] == f"discovered_{len(lines) + 1}":
+            d["indistinguishable"] = close
+    if close:
+        log(f"discover: {alts[j].expression} is indistinguishable by BIC from: " + "; ".join(close))
+    return again
 
 
 def _fine(ctx, terms):
@@ -524,6 +566,11 @@ def attach(diagnosis, found: Discovery):
                 f"; {k} = {d['coefficients'][k]:.6g} +- {d['sigma'][k]:.2g} measured from"
                 " the records' lines"
                 for k in d.get("measured", ())
+            )  # fmt: skip
+            + (
+                f"; the records cannot tell it from {', '.join(d['indistinguishable'])} (BIC)"
+                if d.get("indistinguishable")
+                else ""
             )  # fmt: skip
             + ")"
             for d in found.discovered
