@@ -101,11 +101,10 @@ def rivals(smp, r2_min=R2_MIN, max_n=MAX_RIVALS) -> list:
             r2 = r_squared(y, c * x)
             best = max(best, (r2, k, c))
         if best[0] >= r2_min:
-            out.append((_term(key, best[1], best[2]), best[0]))
+            out.append((_term(key, best[1], best[2]), best[0], _family(key)))
     out.sort(key=lambda tr: -tr[1])
     seen, kept = set(), []
-    for t, r2 in out:
-        fam = "friction" if t.kind == "tanh" else _family(t.expression.removeprefix("c * "))
+    for t, r2, fam in out:
         if fam not in seen:
             seen.add(fam)
             kept.append((t, r2))
