@@ -27,6 +27,7 @@ import sys
 import time
 
 import feh_jax as fj
+from feh_jax._jsonio import write_json
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
 from test_discover import Friction, Shake  # noqa: E402  (the user effects of the tests)
@@ -107,7 +108,7 @@ def main():
     path = pathlib.Path(args.out)
     allres = json.loads(path.read_text()) if path.exists() else {}
     allres[args.case + ("+always" if args.always else "")] = out
-    path.write_text(json.dumps(allres, indent=1, default=float) + "\n")
+    write_json(path, allres, indent=1)  # atomic: a kill keeps the earlier cases
     print(json.dumps(out, indent=1, default=float))
 
 

@@ -166,3 +166,8 @@ def test_line_frequency_pools_the_records_and_its_sigma_is_the_cramer_rao_spread
     print("sd of z", np.std(z))
     assert 0.8 < np.std(z) < 1.25, np.std(z)
     assert line_frequency([found[0], [], []], recs, 5.0) is None
+    # Records whose lines disagree beyond their noise: sigma is inflated to their spread.
+    apart = [[{**ln, "frequency_Hz": ln["frequency_Hz"] + d} for ln in ls]
+             for ls, d in zip(found, (0.0, 0.02, -0.02), strict=True)]  # fmt: skip
+    m2, s2 = line_frequency(apart, recs, 5.01)
+    assert s2 > 10 * s and s2 > 0.5 * 0.02 / np.sqrt(3), (s, s2)
