@@ -56,7 +56,7 @@ import numpy as np
 from ._compile import exported
 from ._fit import SimSettings
 from ._loss import spectral_features, spectral_residuals
-from ._signatures import signature
+from ._signatures import _signature_grads
 from ._spectra import noise_variance, windows
 
 __all__ = [
@@ -318,16 +318,6 @@ def numerical_error(problem, theta, r, J, D, sd_gn, refit=None):
     if fine is None or not np.all(np.isfinite(fine)):
         return None
     return (*richardson(fine[0], fine[1])[:2], np.asarray(fine))
-
-
-@exported
-def _signature_grads(tw, ww, lines, a_ref, settings, nv):
-    """d(signature)/d(samples) of each window: (k, F, n) ([`signature`][], noise-corrected)."""
-
-    def one(t, w):
-        return jax.jacrev(lambda x: signature(t, x, lines, a_ref, settings, noise_var=nv))(w)
-
-    return jax.vmap(one)(tw, ww)
 
 
 def signature_noise_cov(record, lines, a_ref, window, settings) -> np.ndarray:

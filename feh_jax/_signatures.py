@@ -23,10 +23,11 @@ in the record (the frequencies $k\\bar f$ move with $\\bar f$).
 window length; the signature of the record is the mean over its windows, and the standard
 deviation over windows (pooled over the records) is the scale against which a model's
 mismatch is judged. It holds the camera noise and the leakage of a finite window, both of
-which a simulated window of the same length also has. For the power ratios it is never
-taken below the scatter that the noise alone gives them, known from the noise variance
-([`noise_scatter`][]): over a few windows the measured scatter of a ratio near zero (an
-exponential, not a Gaussian) is often far below its true value.
+which a simulated window of the same length also has. It is never taken below the scatter
+that the noise alone gives a window's feature, known from the noise variance
+([`noise_scatter`][]): over a few windows the measured scatter is often far below its true
+value (over two windows, a one-degree-of-freedom estimate, below a twentieth of it with
+probability 4 %; for a ratio near zero, an exponential, more often still).
 
 **Extra lines** are peaks of the record's amplitude spectrum that are not near a multiple of
 the fundamental (or its alias about a multiple of the sampling rate), with a power above the noise floor at a false-alarm probability of 1 % over
@@ -181,12 +182,28 @@ def signature_program(t, w, lines, a_ref, settings, mask, noise_var):
     return signature(t, w, lines, a_ref, settings, mask=mask, noise_var=noise_var)
 
 
-def noise_scatter(record, lines, a_ref, window, settings: LossSettings | None = None):
-    r"""The standard deviation that the measurement noise alone gives each power ratio
-    (`h2`, `h3`, `line_j`) of one window of `window` s, where the record holds no line;
-    0 for the other features.
+@exported
+def _signature_grads(tw, ww, lines, a_ref, settings, nv):
+    """d(signature)/d(samples) of each window: (k, F, n) ([`signature`][], noise-corrected)."""
 
-    At a frequency where the record holds a line $S$, the windowed transform is
+    def one(t, w):
+        return jax.jacrev(lambda x: signature(t, x, lines, a_ref, settings, noise_var=nv))(w)
+
+    return jax.vmap(one)(tw, ww)
+
+
+def noise_scatter(record, lines, a_ref, window, settings: LossSettings | None = None):
+    r"""The standard deviation that the measurement noise alone gives each feature of one
+    window of `window` s.
+
+    **Frequency, amplitude, offset:** to first order (the delta method),
+    $\sigma_j^2 = \sigma_n^2\,\overline{|\nabla_w g_j|^2}$, the squared gradient of the
+    window's feature $g_j$ in its samples averaged over the record's windows, $\sigma_n^2$
+    of [`noise_variance`][]. Over two windows the measured scatter of the offset came out 50
+    times below it (issue 20), and the adequacy test called the true model a misfit.
+
+    **Power ratios** (`h2`, `h3`, `line_j`), where the record holds no line: at a frequency
+    where the record holds a line $S$, the windowed transform is
     $X = S + Z$ with $Z$ circular complex Gaussian, $E|Z|^2 = N$, so
     $$\mathrm{Var}\,|X|^2 = N^2 + 2|S|^2N \ge N^2,$$
     and over the fundamental's power $p_1$ the ratio scatters by at least $q = N/p_1$
@@ -196,20 +213,31 @@ def noise_scatter(record, lines, a_ref, window, settings: LossSettings | None = 
     a third of the true one. (The $2|S|^2N$ term is left to the measured scatter: estimated
     from a ratio near zero, it would be biased high.)
 
-    **Returns:** an array of shape `(5 + L,)`, dimensionless.
+    **Returns:** an array of shape `(5 + L,)`, in the features' units.
     """
-    return _noise_floor(*_window_signatures(record, lines, a_ref, window, settings))
+    return _record_stats(record, lines, a_ref, window, settings)[3]
 
 
-def _noise_floor(sig, raw):
+def _noise_floor(sig, raw, head):
     q = raw[:, 3:] - sig[:, 3:]  # N / p1, the same for every power ratio of a window
-    return np.concatenate([np.zeros(3), np.sqrt(np.mean(q**2, axis=0))])
+    return np.concatenate([head, np.sqrt(np.mean(q**2, axis=0))])
+
+
+def _head_scatter(record, lines, a_ref, window, settings):
+    """The delta-method scatter (3,) of a window's frequency, amplitude and offset
+    ([`noise_scatter`][])."""
+    settings = LossSettings() if settings is None else settings
+    t, w = record.steady()
+    nv = noise_variance(t, w)
+    args = [jnp.asarray(x, dtype=float) for x in (*windows(t, w, window), lines, a_ref)]
+    G = np.asarray(_signature_grads(*args, settings, jnp.asarray(nv, dtype=float)))[:, :3]
+    return np.sqrt(nv * np.mean(np.sum(G**2, axis=2), axis=0))
 
 
 def record_signature(record, lines, a_ref, window, settings: LossSettings | None = None):
     """Mean and standard deviation of a record's [`signature`][] over windows of `window` s,
-    with the noise variance of [`noise_variance`][]. The standard deviation of a power ratio
-    is never below the part that the noise alone gives it ([`noise_scatter`][]).
+    with the noise variance of [`noise_variance`][]. The standard deviation of a feature is
+    never below the part that the noise alone gives it ([`noise_scatter`][]).
 
     **Returns:** `(mean, std, n_windows)`; arrays of shape `(5 + L,)`.
     """
@@ -220,5 +248,5 @@ def _record_stats(record, lines, a_ref, window, settings):
     """`(mean, std, n_windows, noise_scatter)` of [`record_signature`][] and
     [`noise_scatter`][] from one pass over the windows."""
     sig, raw = _window_signatures(record, lines, a_ref, window, settings)
-    floor = _noise_floor(sig, raw)
+    floor = _noise_floor(sig, raw, _head_scatter(record, lines, a_ref, window, settings))
     return sig.mean(axis=0), np.maximum(sig.std(axis=0, ddof=1), floor), sig.shape[0], floor

@@ -28,7 +28,9 @@ the log amplitude and the offset of every record; `h2` and `h3` where the harmon
 below 0.45 of the record's Nyquist rate (above, it is aliased: the record cannot carry it);
 each extra line the record holds. The model's features are computed from its own simulated
 windows, never copied from the data. The noise model is the scatter over windows, shrunk
-half-way to the pooled scatter and never below the noise's own scatter of a power ratio.
+half-way to the pooled scatter and never below the scatter that the noise alone gives a
+window's feature ([`noise_scatter`][]: the delta method for the frequency, amplitude and
+offset, $N/p_1$ for a power ratio).
 A simulation that failed gives the status `failed`, zero degrees of freedom `cannot judge`.
 """
 

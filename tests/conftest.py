@@ -115,6 +115,7 @@ _SLOW = {
     "test_coverage.py": {
         "test_user_friction_sigma_covers_the_truth",
         "test_diagnose_reports_the_sigma_of_calibrate",
+        "test_true_model_is_not_called_a_misfit",
     },
 }
 

@@ -144,3 +144,19 @@ def test_diagnose_reports_the_sigma_of_calibrate(table):
     )
     s_cal = res.sigma_parts["F_0"]["sandwich"]
     assert s_diag == pytest.approx(s_cal, rel=0.25), (s_diag, s_cal, res.adequacy["verdict"])
+
+
+def test_true_model_is_not_called_a_misfit(table):
+    """The adequacy test on campaigns of the true model (gamma_beta of
+    `benchmarks/coverage.py`, seeds 40 and 44: two 20-s records, two windows each). Without
+    a noise floor for the frequency, amplitude and offset, it judged them against the
+    scatter of two windows: seed 44 gave chi2 2159 on 8 (the offset 50 times below its
+    noise's scatter), seed 40 chi2/dof 4.5, and their sigma was Birge-inflated 16 and 2.1
+    times. With the delta-method floor (`fj.noise_scatter`) both are explained (chi2/dof
+    0.32 and 0.30 on this commit) and not inflated."""
+    bench = _benchmark()
+    case = bench.cases(fj.default_model())["gamma_beta"]
+    for seed in (40, 44):
+        _, info = bench.one(case, table, seed, T=20.0, noise=2e-4)
+        assert info["explained"] and info["inflation"] == 1.0, (seed, info)
+        assert info["reduced_chi2"] < 2.0, (seed, info)

@@ -136,6 +136,33 @@ def test_noise_scatter_of_the_power_ratios_is_the_scatter_of_noisy_windows():
     assert np.all(np.abs(windows.mean(axis=0)[:2]) < 3 * q[:2] / np.sqrt(180))
 
 
+def test_noise_scatter_of_frequency_amplitude_offset_is_the_scatter_of_noisy_windows():
+    """The delta-method floor of a window's log frequency, log amplitude and offset against
+    their scatter over 60 noise realisations of four 6-s windows (4.5 mm at 3.6 Hz with a
+    2nd harmonic and a 0.3 mm offset, 0.2 mm of noise): within 15 % (240 windows resolve a
+    standard deviation to 5 %). Each window position's mean over the seeds is taken out,
+    since the leakage differs from window to window without noise. Before this floor, a
+    true model's offset had been judged against the scatter of two windows, 50 times below
+    this one (issue 20)."""
+    from feh_jax._signatures import noise_scatter
+
+    sig, n_win, T_win = 2e-4, 4, 6.0
+    tt = np.arange(int(n_win * T_win * FS) + 1) / FS
+    clean = 4.5e-3 * np.sin(2 * np.pi * 3.6 * tt) + 4e-4 * np.sin(4 * np.pi * 3.6 * tt) + 3e-4
+    n = int(round(T_win * FS))
+    lines = jnp.zeros(0)
+    one = jax.jit(jax.vmap(lambda w: fj.signature(jnp.asarray(tt[:n]), w, lines, 4.5e-3)[:3]))
+    feats, floors = [], []
+    for seed in range(60):
+        w = clean + sig * np.random.default_rng(seed).standard_normal(len(tt))
+        floors.append(noise_scatter(fj.Record(t=tt, w=w, U=0.6), lines, 4.5e-3, T_win)[:3])
+        feats.append(np.asarray(one(jnp.asarray(w[: n_win * n].reshape(n_win, n)))))
+    feats = np.array(feats)  # (seed, window, feature)
+    dev = (feats - feats.mean(axis=0)).reshape(-1, 3)
+    mc = np.sqrt(np.sum(dev**2, axis=0) / (dev.shape[0] - n_win))
+    assert np.mean(floors, axis=0) == pytest.approx(mc, rel=0.15)
+
+
 def test_line_frequency_pools_the_records_and_its_sigma_is_the_cramer_rao_spread():
     """A forcing line read from three 20-s records in 0.2 mm noise, 150 times: the pooled
     frequency is unbiased, and its sigma matches the estimates' spread (a closed form, the

@@ -93,8 +93,13 @@ def measure(setup: Setup) -> Data:
     # Shrink each record's scatter toward the pooled one: a few windows give a noisy std.
     sigma = shrunk_scatter(std, valid) + 1e-9
     # Shrunk toward records of less noise (per power of the fundamental), a power ratio's
-    # sigma would fall below what the noise alone gives it in this record.
-    sigma = np.maximum(sigma, floor)
+    # sigma would fall below what the noise alone gives it in this record. The frequency,
+    # amplitude and offset keep the measured scatter as their weight: a weight only steers
+    # the fit (the reported sigma is the sandwich's, `feh_jax._sigma`), and the one
+    # adequacy test (`feh_jax._verdict.judge`) floors them at the noise's own scatter.
+    # Floored here too, the weaker frequency weight moved the fit of a hidden vortex
+    # shedding (St, a basin narrower than 0.2 %) into a wrong basin.
+    sigma = np.maximum(sigma, np.concatenate([np.zeros_like(floor[:, :3]), floor[:, 3:]], 1))
     weight = np.where(valid, 1.0 / sigma, 0.0)
     return Data(
         records=recs,
