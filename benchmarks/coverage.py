@@ -13,11 +13,11 @@ takes one campaign at a time (no vmap over seeds), but every campaign of a case 
 same shapes, so its compiled programs are reused from the second seed on.
 
     python benchmarks/coverage.py [--seeds 50] [--cases gamma_beta,lift_offset,...]
-        [--first-seed 0] [--case-seeds gamma_beta=250]
+        [--first-seed 0] [--case-seeds gamma_beta=300]
 
-`--case-seeds` gives a case its own number of seeds: 50 seeds put a correct 2-sigma
-interval (95.4 %) inside 90-98 % only about 88 % of the time, and gamma_beta, at 2 s a
-campaign, can afford more (`coverage_linear.py`: its seeds 0-49 are a quiet block).
+`--case-seeds` gives a case its own number of seeds (by default gamma_beta 300): 50 seeds
+put a correct 2-sigma interval (95.4 %) inside 90-98 % only about 88 % of the time, and
+gamma_beta, at 3 s a campaign, can afford more (`coverage_linear.py`: its seeds 0-49 are a quiet block).
 
 Writes `benchmarks/coverage.json`: per case the coverage of each parameter, the number of
 seeds, the median reduced chi2 of the adequacy test, the median Birge inflation, the
@@ -181,8 +181,8 @@ def main():
     )
     ap.add_argument(
         "--case-seeds",
-        default="",
-        help="per-case number of seeds, e.g. gamma_beta=250 (a cheap case, more seeds)",
+        default="gamma_beta=300",
+        help="per-case number of seeds (default gamma_beta=300: a cheap case, more seeds)",
     )
     ap.add_argument("--cases", default="gamma_beta,cubic_stiffness,lift_offset,user_friction")
     ap.add_argument("--T", type=float, default=20.0)

@@ -108,10 +108,10 @@ def _benchmark():
 def test_user_friction_sigma_covers_the_truth(table):
     """The user's case of issue 20 (dry friction F_c = 2e-3 N hidden, 3 speeds, 0.2 mm
     noise): the first SEEDS = 8 campaigns of `benchmarks/coverage.py`. Over its 50 seeds
-    (on ac5720f) the reported 2-sigma interval covered the truth in 94 %, the old rule
-    (Gauss-Newton times the adequacy's sqrt(chi2/dof)) in 32 %; the first 8 gave 7 of 8.
-    Binomially, at least 6 of 8 are inside with probability 0.99 at a true coverage of
-    94 % (0.91 at 86 %, the rule of de9b9f0; 0.016 at 32 %); so the test asserts >= 6 of 8,
+    (on de9a817) the reported 2-sigma interval covered the truth in 92 %, the old rule
+    (Gauss-Newton times the adequacy's sqrt(chi2/dof)) in 28 %; the first 8 gave 7 of 8.
+    Binomially, at least 6 of 8 are inside with probability 0.98 at a true coverage of
+    92 % (0.91 at 86 %, the rule of de9b9f0; 0.008 at 28 %); so the test asserts >= 6 of 8,
     and that the old rule covers fewer. The 90-98 % band itself needs the benchmark's 50
     seeds."""
     bench = _benchmark()
