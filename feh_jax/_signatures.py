@@ -241,12 +241,17 @@ def record_signature(record, lines, a_ref, window, settings: LossSettings | None
 
     **Returns:** `(mean, std, n_windows)`; arrays of shape `(5 + L,)`.
     """
-    return _record_stats(record, lines, a_ref, window, settings)[:3]
+    mean, std, n, floor = _record_stats(record, lines, a_ref, window, settings)
+    return mean, np.maximum(std, floor), n
 
 
 def _record_stats(record, lines, a_ref, window, settings):
-    """`(mean, std, n_windows, noise_scatter)` of [`record_signature`][] and
-    [`noise_scatter`][] from one pass over the windows."""
+    """`(mean, std, n_windows, noise_scatter)` from one pass over the windows: the
+    signature's mean and its scatter over windows, that of a power ratio never below its
+    [`noise_scatter`][] (the diagnosis's fit weights), and the whole [`noise_scatter`][]
+    (which the adequacy test also applies to the frequency, amplitude and offset)."""
     sig, raw = _window_signatures(record, lines, a_ref, window, settings)
     floor = _noise_floor(sig, raw, _head_scatter(record, lines, a_ref, window, settings))
-    return sig.mean(axis=0), np.maximum(sig.std(axis=0, ddof=1), floor), sig.shape[0], floor
+    std = sig.std(axis=0, ddof=1)
+    std[3:] = np.maximum(std[3:], floor[3:])
+    return sig.mean(axis=0), std, sig.shape[0], floor

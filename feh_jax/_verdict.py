@@ -232,6 +232,9 @@ def judge(records, w, ts, mask, settings, window, n_params, max_lines=3, pattern
         return _cannot(f"the fit cannot be judged: {e}")
     target, std, _, floor = (np.array(x) for x in zip(*stats, strict=True))
     valid = carried(f0, [r.fs for r in records], line_ok)
+    # Floored before the shrinkage too: a record's scatter far below its noise's would pull
+    # the pooled one down.
+    std = np.maximum(std, floor)
     sigma = np.maximum(shrunk_scatter(std, valid) + 1e-12, floor)
     model = model_features(w, ts, mask, lines, a_ref, settings, L)
     z = (model - target) / sigma

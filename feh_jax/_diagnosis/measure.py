@@ -98,7 +98,8 @@ def measure(setup: Setup) -> Data:
     # the fit (the reported sigma is the sandwich's, `feh_jax._sigma`), and the one
     # adequacy test (`feh_jax._verdict.judge`) floors them at the noise's own scatter.
     # Floored here too, the weaker frequency weight moved the fit of a hidden vortex
-    # shedding (St, a basin narrower than 0.2 %) into a wrong basin.
+    # shedding (St, a basin narrower than 0.2 %) into a wrong basin, and the five-speed
+    # dry friction's discovery kept 0.17 |dw| dw instead of the tanh.
     sigma = np.maximum(sigma, np.concatenate([np.zeros_like(floor[:, :3]), floor[:, 3:]], 1))
     weight = np.where(valid, 1.0 / sigma, 0.0)
     return Data(
