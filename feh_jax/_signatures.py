@@ -23,11 +23,13 @@ in the record (the frequencies $k\\bar f$ move with $\\bar f$).
 window length; the signature of the record is the mean over its windows, and the standard
 deviation over windows (pooled over the records) is the scale against which a model's
 mismatch is judged. It holds the camera noise and the leakage of a finite window, both of
-which a simulated window of the same length also has. It is never taken below the scatter
-that the noise alone gives a window's feature, known from the noise variance
-([`noise_scatter`][]): over a few windows the measured scatter is often far below its true
-value (over two windows, a one-degree-of-freedom estimate, below a twentieth of it with
-probability 4 %; for a ratio near zero, an exponential, more often still).
+which a simulated window of the same length also has. [`record_signature`][] and the
+adequacy test never take it below the scatter that the noise alone gives a window's
+feature, known from the noise variance ([`noise_scatter`][]): over a few windows the
+measured scatter is often far below its true value (over two windows, a
+one-degree-of-freedom estimate, below a twentieth of it with probability 4 %; for a ratio
+near zero, an exponential, more often still). The diagnosis's fit weights floor only the
+power ratios (`feh_jax._diagnosis.measure`).
 
 **Extra lines** are peaks of the record's amplitude spectrum that are not near a multiple of
 the fundamental (or its alias about a multiple of the sampling rate), with a power above the noise floor at a false-alarm probability of 1 % over
